@@ -1,0 +1,13 @@
+"""Benchmarks (`make bench`, `python -m ethiplan.bench`): figures for the docs, never tests.
+
+Each topic is a module here with ``run(quick: bool) -> str`` returning a
+Markdown section (a heading, a table, the command that reproduces it).
+``__main__`` runs the topics, prints the sections, and with ``--write``
+stores them in ``docs/benchmarks.md`` under a note of the machine they ran on.
+"""
+
+TOPICS = (
+    "ethiplan.bench.ltl",
+    "ethiplan.bench.env",
+    "ethiplan.bench.train",
+)
