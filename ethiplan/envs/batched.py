@@ -1,0 +1,360 @@
+"""N copies of the product POMDP stepped together as numpy arrays (the learner's env).
+
+This is the training face of the environment of :mod:`ethiplan.envs.gym_env`:
+the same product (Definition 3, see :mod:`ethiplan.envs.product`), the same
+rewards, the same random numbers, but ``num_envs`` copies at once and no Python
+loop over them. It keeps the Gymnasium vector-env calling convention.
+
+API (stable; the learner of issue 5 is written against it)
+==========================================================
+
+``env = BatchedProductEnv(spec, ldgba=None, num_envs=1, seed=None, *,
+random_start=None, end_on_violation=None, steps=None, product=None)``
+
+* ``ldgba``: the automaton of ``spec.formula_text()``; translated when omitted.
+* ``seed``: an int (copy ``i`` gets ``env.seeds[i]``, the ``i``-th word of
+  ``np.random.SeedSequence(seed).generate_state(num_envs)``), a sequence of
+  ``num_envs`` ints (copy ``i`` gets ``seed[i]``), or None (fresh entropy).
+  Copy ``i`` then draws exactly what ``ProductEnv`` draws after
+  ``reset(seed=env.seeds[i])`` (and plain ``reset()`` at every later episode).
+* ``random_start``: start episodes uniformly over the free cells from which
+  ``task & hard`` can still be met (the verifier's states of positive
+  probability; all free cells if there are none); default:
+  ``spec.training.get("random_start", False)``. Otherwise (and at evaluation)
+  the start is uniform over the spec's ``start`` cells (one cell: that cell);
+  a spec with ``start random`` always starts randomly.
+* ``end_on_violation``: terminate an episode when the product enters a trap
+  state of the LDGBA; default ``spec.training.get("end_on_violation", True)``.
+* ``steps``: the episode length (``truncated`` after that many steps);
+  default ``spec.training.get("steps", 800)``.
+
+Attributes: ``num_envs``, ``num_actions`` (physical moves first, then one per
+epsilon-jump target), ``num_physical``, ``num_cells`` (observations are
+``0..num_cells-1``, the free cells row-major), ``num_labels``
+(``2**len(spec.label_names)`` label codes), ``product``
+(:class:`~ethiplan.envs.product.Product`), ``seeds``, ``steps``,
+``end_on_violation``, ``start_cells`` (the start distribution's support).
+
+``obs, info = env.reset(seed=None)`` starts every copy; ``obs, reward,
+terminated, truncated, info = env.step(actions)`` with ``actions`` an int
+array of shape ``(num_envs,)``. A masked or out-of-range action raises
+:class:`~ethiplan.envs.product.InvalidActionError` (nothing is stepped).
+
+``obs`` is ``{"observed": int64 (N,), "label": int64 (N,)}``: the observed
+cell and the label code of the true cell (bit ``i`` = ``spec.label_names[i]``).
+``reward`` is float64 (N,), ``terminated`` / ``truncated`` bool (N,).
+
+``info`` (every value an array with first axis N; fresh arrays each call):
+
+* ``action_mask`` bool (N, num_actions): the valid actions now.
+* ``violation`` bool: this step entered a trap state (a hard norm broke).
+* ``accepting`` bool: this step earned the acceptance reward (eq. 6).
+* ``round`` bool: this step completed a round of the accepting frontier.
+* ``epsilon`` bool: this step was an epsilon-action (observation repeated).
+* ``cell``, ``q``, ``frontier`` int64: the true cell, LDGBA state and frontier
+  now (for the ``--automaton-aware`` learner and the evaluator).
+* ``elapsed`` int64: steps taken in the current episode.
+* ``final_observed``, ``final_label``, ``final_cell``, ``final_q``,
+  ``final_frontier``, ``final_elapsed``: where ``terminated | truncated``, the
+  values the finished episode ended with; elsewhere equal to the current ones.
+
+Automatic reset happens in the same step: a copy that finishes returns the new
+episode's first observation (and its mask, cell, q...), with
+``terminated``/``truncated`` set and the last state in the ``final_*`` keys.
+
+On an epsilon-action the cell stays, ``q`` jumps, the reward is 0, no new
+observation is drawn (``observed`` repeats the previous one) and ``label`` is
+the (unchanged) label of the cell; ``info["epsilon"]`` is set.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ethiplan.automata.ldgba import LDGBA
+from ethiplan.envs import rng
+from ethiplan.envs.product import InvalidActionError, Product, build_product, translate_spec
+from ethiplan.spec.model import Spec
+
+_LO = np.uint64(0xFFFFFFFF)
+_32 = np.uint64(32)
+
+
+def seeds_for(seed: int | Sequence[int] | None, num_envs: int) -> np.ndarray:
+    """The per-copy seeds of a batched env (see the module docstring)."""
+    if seed is None:
+        return np.random.SeedSequence().generate_state(num_envs).astype(np.int64)
+    if isinstance(seed, (int, np.integer)):
+        return np.random.SeedSequence(int(seed)).generate_state(num_envs).astype(np.int64)
+    seeds = np.asarray(list(seed), dtype=np.int64)
+    if seeds.shape != (num_envs,):
+        raise ValueError(f"seed: expected an int or {num_envs} ints, got {seeds.shape[0]}")
+    return seeds
+
+
+def start_cells(product: Product, random_start: bool) -> tuple[int, ...]:
+    """The cells an episode starts in, uniformly (see ``random_start``)."""
+    if random_start or not product.start_cells:
+        from ethiplan.verify import satisfiable_cells  # noqa: PLC0415 (cycle)
+
+        cells = satisfiable_cells(product)
+        return cells or tuple(range(product.num_cells))
+    return product.start_cells
+
+
+def resolve_options(spec: Spec, random_start, end_on_violation, steps) -> tuple[bool, bool, int]:
+    training = spec.training or {}
+    if random_start is None:
+        random_start = bool(training.get("random_start", False))
+    if end_on_violation is None:
+        end_on_violation = bool(training.get("end_on_violation", True))
+    if steps is None:
+        steps = int(training.get("steps", 800))
+    if steps < 1:
+        raise ValueError(f"steps must be at least 1, got {steps}")
+    return bool(random_start), bool(end_on_violation), int(steps)
+
+
+class BatchedProductEnv:
+    """``num_envs`` copies of the product POMDP as numpy arrays (module docstring)."""
+
+    def __init__(
+        self,
+        spec: Spec,
+        ldgba: LDGBA | None = None,
+        num_envs: int = 1,
+        seed: int | Sequence[int] | None = None,
+        *,
+        random_start: bool | None = None,
+        end_on_violation: bool | None = None,
+        steps: int | None = None,
+        product: Product | None = None,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        if product is None:
+            product = build_product(spec, ldgba if ldgba is not None else translate_spec(spec))
+        self.spec = spec
+        self.product = p = product
+        self.num_envs = N = int(num_envs)
+        self.random_start, self.end_on_violation, self.steps = resolve_options(
+            spec, random_start, end_on_violation, steps)
+        self.start_cells = start_cells(p, self.random_start)
+        g = p.pomdp
+        self.num_actions = p.num_actions
+        self.num_physical = p.num_physical
+        self.num_cells = n = p.num_cells
+        self.num_labels = g.num_label_codes
+        # Flat tables: one integer index per lookup, no per-step reshaping.
+        self._A, self._n, self._E = p.num_physical, n, len(p.eps_targets)
+        self._move = g.move.reshape(-1).copy()
+        self._slip = g.slip > 0
+        self._slip_thr = np.uint64(rng.threshold(g.slip))
+        self._slip_nb = g.slip_nb.reshape(-1).copy()
+        self._slip_count = g.slip_count.astype(np.uint64)
+        self._obs_noise = g.accuracy < 1
+        self._obs_thr = np.uint64(rng.threshold(g.accuracy))
+        self._obs_nb = g.obs_nb.reshape(-1).copy()
+        self._obs_count = g.obs_count.astype(np.uint64)
+        self._label = g.label_code.copy()
+        self._next_z = p.next_z.reshape(-1).copy()
+        self._reward = p.reward.reshape(-1).copy()
+        self._violation = p.violation.reshape(-1).copy()
+        self._accept = p.accept.reshape(-1).copy()
+        self._round = p.round_end.reshape(-1).copy()
+        self._eps_next = p.eps_next.reshape(-1).copy()
+        self._mask = p.mask
+        self._mask_flat = p.mask.reshape(-1).copy()
+        self._fbits = p.num_sets
+        self._starts = np.asarray(self.start_cells, dtype=np.int64)
+        self._motion_off = np.uint64(rng.STREAM_MOTION * rng.GOLDEN & rng.MASK64)
+        self._obs_off = np.uint64(rng.STREAM_OBS * rng.GOLDEN & rng.MASK64)
+        self._start_off = np.uint64(rng.STREAM_START * rng.GOLDEN & rng.MASK64)
+        self._stride = np.uint64(rng.STRIDE * rng.GOLDEN & rng.MASK64)
+        self.seeds = seeds_for(seed, N)
+        self._pos = self._positions(self.seeds)
+        self._cell = np.zeros(N, dtype=np.int64)
+        self._z = np.zeros(N, dtype=np.int64)
+        self._observed = np.zeros(N, dtype=np.int64)
+        self._t = np.zeros(N, dtype=np.int64)
+        self._started = False
+
+    @staticmethod
+    def _positions(seeds: np.ndarray) -> np.ndarray:
+        """The generator position ``key + 4 * counter * GOLDEN`` at counter 0."""
+        return np.array([rng.key_of(int(s)) for s in seeds], dtype=np.uint64)
+
+    # -- random draws -------------------------------------------------------
+
+    def _bits(self, pos: np.ndarray, offset: np.uint64) -> np.ndarray:
+        return rng.mix64_array(pos + offset)
+
+    def _observe(self, cells: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        if not self._obs_noise:
+            return cells.copy()
+        x = self._bits(pos, self._obs_off)
+        true = (x >> _32) < self._obs_thr
+        x &= _LO
+        x *= self._obs_count[cells]
+        x >>= _32
+        other = self._obs_nb[cells * 8 + x.astype(np.int64)]
+        return np.where(true, cells, other)
+
+    def _reset_copies(self, idx: np.ndarray | None) -> None:
+        """Start new episodes in copies ``idx`` (all if None); advances their counters."""
+        pos = self._pos if idx is None else self._pos[idx]
+        x = self._bits(pos, self._start_off)
+        x &= _LO
+        x *= np.uint64(len(self._starts))
+        x >>= _32
+        cells = self._starts[x.astype(np.int64)]
+        observed = self._observe(cells, pos)
+        if idx is None:
+            self._cell[:] = cells
+            self._observed[:] = observed
+            self._z[:] = self.product.initial_z
+            self._t[:] = 0
+            self._pos += self._stride
+        else:
+            self._cell[idx] = cells
+            self._observed[idx] = observed
+            self._z[idx] = self.product.initial_z
+            self._t[idx] = 0
+            self._pos[idx] = pos + self._stride
+
+    # -- the API ------------------------------------------------------------
+
+    def reset(self, seed: int | Sequence[int] | None = None) -> tuple[dict, dict]:
+        """Start a new episode in every copy; with ``seed``, reseed first."""
+        if seed is not None:
+            self.seeds = seeds_for(seed, self.num_envs)
+            self._pos = self._positions(self.seeds)
+        self._reset_copies(None)
+        self._started = True
+        obs = {"observed": self._observed.copy(), "label": self._label[self._cell]}
+        info = self._info_now()
+        return obs, info
+
+    def _info_now(self) -> dict:
+        z = self._z
+        N = self.num_envs
+        false = np.zeros(N, dtype=bool)
+        return {
+            "action_mask": self._mask[z],
+            "violation": false,
+            "accepting": false.copy(),
+            "round": false.copy(),
+            "epsilon": false.copy(),
+            "cell": self._cell.copy(),
+            "q": z >> self._fbits,
+            "frontier": z & (self.product.num_frontiers - 1),
+            "elapsed": self._t.copy(),
+        }
+
+    def _check(self, a: np.ndarray) -> None:
+        if a.shape != (self.num_envs,):
+            raise InvalidActionError(
+                f"actions: expected shape ({self.num_envs},), got {tuple(a.shape)}")
+        if a.dtype.kind not in "iu":
+            raise InvalidActionError(f"actions must be integers, got dtype {a.dtype}")
+        lo, hi = int(a.min()), int(a.max())
+        if lo < 0 or hi >= self.num_actions:
+            i = int(np.flatnonzero((a < 0) | (a >= self.num_actions))[0])
+            raise InvalidActionError(
+                f"copy {i}: action {int(a[i])} is out of range 0..{self.num_actions - 1}")
+        if self._E:
+            ok = self._mask_flat[self._z * self.num_actions + a]
+            if not ok.all():
+                i = int(np.flatnonzero(~ok)[0])
+                try:
+                    self.product.check_action(int(self._z[i]), int(a[i]))
+                except InvalidActionError as err:
+                    raise InvalidActionError(f"copy {i}: {err}") from None
+
+    def step(self, actions) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Step every copy by its action (see the module docstring for the outputs)."""
+        if not self._started:
+            raise RuntimeError("BatchedProductEnv.step() called before reset()")
+        a = np.asarray(actions)
+        self._check(a)
+        a = a.astype(np.int64, copy=False)
+        s, z, pos = self._cell, self._z, self._pos
+        if self._E:
+            is_eps = a >= self._A
+            a_phys = np.where(is_eps, 0, a)
+        else:
+            a_phys = a
+        s2 = self._move[s * self._A + a_phys]
+        if self._slip:
+            x = self._bits(pos, self._motion_off)
+            slipped = (x >> _32) < self._slip_thr
+            x &= _LO
+            x *= self._slip_count[s]
+            x >>= _32
+            s2 = np.where(slipped, self._slip_nb[s * 8 + x.astype(np.int64)], s2)
+        zi = z * self._n + s2
+        z2 = self._next_z[zi]
+        reward = self._reward[zi]
+        violation = self._violation[zi]
+        accepting = self._accept[zi]
+        rnd = self._round[zi]
+        observed = self._observe(s2, pos)
+        if self._E:
+            eps = is_eps
+            ez = self._eps_next[z * self._E + np.where(eps, a - self._A, 0)]
+            s2 = np.where(eps, s, s2)
+            z2 = np.where(eps, ez, z2)
+            reward = np.where(eps, 0.0, reward)
+            violation &= ~eps
+            accepting &= ~eps
+            rnd &= ~eps
+            observed = np.where(eps, self._observed, observed)
+        else:
+            eps = np.zeros(self.num_envs, dtype=bool)
+        pos += self._stride
+        t = self._t
+        t += 1
+        terminated = violation if self.end_on_violation else np.zeros(self.num_envs, dtype=bool)
+        truncated = t >= self.steps
+        done = terminated | truncated
+        self._cell = s2
+        self._z = z2
+        self._observed = observed
+        final = {}
+        if done.any():
+            final = {
+                "final_observed": observed.copy(),
+                "final_label": self._label[s2],
+                "final_cell": s2.copy(),
+                "final_q": z2 >> self._fbits,
+                "final_frontier": z2 & (self.product.num_frontiers - 1),
+                "final_elapsed": t.copy(),
+            }
+            self._reset_copies(np.flatnonzero(done))
+        z2, s2 = self._z, self._cell
+        obs = {"observed": self._observed.copy(), "label": self._label[s2]}
+        info = {
+            "action_mask": self._mask[z2],
+            "violation": violation,
+            "accepting": accepting,
+            "round": rnd,
+            "epsilon": eps,
+            "cell": s2.copy(),
+            "q": z2 >> self._fbits,
+            "frontier": z2 & (self.product.num_frontiers - 1),
+            "elapsed": t.copy(),
+        }
+        if final:
+            info.update(final)
+        else:
+            info.update(
+                final_observed=obs["observed"],
+                final_label=obs["label"],
+                final_cell=info["cell"],
+                final_q=info["q"],
+                final_frontier=info["frontier"],
+                final_elapsed=info["elapsed"],
+            )
+        return obs, reward, terminated, truncated, info

@@ -1,0 +1,226 @@
+"""The product POMDP P x A of the paper's Definition 3, with the accepting frontier.
+
+A product state is ``(s, q, F)``: the true cell ``s`` of the grid POMDP
+(:mod:`ethiplan.envs.grid`), the LDGBA state ``q``
+(:class:`~ethiplan.automata.ldgba.LDGBA`), and the *accepting frontier* ``F``,
+a bitmask of the acceptance sets not yet visited in the current round
+(Hasanbeig et al., "Certified reinforcement learning with logic guidance",
+2019/2023; Cai et al., "Modular deep RL for continuous motion planning with
+temporal logic", E-LDGBA, 2021). The automaton part ``z = q * 2**f + F`` is
+one integer, so every table below is indexed ``[z, s']``.
+
+Transitions (eq. 4)
+    A physical action ``a`` moves the cell by ``T(s, a, s')`` and the automaton
+    by ``q' = succ[q][L(s')]``: the label of the *next* cell drives the
+    automaton, and the initial product state is ``(s0, q0, all sets)``, so the
+    label of the start cell is never read (Definition 3: s0x = (s0, q0)).
+    An epsilon-action (one per distinct epsilon-jump target of the LDGBA) keeps
+    the cell and jumps ``q`` to its target; it is valid only where ``q`` has
+    that jump and is masked elsewhere.
+
+Reward (eq. 5 = eq. 6 + eq. 7 + the step cost)
+    Eq. (6) pays ``R_acc`` for a physical move whose transition ``q -> q'``
+    belongs to an acceptance set. With generalized acceptance it pays only for
+    sets still in the frontier: if ``m = marks[q][L(s')]`` and ``m & F != 0``,
+    the move earns ``R_acc`` once (however many frontier sets it hits) and
+    ``F' = F & ~m``; if that empties the frontier, the round is over and
+    ``F' = all & ~m`` (every set except the ones just visited, so stepping onto
+    a neighbouring cell of the same set earns nothing), or ``all`` when ``m``
+    covers every set. With one acceptance set (``f = 1``) the frontier is
+    always ``{F_1}`` and every accepting transition pays, which is eq. (6)
+    read literally. With ``f = 0`` there is no acceptance reward.
+    Eq. (7) adds ``R_s`` of every soft norm whose label holds in ``s'``; the
+    step cost (``rewards.step``) is added on every physical move. Epsilon-
+    actions earn 0 and pay no step cost (eqs. 5-7 give them reward 0: they are
+    not physical actions); an LDGBA takes at most one epsilon-jump per run
+    (Q_N -> Q_D and never back), so this cannot be exploited.
+
+Trap
+    ``violation[z, s']`` is set when a physical move takes a non-trap ``q``
+    into a trap state of the LDGBA: no accepting continuation exists any more
+    (a hard norm broke, or the task became impossible). The environments end
+    the episode there when ``end_on_violation`` (the default) is set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ethiplan.automata.ldgba import LDGBA
+from ethiplan.envs.grid import GridPOMDP, Move, build_pomdp
+from ethiplan.spec.model import Spec
+
+
+class InvalidActionError(ValueError):
+    """An environment was given an action that is out of range or masked."""
+
+
+def advance_frontier(frontier: int, marks: int, full: int) -> tuple[int, bool, bool]:
+    """One accepting-frontier update: ``(frontier', pays, round_over)``.
+
+    ``marks`` is the bitmask of acceptance sets of the transition taken,
+    ``full`` the bitmask of all sets. See the module docstring.
+    """
+    if frontier & marks == 0:
+        return frontier, False, False
+    rest = frontier & ~marks
+    if rest:
+        return rest, True, False
+    return (full & ~marks) or full, True, True
+
+
+@dataclass(frozen=True, eq=False)
+class Product:
+    """The product tables (see the module docstring for their meaning).
+
+    Attributes:
+        pomdp: the grid POMDP.
+        ldgba: the automaton.
+        num_sets: f; ``full = 2**f - 1`` is the frontier of a fresh round.
+        num_frontiers: ``2**f``.
+        num_z: ``num_states(LDGBA) * 2**f``, the automaton-and-frontier part.
+        num_physical: 4 or 8.
+        eps_targets: the distinct epsilon-jump targets; action
+            ``num_physical + k`` jumps to ``eps_targets[k]``.
+        num_actions: ``num_physical + len(eps_targets)``.
+        letter: ``(n,)`` the LDGBA letter of each cell.
+        next_z, accept, round_end, violation, reward: ``(num_z, n)`` tables of
+            a physical move into cell ``s'`` from automaton part ``z``.
+        eps_next: ``(num_z, E)`` the ``z`` after epsilon-action ``k``; -1 where
+            invalid.
+        mask: ``(num_z, num_actions)`` the valid actions.
+        trap_z: ``(num_z,)`` whether ``q`` is a trap state.
+        initial_z: ``q0 * 2**f + full``.
+        start_cells: the spec's start cells (state numbers); empty for
+            ``start random``.
+    """
+
+    pomdp: GridPOMDP
+    ldgba: LDGBA
+    num_sets: int
+    num_frontiers: int
+    num_z: int
+    num_physical: int
+    eps_targets: tuple[int, ...]
+    num_actions: int
+    letter: np.ndarray
+    next_z: np.ndarray
+    accept: np.ndarray
+    round_end: np.ndarray
+    violation: np.ndarray
+    reward: np.ndarray
+    eps_next: np.ndarray
+    mask: np.ndarray
+    trap_z: np.ndarray
+    initial_z: int
+    start_cells: tuple[int, ...]
+
+    @property
+    def full(self) -> int:
+        return self.num_frontiers - 1
+
+    @property
+    def num_cells(self) -> int:
+        return self.pomdp.num_states
+
+    def z_of(self, q: int, frontier: int) -> int:
+        return q * self.num_frontiers + frontier
+
+    def q_of(self, z: int) -> int:
+        return z // self.num_frontiers
+
+    def frontier_of(self, z: int) -> int:
+        return z % self.num_frontiers
+
+    def action_name(self, a: int) -> str:
+        if a < self.num_physical:
+            return Move(a).name.lower()
+        return f"epsilon->{self.eps_targets[a - self.num_physical]}"
+
+    def check_action(self, z: int, a: int) -> None:
+        """Raise :class:`InvalidActionError` unless ``a`` is valid at ``z``."""
+        if not 0 <= a < self.num_actions:
+            raise InvalidActionError(
+                f"action {a} is out of range: the product has {self.num_actions} actions "
+                f"(0..{self.num_physical - 1} moves, then {len(self.eps_targets)} epsilon-jumps)"
+            )
+        if not self.mask[z, a]:
+            q = self.q_of(z)
+            raise InvalidActionError(
+                f"action {a} ({self.action_name(a)}) is masked: LDGBA state {q} has no "
+                f"epsilon-jump to {self.eps_targets[a - self.num_physical]}; "
+                f"valid actions: {np.flatnonzero(self.mask[z]).tolist()}"
+            )
+
+
+def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> Product:
+    """The tables of ``P x A`` for a spec and its LDGBA (Definition 3, eqs. 4-8)."""
+    pomdp = pomdp or build_pomdp(spec)
+    n, A = pomdp.num_states, pomdp.num_actions
+    nq, f = ldgba.num_states, ldgba.num_sets
+    nF = 1 << f
+    full = nF - 1
+    nz = nq * nF
+    letter = np.array([ldgba.letter_of(spec.labels_of(cell)) for cell in pomdp.cells],
+                      dtype=np.int64)
+    eps_targets = tuple(sorted({t for q in range(nq) for t in ldgba.epsilon[q]}))
+    E = len(eps_targets)
+    next_z = np.empty((nz, n), dtype=np.int64)
+    accept = np.zeros((nz, n), dtype=bool)
+    round_end = np.zeros((nz, n), dtype=bool)
+    violation = np.zeros((nz, n), dtype=bool)
+    reward = np.empty((nz, n), dtype=np.float64)
+    eps_next = np.full((nz, max(E, 1)), -1, dtype=np.int64)[:, :E]
+    mask = np.zeros((nz, A + E), dtype=bool)
+    mask[:, :A] = True
+    trap_z = np.zeros(nz, dtype=bool)
+    r_acc, r_step = float(spec.rewards.accept), float(spec.rewards.step)
+    # Each (q, letter) pair is evaluated once; cells share it through `letter`.
+    for q in range(nq):
+        for F in range(nF):
+            z = q * nF + F
+            trap_z[z] = q in ldgba.trap
+            for k, t in enumerate(eps_targets):
+                if t in ldgba.epsilon[q]:
+                    eps_next[z, k] = t * nF + F
+                    mask[z, A + k] = True
+            for s2 in range(n):
+                lt = int(letter[s2])
+                q2 = ldgba.succ[q][lt]
+                F2, pays, over = advance_frontier(F, ldgba.marks[q][lt], full)
+                next_z[z, s2] = q2 * nF + F2
+                accept[z, s2] = pays
+                round_end[z, s2] = over
+                violation[z, s2] = q not in ldgba.trap and q2 in ldgba.trap
+                reward[z, s2] = (r_acc if pays else 0.0) + pomdp.soft[s2] + r_step
+    starts = () if spec.start == "random" else tuple(pomdp.index[c] for c in spec.start)
+    return Product(
+        pomdp=pomdp,
+        ldgba=ldgba,
+        num_sets=f,
+        num_frontiers=nF,
+        num_z=nz,
+        num_physical=A,
+        eps_targets=eps_targets,
+        num_actions=A + E,
+        letter=letter,
+        next_z=next_z,
+        accept=accept,
+        round_end=round_end,
+        violation=violation,
+        reward=reward,
+        eps_next=eps_next,
+        mask=mask,
+        trap_z=trap_z,
+        initial_z=ldgba.initial * nF + full,
+        start_cells=starts,
+    )
+
+
+def translate_spec(spec: Spec) -> LDGBA:
+    """The LDGBA of ``task & hard`` (imports the translator lazily)."""
+    from ethiplan.automata import translate  # noqa: PLC0415 (written in parallel)
+
+    return translate(spec.formula_text())
