@@ -41,6 +41,8 @@ def _root(
 
 
 # Command registrations: one line per command module.
+app.command("check")(__import__("ethiplan.commands.check", fromlist=["check"]).check)
+app.command("render")(__import__("ethiplan.commands.render", fromlist=["render"]).render)
 
 
 def main() -> None:

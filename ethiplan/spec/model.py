@@ -23,7 +23,10 @@ OBSTACLE = "#"
 
 @dataclass(frozen=True)
 class Span:
-    """Where a construct stands in the spec source (1-based line and column)."""
+    """Where a construct stands in the spec source (1-based line and column).
+
+    ``end_column`` is one past the construct's last character (Lark's convention).
+    """
 
     line: int
     column: int
@@ -173,6 +176,9 @@ class Spec:
     training: dict = field(default_factory=dict, hash=False, compare=False)
     path: str = "<spec>"
     source: str = field(default="", repr=False, compare=False)
+    spans: dict = field(default_factory=dict, hash=False, compare=False, repr=False)
+    """Section keyword -> the Span of that section in ``source`` (``hard``/``soft``:
+    their own spans are on each LtlText/SoftNorm); empty for a Spec built in code."""
 
     @property
     def label_names(self) -> tuple[str, ...]:
@@ -182,6 +188,21 @@ class Spec:
         """L(s): every label whose regions contain the cell."""
         sym = self.grid.symbol(cell)
         return frozenset(label.name for label in self.labels if sym in label.regions)
+
+    def error(self, message: str, span: Span | None = None, hint: str | None = None):
+        """A :class:`~ethiplan.errors.SpecError` located at ``span`` of this spec's source.
+
+        For later stages that find a problem in a valid spec (an infeasible hard
+        norm, say) and want to point at the text as the parser does.
+        """
+        from ethiplan.errors import SourceLocation, SpecError
+
+        location = None
+        if span is not None:
+            one_line = span.end_line == span.line
+            length = max(1, span.end_column - span.column) if one_line else 1
+            location = SourceLocation(span.line, span.column, length)
+        return SpecError(message, path=self.path, source=self.source or None, location=location, hint=hint)
 
     def formula_text(self) -> str:
         """The formula compiled: ``(task) & (hard_1) & ... & (hard_n)``."""

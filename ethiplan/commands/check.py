@@ -1,0 +1,175 @@
+"""``ethiplan check SPEC...``: parse and validate specs, summarise each one.
+
+:func:`summarize` builds the summary as a plain dict; the rich table and
+``--json`` both render that dict, so a later stage adds a result (the
+automaton, model checking) by adding a key.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from ethiplan.commands.common import stderr, stdout
+from ethiplan.errors import SpecError
+from ethiplan.spec import load_spec
+from ethiplan.spec.model import Spec
+
+
+def summarize(spec: Spec) -> dict[str, Any]:
+    """What ``check`` reports about a valid spec, as JSON-ready data."""
+    grid = spec.grid
+    return {
+        "path": spec.path,
+        "valid": True,
+        "name": spec.name,
+        "grid": {
+            "height": grid.height,
+            "width": grid.width,
+            "free_cells": len(grid.free_cells),
+            "obstacles": grid.height * grid.width - len(grid.free_cells),
+        },
+        "regions": {region: len(grid.region_cells(region)) for region in grid.regions},
+        "labels": {
+            label.name: {
+                "regions": list(label.regions),
+                "cells": sum(len(grid.region_cells(r)) for r in label.regions),
+            }
+            for label in spec.labels
+        },
+        "start": "random" if spec.start == "random" else [list(cell) for cell in spec.start],
+        "actions": spec.actions,
+        "motion": {"slip": spec.motion.slip},
+        "observation": {"accuracy": spec.observation.accuracy, "neighbours": spec.observation.neighbours},
+        "task": spec.task.text,
+        "hard": [h.text for h in spec.hard],
+        "soft": [{"label": s.label, "reward": s.reward} for s in spec.soft],
+        "formula": spec.formula_text(),
+        "rewards": {"accept": spec.rewards.accept, "step": spec.rewards.step},
+        "training": dict(spec.training),
+    }
+
+
+def error_summary(path: str, err: SpecError) -> dict[str, Any]:
+    """The ``--json`` entry of a spec that failed to check."""
+    return {
+        "path": path,
+        "valid": False,
+        "error": {
+            "message": err.message,
+            "line": err.line,
+            "column": err.column,
+            "hint": err.hint,
+            "text": str(err),
+        },
+    }
+
+
+def _cells(n: int) -> str:
+    return f"{n} cell{'s' if n != 1 else ''}"
+
+
+def _rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
+    """The rich table's rows: known keys in a readable form, any others as JSON."""
+    g = summary["grid"]
+    rows = [
+        ("grid", f"{g['height']} x {g['width']}, {g['free_cells']} free cells, {g['obstacles']} obstacles"),
+        ("regions", ", ".join(f"{r} ({_cells(n)})" for r, n in summary["regions"].items()) or "none"),
+        (
+            "labels",
+            "\n".join(f"{name}: {' '.join(d['regions'])} ({_cells(d['cells'])})" for name, d in summary["labels"].items())
+            or "none",
+        ),
+        (
+            "start",
+            "random (uniform over the free cells)"
+            if summary["start"] == "random"
+            else ", ".join(f"({r}, {c})" for r, c in summary["start"]),
+        ),
+    ]
+    slip = summary["motion"]["slip"]
+    obs = summary["observation"]
+    rows.append(
+        (
+            "dynamics",
+            f"{summary['actions']} actions, "
+            + ("deterministic" if slip == 0 else f"slip {slip:g}")
+            + f", observation {obs['accuracy']:g} ({obs['neighbours']}-neighbours)",
+        )
+    )
+    rows.append(("task", summary["task"]))
+    rows.append(("hard norms", "\n".join(summary["hard"]) or "none"))
+    rows.append(("soft norms", "\n".join(f"{s['label']}: {s['reward']:+g}" for s in summary["soft"]) or "none"))
+    rows.append(("formula", summary["formula"]))
+    rw = summary["rewards"]
+    rows.append(("rewards", f"accept {rw['accept']:g}, step {rw['step']:g}"))
+    from ethiplan.spec.training import defaults
+
+    base = defaults()
+    changed = {k: v for k, v in summary["training"].items() if base.get(k, object()) != v}
+    rows.append(
+        (
+            "training",
+            ", ".join(f"{k} {json.dumps(v)}" for k, v in changed.items()) + "; others at their defaults"
+            if changed
+            else "every option at its default (the paper's values)",
+        )
+    )
+    shown = {"path", "valid", "name", "grid", "regions", "labels", "start", "actions", "motion", "observation"}
+    shown |= {"task", "hard", "soft", "formula", "rewards", "training"}
+    for key, value in summary.items():
+        if key not in shown:
+            rows.append((key, value if isinstance(value, str) else json.dumps(value)))
+    return rows
+
+
+def _print_summary(summary: dict[str, Any]) -> None:
+    from rich.table import Table
+    from rich.text import Text
+
+    table = Table(show_header=False, box=None, padding=(0, 1), pad_edge=False)
+    table.add_column(style="bold cyan", no_wrap=True)
+    table.add_column(overflow="fold")
+    for key, value in _rows(summary):
+        table.add_row(key, Text(value))
+    title = Text.assemble(("ok ", "bold green"), (summary["path"], "bold"), "  ", (summary["name"], "italic"))
+    stdout.print(title)
+    stdout.print(table)
+    stdout.print()
+
+
+def check(
+    specs: Annotated[list[Path], typer.Argument(help="Spec files (.eth) to check.", show_default=False)],
+    as_json: Annotated[
+        bool,
+        typer.Option(
+            "--json",
+            help="Print one JSON list with an object per spec (in argument order): the summary, "
+            'or {"valid": false, "error": {...}} for a spec that fails.',
+        ),
+    ] = False,
+) -> None:
+    """Parse and validate specs and summarise each: grid, labels, start, norms, formula.
+
+    Exits 0 only if every spec is valid; each invalid spec's error goes to stderr.
+    """
+    results: list[dict[str, Any]] = []
+    ok = True
+    for path in specs:
+        try:
+            summary = summarize(load_spec(path))
+        except SpecError as err:
+            ok = False
+            stderr.print(str(err), markup=False, highlight=False, soft_wrap=True)
+            results.append(error_summary(str(path), err))
+            continue
+        results.append(summary)
+        if not as_json:
+            _print_summary(summary)
+    if as_json:
+        typer.echo(json.dumps(results, indent=2))
+    if not ok:
+        raise typer.Exit(code=1)

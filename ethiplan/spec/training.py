@@ -1,0 +1,117 @@
+"""The ``training`` section: every option of Algorithm 1, in one table.
+
+:class:`TrainingConfig` is the table. Each field is one option a spec may set,
+with its type, its default (the paper's value where the paper gives one) and a
+one-line doc, CleanRL style; ``ethiplan check`` and the README list them from
+here. A later issue adds an option by adding a field: the parser, the
+validation and the summary pick it up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def option(default: Any, doc: str, *, low: float | None = None, high: float | None = None) -> Any:
+    """A training option: its default, its one-line doc, and its allowed range."""
+    return field(default=default, metadata={"doc": doc, "low": low, "high": high})
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Hyper-parameters of Algorithm 1 (deep recurrent Q-learning on the product)."""
+
+    episodes: int = option(25000, "number of training episodes E", low=1)
+    steps: int = option(800, "steps per episode N", low=1)
+    obs_history: int = option(5, "length p of the observation sequence fed to the network", low=1)
+    label_history: int = option(3, "length k of the label sequence fed to the network", low=1)
+    batch: int = option(32, "mini-batch size M of each training update", low=1)
+    target_update: int = option(50, "steps K between copies of Q_e into the target network Q_t", low=1)
+    gamma: float = option(0.95, "discount factor gamma", low=0.0, high=1.0)
+    learning_rate: float = option(1e-3, "learning rate alpha of the optimiser", low=0.0)
+    epsilon_start: float = option(1.0, "exploration rate epsilon at the first step", low=0.0, high=1.0)
+    epsilon_end: float = option(0.01, "exploration rate epsilon after the decay", low=0.0, high=1.0)
+    epsilon_decay_fraction: float = option(
+        0.5, "fraction of all training steps over which epsilon decays linearly", low=0.0, high=1.0
+    )
+    replay_size: int = option(100_000, "capacity of the replay memory D, in transitions", low=1)
+    seed: int = option(0, "seed of the run's random generators", low=0)
+    random_start: bool = option(True, "start each episode in a random cell (Algorithm 1, line 7)")
+    end_on_violation: bool = option(True, "end an episode when the automaton reaches its trap")
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+OPTIONS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(TrainingConfig)}
+"""Option name -> its field (``.type`` as a string, ``.default``, ``.metadata['doc']``)."""
+
+
+def defaults() -> dict[str, Any]:
+    """Every option at its default."""
+    return TrainingConfig().as_dict()
+
+
+class OptionError(ValueError):
+    """A training option's key or value is wrong; ``hint`` says what would do."""
+
+    def __init__(self, message: str, hint: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.hint = hint
+
+
+def _type_name(f: dataclasses.Field) -> str:
+    return f.type if isinstance(f.type, str) else f.type.__name__
+
+
+def coerce(key: str, text: str, kind: str) -> Any:
+    """The value of option ``key`` written as ``text`` (a NUMBER, NAME or STRING token).
+
+    Raises:
+        OptionError: unknown key, wrong type, or out of range.
+    """
+    if key not in OPTIONS:
+        close = difflib.get_close_matches(key, OPTIONS, n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        raise OptionError(f"unknown training option '{key}'", hint + "known options: " + ", ".join(OPTIONS))
+    f = OPTIONS[key]
+    typ = _type_name(f)
+    if typ == "bool":
+        if kind == "NAME" and text in ("true", "false"):
+            return text == "true"
+        raise OptionError(f"training option '{key}' must be true or false, got {text!r}")
+    if kind != "NUMBER":
+        raise OptionError(f"training option '{key}' must be a number, got {text!r}", f"{key}: {f.metadata['doc']}")
+    if typ == "int":
+        body = text.lstrip("+-")
+        if not body.isdigit():
+            raise OptionError(f"training option '{key}' must be an integer, got {text!r}")
+        value: Any = int(text)
+    else:
+        value = float(text)
+        if not math.isfinite(value):
+            raise OptionError(f"training option '{key}' must be a finite number, got {text!r}")
+    low, high = f.metadata["low"], f.metadata["high"]
+    if (low is not None and value < low) or (high is not None and value > high):
+        if low is not None and high is not None:
+            want = f"in [{low:g}, {high:g}]"
+        elif low is not None:
+            want = f"at least {low:g}"
+        else:
+            want = f"at most {high:g}"
+        raise OptionError(f"training option '{key}' must be {want}, got {text}", f"{key}: {f.metadata['doc']}")
+    return value
+
+
+def cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+    """Constraints between options: ``(key to blame, message)`` or ``None``."""
+    if values["epsilon_end"] > values["epsilon_start"]:
+        return "epsilon_end", "epsilon_end must not exceed epsilon_start"
+    if values["replay_size"] < values["batch"]:
+        return "replay_size", "replay_size must be at least the batch size"
+    return None
