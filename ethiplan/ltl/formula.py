@@ -65,7 +65,8 @@ class Formula:
         return self is other
 
     def __lt__(self, other: "Formula") -> bool:
-        return self._key < other._key
+        # smaller formulas first, so sorted operands read 'a & G F b'
+        return (self.size, self._key) < (other.size, other._key)
 
     def __repr__(self) -> str:
         return f"Formula({str(self)!r})"

@@ -1,0 +1,552 @@
+"""LTL -> LDGBA (the paper's Definition 2), by the Master Theorem construction.
+
+The construction is the limit-deterministic one of Esparza, Křetínský and
+Sickert, "A unified translation of linear temporal logic to ω-automata",
+J. ACM 67(6), 2020 (Sections 4-6; the LICS 2018 paper "One theorem to rule
+them all" states the Master Theorem), the successor of Sickert, Esparza,
+Jaax and Křetínský, "Limit-deterministic Büchi automata for linear temporal
+logic", CAV 2016, as implemented by Owl's ``ltl2ldgba``:
+
+* **Initial component Q_N** (deterministic): states are formulas up to
+  propositional equivalence, the initial one is φ, and reading a letter σ
+  goes to ``af(ψ, σ)``, the "after" function (F ψ = af(ψ) ∨ F ψ, ...).
+  Temporal subformulas are Boolean variables of a BDD, so equal states are
+  one BDD node.
+* **Epsilon-jumps** from every state ψ guess X ⊆ μ(ψ) (its F/U/M
+  subformulas that hold infinitely often) and Y ⊆ ν(ψ) (its G/R/W
+  subformulas that eventually hold forever). By the Master Theorem, a word
+  w satisfies φ iff for some such guess and some position i:
+  ``w_i ⊨ af(φ, w_0..i)[X]_ν ∧ ⋀_{ψ∈Y} G ψ[X]_ν`` (a safety formula) and
+  ``w ⊨ G F ψ[Y]_μ`` for every ψ ∈ X (each a co-safety formula).
+* **Accepting components Q_D** (deterministic): a state is (S, θ_1..θ_k):
+  S tracks the safety formula by af (false = the trap); θ_j tracks
+  ``G F χ_j`` with χ_j = ψ_j[Y]_μ: read ``θ' = af(θ_j, σ)``; if θ' is true the
+  transition is in acceptance set j and θ_j restarts as χ_j, otherwise it
+  becomes ``θ' ∨ χ_j`` (an instance starts at every position, so one stuck
+  instance cannot hide later ones). Components with fewer than f trackers
+  put the remaining sets on every transition not entering the trap.
+
+Equivalences used on the guesses (all plain LTL identities):
+``G F (a U b) = G F b``, ``G F (a M b) = G F (a & b)``, ``G F F a = G F a``;
+``G (a R b) = G b``, ``G (a W b) = G (a | b)``, ``G G a = G a``. Guesses are
+pruned where the result provably has a smaller language than another one
+(Y-formulas outside every X-formula only strengthen S), and empty ones are
+dropped.
+
+Post-processing (each step keeps the language; the tests check it):
+unreachable states removed; empty-language states merged into one explicit
+trap; epsilon-targets whose language is included in a sibling's dropped
+(exact inclusion check on the deterministic part); the initial component
+skipped when its jump target alone accepts the whole language (checked
+exactly on the product of Q_N with that target); bisimilar states merged.
+
+Acceptance is transition-based generalized Büchi, as ``ldgba.py`` fixes it.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Iterable
+
+from ethiplan.automata import analysis
+from ethiplan.automata.analysis import Raw
+from ethiplan.automata.bdd import BDD, FALSE_NODE, TRUE_NODE, Node
+from ethiplan.automata.ldgba import LDGBA
+from ethiplan.errors import EthiplanError
+from ethiplan.ltl import formula as fm
+from ethiplan.ltl.formula import (
+    ALWAYS, AND, AP_OP, EVENTUALLY, FALSE_OP, NEXT, NOT, OR, RELEASE, STRONG_RELEASE,
+    TRUE_OP, UNTIL, WEAK_UNTIL, Formula, atomic_propositions,
+)
+from ethiplan.ltl.parse import parse_ltl
+from ethiplan.ltl.simplify import simplify
+
+MU = frozenset({EVENTUALLY, UNTIL, STRONG_RELEASE})
+NU = frozenset({ALWAYS, RELEASE, WEAK_UNTIL})
+
+# Guard against formulas whose guesses explode (2^(|mu|+|nu|) per state).
+MAX_GUESS_BITS = 16
+
+
+class TranslationError(EthiplanError):
+    """A formula is beyond what the translator handles (too many propositions or guesses)."""
+
+
+def _nu_sub(f: Formula, xs: frozenset[Formula], memo: dict) -> Formula:
+    """f[X]_ν: μ-subformulas in X weakened to their ν-duals, the others false."""
+    k = (f, xs)
+    r = memo.get(k)
+    if r is not None:
+        return r
+    op = f.op
+    if not f.args or (op == NOT):
+        r = f
+    elif op in (AND, OR):
+        r = fm.rebuild(f, [_nu_sub(a, xs, memo) for a in f.args])
+    elif op == EVENTUALLY:
+        r = fm.TRUE if f in xs else fm.FALSE
+    elif op == UNTIL:
+        r = fm.W(*(_nu_sub(a, xs, memo) for a in f.args)) if f in xs else fm.FALSE
+    elif op == STRONG_RELEASE:
+        r = fm.R(*(_nu_sub(a, xs, memo) for a in f.args)) if f in xs else fm.FALSE
+    else:  # X, G, R, W
+        r = fm.rebuild(f, [_nu_sub(a, xs, memo) for a in f.args])
+    memo[k] = r
+    return r
+
+
+def _mu_sub(f: Formula, ys: frozenset[Formula], memo: dict) -> Formula:
+    """f[Y]_μ: ν-subformulas in Y become true, the others their μ-strengthening."""
+    k = (f, ys)
+    r = memo.get(k)
+    if r is not None:
+        return r
+    op = f.op
+    if not f.args or (op == NOT):
+        r = f
+    elif op in (AND, OR):
+        r = fm.rebuild(f, [_mu_sub(a, ys, memo) for a in f.args])
+    elif op == ALWAYS:
+        r = fm.TRUE if f in ys else fm.FALSE
+    elif op == WEAK_UNTIL:
+        r = fm.TRUE if f in ys else fm.U(*(_mu_sub(a, ys, memo) for a in f.args))
+    elif op == RELEASE:
+        r = fm.TRUE if f in ys else fm.M(*(_mu_sub(a, ys, memo) for a in f.args))
+    else:  # X, F, U, M
+        r = fm.rebuild(f, [_mu_sub(a, ys, memo) for a in f.args])
+    memo[k] = r
+    return r
+
+
+def _gf_core(f: Formula) -> Formula:
+    """χ with G F f = G F χ for a μ-formula f."""
+    if f.op == EVENTUALLY:
+        return f.args[0]
+    if f.op == UNTIL:
+        return f.args[1]
+    return fm.And(*f.args)  # M
+
+
+def _g_core(f: Formula) -> Formula:
+    """χ with G f = G χ for a ν-formula f."""
+    if f.op == ALWAYS:
+        return f.args[0]
+    if f.op == RELEASE:
+        return f.args[1]
+    return fm.Or(*f.args)  # W
+
+
+def _subsets(items: list) -> Iterable[tuple]:
+    for r in range(len(items) + 1):
+        yield from itertools.combinations(items, r)
+
+
+class _Translator:
+    def __init__(self, phi: Formula, aps: tuple[str, ...]) -> None:
+        self.phi = phi
+        self.aps = aps
+        self.bit = {name: i for i, name in enumerate(aps)}
+        self.num_letters = 1 << len(aps)
+        self.bdd = BDD()
+        self.atoms: list[Formula] = []
+        self.index: dict[Formula, int] = {}
+        self._bdd_of: dict[Formula, Node] = {}
+        self._af_atom: list[dict[int, Node]] = [dict() for _ in range(self.num_letters)]
+        self._af_formula: list[dict[Formula, Node]] = [dict() for _ in range(self.num_letters)]
+        self._af_node: list[dict[Node, Node]] = [dict() for _ in range(self.num_letters)]
+        self._nu_memo: dict = {}
+        self._mu_memo: dict = {}
+        self._sub_memo: dict = {}
+
+    # --- formulas as BDDs over temporal atoms ---------------------------------
+    def bdd_of(self, f: Formula) -> Node:
+        r = self._bdd_of.get(f)
+        if r is not None:
+            return r
+        b = self.bdd
+        op = f.op
+        if op == TRUE_OP:
+            r = TRUE_NODE
+        elif op == FALSE_OP:
+            r = FALSE_NODE
+        elif op == AND:
+            r = TRUE_NODE
+            for a in f.args:
+                r = b.and_(r, self.bdd_of(a))
+        elif op == OR:
+            r = FALSE_NODE
+            for a in f.args:
+                r = b.or_(r, self.bdd_of(a))
+        elif op == NOT:
+            r = b.not_(self.bdd_of(f.args[0]))
+        else:  # a proposition or a temporal formula: a variable
+            i = self.index.get(f)
+            if i is None:
+                i = self.index[f] = len(self.atoms)
+                self.atoms.append(f)
+            r = b.variable(i)
+        self._bdd_of[f] = r
+        return r
+
+    def formula_of(self, node: Node) -> Formula:
+        """A readable formula for a BDD node (a sum of cubes; temporal atoms occur
+        only positively in NNF, so their negative literals are dropped)."""
+        cubes = []
+        for path in self.bdd.cubes(node):
+            lits = []
+            for v, val in path:
+                a = self.atoms[v]
+                if a.op == AP_OP:
+                    lits.append(a if val else fm.Not(a))
+                elif val:
+                    lits.append(a)
+            cubes.append(frozenset(lits))
+        cubes = [c for c in cubes if not any(d < c for d in cubes)]
+        return simplify(fm.Or(*(fm.And(*sorted(c)) for c in set(cubes))))
+
+    # --- the after function ---------------------------------------------------
+    def af_formula(self, f: Formula, letter: int) -> Node:
+        memo = self._af_formula[letter]
+        r = memo.get(f)
+        if r is not None:
+            return r
+        b = self.bdd
+        op = f.op
+        if op == TRUE_OP:
+            r = TRUE_NODE
+        elif op == FALSE_OP:
+            r = FALSE_NODE
+        elif op == AP_OP:
+            r = TRUE_NODE if letter >> self.bit[f.name] & 1 else FALSE_NODE
+        elif op == NOT:
+            r = b.not_(self.af_formula(f.args[0], letter))
+        elif op == AND:
+            r = TRUE_NODE
+            for a in f.args:
+                r = b.and_(r, self.af_formula(a, letter))
+        elif op == OR:
+            r = FALSE_NODE
+            for a in f.args:
+                r = b.or_(r, self.af_formula(a, letter))
+        elif op == NEXT:
+            r = self.bdd_of(f.args[0])
+        elif op == EVENTUALLY:
+            r = b.or_(self.af_formula(f.args[0], letter), self.bdd_of(f))
+        elif op == ALWAYS:
+            r = b.and_(self.af_formula(f.args[0], letter), self.bdd_of(f))
+        elif op in (UNTIL, WEAK_UNTIL):
+            x, y = f.args
+            r = b.or_(self.af_formula(y, letter), b.and_(self.af_formula(x, letter), self.bdd_of(f)))
+        elif op in (RELEASE, STRONG_RELEASE):
+            x, y = f.args
+            r = b.and_(self.af_formula(y, letter), b.or_(self.af_formula(x, letter), self.bdd_of(f)))
+        else:
+            raise AssertionError(f"af: not in NNF: {op}")
+        memo[f] = r
+        return r
+
+    def af(self, node: Node, letter: int) -> Node:
+        atoms, memo = self.atoms, self._af_atom[letter]
+
+        def sub(v: int) -> Node:
+            r = memo.get(v)
+            if r is None:
+                r = memo[v] = self.af_formula(atoms[v], letter)
+            return r
+
+        return self.bdd.compose(node, sub, self._af_node[letter])
+
+    def is_cosafety(self, node: Node) -> bool:
+        """Whether the state is a μ-formula (no G, R, W anywhere in it)."""
+        return not any(g.op in NU for v in self.bdd.support(node)
+                       for g in self.atoms[v].subformulas())
+
+    # --- guesses ----------------------------------------------------------------
+    def nu_node(self, node: Node, xs: frozenset[Formula]) -> Node:
+        atoms = self.atoms
+        return self.bdd.compose(
+            node, lambda v: self.bdd_of(simplify(_nu_sub(atoms[v], xs, self._nu_memo))),
+            self._sub_memo.setdefault(("nu", xs), {}))
+
+    def jumps(self, node: Node) -> list[tuple[Node, tuple[Node, ...]]]:
+        """The non-dominated accepting-component entries (S, χ_1..χ_k) of a state."""
+        b = self.bdd
+        subs: set[Formula] = set()
+        for v in b.support(node):
+            subs.update(self.atoms[v].subformulas())
+        mus = sorted(g for g in subs if g.op in MU)
+        nus = sorted(g for g in subs if g.op in NU)
+        if len(mus) > MAX_GUESS_BITS:
+            raise TranslationError(
+                f"translate: {len(mus)} F/U/M subformulas in one state is more than "
+                f"{MAX_GUESS_BITS}; simplify the formula")
+        inside = {m: set(m.subformulas()) for m in mus}
+        found: set[tuple[Node, frozenset[Node]]] = set()
+        for xt in _subsets(mus):
+            xs = frozenset(xt)
+            base = self.nu_node(node, xs)
+            if base == FALSE_NODE:
+                continue
+            relevant = [n for n in nus if any(n in inside[m] for m in xt)]
+            if len(relevant) + len(xt) > MAX_GUESS_BITS:
+                raise TranslationError(
+                    f"translate: {len(relevant) + len(xt)} nested guesses in one state is more "
+                    f"than {MAX_GUESS_BITS}; simplify the formula")
+            for yt in _subsets(relevant):
+                ys = frozenset(yt)
+                s = base
+                for psi in yt:
+                    g = simplify(fm.G(_nu_sub(_g_core(psi), xs, self._nu_memo)))
+                    s = b.and_(s, self.bdd_of(g))
+                    if s == FALSE_NODE:
+                        break
+                if s == FALSE_NODE:
+                    continue
+                chis: set[Node] = set()
+                for m in xt:
+                    chi = self.bdd_of(simplify(_mu_sub(_gf_core(m), ys, self._mu_memo)))
+                    if chi == FALSE_NODE:
+                        break
+                    if chi != TRUE_NODE:
+                        chis.add(chi)
+                else:
+                    found.add((s, frozenset(chis)))
+        # (S1, C1) accepts a subset of (S2, C2)'s words when S1 implies S2 and C2 is
+        # a subset of C1; BDDs are canonical, so two candidates never dominate each other.
+        cands = sorted(found, key=lambda c: (len(c[1]), c[0], sorted(c[1])))
+        keep = []
+        for s1, c1 in cands:
+            if not any((s2, c2) != (s1, c1) and c2 <= c1 and b.implies(s1, s2)
+                       for s2, c2 in cands):
+                keep.append((s1, tuple(sorted(c1))))
+        return keep
+
+    # --- the automaton ------------------------------------------------------------
+    def build(self) -> Raw:
+        nl = self.num_letters
+        raw = Raw(nl, 0)
+        ids: dict[object, int] = {}
+        queue: list[object] = []
+
+        def state(key: object, det: bool) -> int:
+            if key[0] == "N" and key[1] == TRUE_NODE:  # accepts everything: a Q_D state
+                key, det = ("D", TRUE_NODE, (), ()), True
+            i = ids.get(key)
+            if i is None:
+                i = ids[key] = raw.n
+                raw.succ.append([])
+                raw.marks.append([])
+                raw.epsilon.append([])
+                raw.is_det.append(det)
+                raw.names.append("")
+                queue.append(key)
+            return i
+
+        trap = state(("trap",), True)
+        raw.trap = trap
+        raw.initial = state(("N", self.bdd_of(self.phi)), False)
+        own_sets: dict[int, int] = {}
+        head = 0
+        while head < len(queue):
+            key = queue[head]
+            q = ids[key]
+            head += 1
+            if key[0] == "trap":
+                raw.succ[q] = [trap] * nl
+                raw.marks[q] = [0] * nl
+                raw.names[q] = "false"
+                own_sets[q] = 0
+            elif key[0] == "N":
+                node = key[1]
+                raw.names[q] = str(self.formula_of(node))
+                for letter in range(nl):
+                    t = self.af(node, letter)
+                    raw.succ[q].append(trap if t == FALSE_NODE else state(("N", t), False))
+                    raw.marks[q].append(0)
+                if self.is_cosafety(node):
+                    # a mu-formula holds iff af reaches true: letter moves find it, no jump needed
+                    continue
+                raw.epsilon[q] = [state(("D", s, chis, chis), True) for s, chis in self.jumps(node)]
+            else:
+                _, s, chis, thetas = key
+                own_sets[q] = len(chis)
+                parts = [str(self.formula_of(s))]
+                parts += [f"GF[{self.formula_of(th)}]" for th in thetas]
+                raw.names[q] = " ; ".join(parts)
+                for letter in range(nl):
+                    s2 = self.af(s, letter)
+                    if s2 == FALSE_NODE:
+                        raw.succ[q].append(trap)
+                        raw.marks[q].append(0)
+                        continue
+                    mark = 0
+                    new = []
+                    for j, (chi, th) in enumerate(zip(chis, thetas)):
+                        t = self.af(th, letter)
+                        if t == TRUE_NODE:
+                            mark |= 1 << j
+                            t = chi
+                        else:
+                            t = self.bdd.or_(t, chi)
+                        new.append(t)
+                    raw.succ[q].append(state(("D", s2, chis, tuple(new)), True))
+                    raw.marks[q].append(mark)
+        f = max([1] + list(own_sets.values()))
+        full = (1 << f) - 1
+        raw.num_sets = f
+        for q, k in own_sets.items():
+            pad = full & ~((1 << k) - 1)
+            if q == trap or not pad:
+                continue
+            raw.marks[q] = [m | pad if raw.succ[q][l] != trap else m
+                            for l, m in enumerate(raw.marks[q])]
+        return raw
+
+
+def _merge_empty(raw: Raw) -> Raw:
+    good = analysis.nonempty_states(raw)
+    block = [raw.trap if not good[q] else q for q in range(raw.n)]
+    for q in range(raw.n):
+        raw.epsilon[q] = [t for t in raw.epsilon[q] if good[t]]
+        if not good[q]:
+            raw.succ[q] = [raw.trap] * raw.num_letters
+            raw.marks[q] = [0] * raw.num_letters
+            raw.epsilon[q] = []
+        else:
+            for l, t in enumerate(raw.succ[q]):
+                if not good[t]:
+                    raw.succ[q][l] = raw.trap
+                    raw.marks[q][l] = 0
+    if not good[raw.initial]:
+        raw.initial = raw.trap
+    return analysis.quotient(raw, block)
+
+
+def _prune_jumps(raw: Raw, inc: analysis.Inclusion) -> None:
+    for q in range(raw.n):
+        targets = raw.epsilon[q]
+        if len(targets) < 2:
+            continue
+        kept: list[int] = []
+        for i, t in enumerate(targets):
+            others = kept + targets[i + 1:]
+            if not any(inc(t, o) for o in others):
+                kept.append(t)
+        raw.epsilon[q] = kept
+
+
+def _included_from(raw: Raw, inc: analysis.Inclusion, q: int, t: int) -> bool:
+    """Whether L(q) is a subset of L(t), for q in Q_N and t in Q_D: walk the pairs
+    (q', d) that q and t reach on the same word; every jump target of a Q_N
+    state q' and every Q_D state q' reached by a letter must be included in d."""
+    seen = {(q, t)}
+    stack = [(q, t)]
+    while stack:
+        p, d = stack.pop()
+        if raw.is_det[p]:
+            if not inc(p, d):
+                return False
+            continue
+        for t2 in raw.epsilon[p]:
+            if not inc(t2, d):
+                return False
+        for l in range(raw.num_letters):
+            nxt = (raw.succ[p][l], raw.succ[d][l])
+            if nxt not in seen:
+                seen.add(nxt)
+                stack.append(nxt)
+    return True
+
+
+def _replace_by_jump_targets(raw: Raw, inc: analysis.Inclusion) -> bool:
+    """Replace each Q_N state q by a jump target t with L(t) = L(q) (t is a jump
+    target, so L(t) is a subset; the walk checks the converse). With q0 this
+    skips the initial component: the automaton is deterministic from the start."""
+    changed = False
+    for q in analysis.reachable(raw):
+        if raw.is_det[q]:
+            continue
+        for t in raw.epsilon[q]:
+            if _included_from(raw, inc, q, t):
+                for p in range(raw.n):
+                    raw.succ[p] = [t if x == q else x for x in raw.succ[p]]
+                if raw.initial == q:
+                    raw.initial = t
+                raw.epsilon[q] = []
+                changed = True
+                break
+    return changed
+
+
+def _determinise_tail(raw: Raw) -> None:
+    """Move into Q_D the Q_N states without jumps whose successors all lie in Q_D
+    or in that set (the greatest such set): their transitions carry no mark, so
+    staying there forever still rejects, as it did in Q_N."""
+    cand = {q for q in range(raw.n) if not raw.is_det[q] and not raw.epsilon[q]}
+    while True:
+        bad = {q for q in cand if any(not raw.is_det[t] and t not in cand for t in raw.succ[q])}
+        if not bad:
+            break
+        cand -= bad
+    for q in cand:
+        raw.is_det[q] = True
+
+
+def _minimise(raw: Raw) -> Raw:
+    return analysis.quotient(raw, analysis.bisimulation_blocks(raw))
+
+
+def _finish(raw: Raw, aps: tuple[str, ...], text: str) -> LDGBA:
+    order = analysis.reachable(raw)
+    has_trap = raw.trap in order
+    # Renumber: breadth-first from the initial state, the trap last.
+    order = [q for q in order if q != raw.trap] + ([raw.trap] if has_trap else [])
+    new = {q: i for i, q in enumerate(order)}
+    det = frozenset(new[q] for q in order if raw.is_det[q])
+    return LDGBA(
+        aps=aps,
+        initial=new[raw.initial],
+        deterministic=det,
+        succ=tuple(tuple(new[t] for t in raw.succ[q]) for q in order),
+        marks=tuple(tuple(raw.marks[q]) for q in order),
+        epsilon=tuple(tuple(new[t] for t in raw.epsilon[q]) for q in order),
+        num_sets=raw.num_sets,
+        trap=frozenset({new[raw.trap]}) if has_trap else frozenset(),
+        names=tuple(raw.names[q] for q in order),
+        formula=text,
+    )
+
+
+MAX_APS = 10
+
+
+def translate(formula: Formula | str) -> LDGBA:
+    """Translate an LTL formula into an LDGBA (Definition 2; see the module docstring).
+
+    Args:
+        formula: a formula, or its text in Spot's syntax.
+
+    Raises:
+        LtlSyntaxError: the text does not parse.
+        TranslationError: too many propositions (more than 10) or guesses.
+    """
+    f = parse_ltl(formula) if isinstance(formula, str) else formula
+    aps = tuple(sorted(atomic_propositions(f)))
+    if len(aps) > MAX_APS:
+        raise TranslationError(
+            f"translate: {len(aps)} atomic propositions; at most {MAX_APS} are supported "
+            "(the alphabet is explicit, 2^|AP| letters)")
+    phi = simplify(f)
+    tr = _Translator(phi, aps)
+    raw = tr.build()
+    raw = _merge_empty(raw)
+    raw = _minimise(raw)
+    inc = analysis.Inclusion(raw)
+    _prune_jumps(raw, inc)
+    if _replace_by_jump_targets(raw, inc):
+        raw = analysis.quotient(raw, list(range(raw.n)))
+    _determinise_tail(raw)
+    raw = _minimise(raw)
+    out = _finish(raw, aps, str(f))
+    out.check()
+    return out
