@@ -43,6 +43,7 @@ def _root(
 # Command registrations: one line per command module.
 app.command("check")(__import__("ethiplan.commands.check", fromlist=["check"]).check)
 app.command("render")(__import__("ethiplan.commands.render", fromlist=["render"]).render)
+app.command("train")(__import__("ethiplan.commands.train", fromlist=["train"]).train)
 
 
 def main() -> None:

@@ -42,6 +42,30 @@ class TrainingConfig:
     seed: int = option(0, "seed of the run's random generators", low=0)
     random_start: bool = option(True, "start each episode in a random cell (Algorithm 1, line 7)")
     end_on_violation: bool = option(True, "end an episode when the automaton reaches its trap")
+    # Options the paper leaves open (the learner of ethiplan.agent; see docs/training.md).
+    num_envs: int = option(16, "parallel environment copies collected together (one batched forward)", low=1)
+    updates_per_step: float = option(1.0, "gradient updates per step of all copies (fractions: every k-th step)", low=0.0)
+    learning_starts: int = option(2_000, "environment steps of collection before the first update", low=0)
+    epsilon_decay_steps: int = option(
+        60_000, "environment steps of the linear epsilon decay (0: epsilon_decay_fraction of the budget)", low=0
+    )
+    max_env_steps: int = option(300_000, "environment-step budget of the run (0: episodes x steps)", low=0)
+    n_step: int = option(3, "n of the n-step return targets (1: Algorithm 1's one-step target)", low=1)
+    double_dqn: bool = option(True, "Double DQN targets: the evaluation net picks, the target net values")
+    huber: bool = option(True, "Huber (smooth L1) loss instead of the squared TD error")
+    grad_clip: float = option(10.0, "clip the gradient norm to this (0: no clipping)", low=0.0)
+    obs_hidden: int = option(64, "LSTM units of the observation sequence", low=1)
+    label_hidden: int = option(16, "LSTM units of the label sequence", low=1)
+    fc_hidden: int = option(64, "units of each fully connected hidden layer", low=1)
+    fc_layers: int = option(2, "fully connected hidden layers after the concatenation", low=0)
+    automaton_aware: bool = option(False, "feed the automaton state q and the frontier to the Q-head too")
+    eval_every: int = option(10_000, "environment steps between greedy evaluations (0: none)", low=0)
+    eval_episodes: int = option(20, "episodes of each greedy evaluation (from the spec's start)", low=1)
+    eval_steps: int = option(0, "steps of an evaluation episode (0: enough for eval_cycles optimal cycles)", low=0)
+    eval_cycles: int = option(2, "complete task cycles an evaluation episode must show", low=1)
+    eval_tolerance: float = option(0.15, "a cycle may be this much longer than the optimal one", low=0.0)
+    eval_success: float = option(0.95, "fraction of evaluation episodes that must follow the optimal cycle", low=0.0, high=1.0)
+    early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion")
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -1,0 +1,85 @@
+"""The agent's inputs: the last p observations and the last k label sets, for N copies at once.
+
+* The observation window holds the observed cells of the last ``p`` steps,
+  oldest first. Positions before the episode's first observation hold the
+  padding index ``num_cells``. An epsilon-action yields no observation (eq. 8),
+  so it leaves the window as it is.
+* The label window holds the last ``k`` *non-empty* label sets the agent saw,
+  oldest first, as label codes (bitmasks over ``spec.label_names``); 0 is
+  padding. A label set enters when the agent steps onto a labelled cell whose
+  label set differs from the newest entry (the paper: not every cell is
+  labelled, so k and p differ; the authors' code keeps a FIFO of distinct
+  labels). Walking across a region of one label therefore adds one entry.
+* A new episode starts with an empty label window: the product reads the label
+  of the *next* cell only (Definition 3, s0x = (s0, q0)), so the start cell's
+  label is not an event the automaton saw, and the agent does not see it either.
+
+Everything is numpy on arrays with first axis N; no loop over the copies.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def push_observations(window: np.ndarray, observed: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+    """The windows ``(N, p)`` shifted left by one with ``observed`` appended (rows ``where`` only)."""
+    shifted = np.empty_like(window)
+    shifted[:, :-1] = window[:, 1:]
+    shifted[:, -1] = observed
+    if where is None:
+        return shifted
+    return np.where(where[:, None], shifted, window)
+
+
+def push_labels(window: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """The label windows ``(N, k)`` after seeing label codes ``label`` ``(N,)``.
+
+    A row changes only where the label is non-empty and differs from its newest entry.
+    """
+    change = (label != 0) & (label != window[:, -1])
+    shifted = np.empty_like(window)
+    shifted[:, :-1] = window[:, 1:]
+    shifted[:, -1] = label
+    return np.where(change[:, None], shifted, window)
+
+
+def fresh_observations(first: np.ndarray, p: int, num_cells: int) -> np.ndarray:
+    """Observation windows of new episodes: padding, then the first observation."""
+    window = np.full((first.shape[0], p), num_cells, dtype=np.int64)
+    window[:, -1] = first
+    return window
+
+
+def fresh_labels(n: int, k: int) -> np.ndarray:
+    """Label windows of new episodes: all padding."""
+    return np.zeros((n, k), dtype=np.int64)
+
+
+class Histories:
+    """The observation and label windows of N environment copies.
+
+    Call :meth:`reset` with the first observations, then :meth:`step` after each
+    environment step; :attr:`obs` and :attr:`labels` are the network's inputs.
+    """
+
+    def __init__(self, num_envs: int, p: int, k: int, num_cells: int) -> None:
+        self.p, self.k, self.num_cells = p, k, num_cells
+        self.obs = np.full((num_envs, p), num_cells, dtype=np.int64)
+        self.labels = fresh_labels(num_envs, k)
+
+    def reset(self, observed: np.ndarray) -> None:
+        self.obs = fresh_observations(observed, self.p, self.num_cells)
+        self.labels = fresh_labels(observed.shape[0], self.k)
+
+    def advance(self, observed: np.ndarray, label: np.ndarray, epsilon: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The windows after a step (``observed``/``label`` of the step's end, ``epsilon``
+        where it was an epsilon-action); does not change ``self``."""
+        obs = push_observations(self.obs, observed, ~epsilon)
+        labels = push_labels(self.labels, np.where(epsilon, 0, label))
+        return obs, labels
+
+    def restart(self, rows: np.ndarray, observed: np.ndarray) -> None:
+        """Start new episodes in ``rows`` with first observations ``observed[rows]``."""
+        self.obs[rows] = fresh_observations(observed[rows], self.p, self.num_cells)
+        self.labels[rows] = 0

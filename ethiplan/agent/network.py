@@ -1,0 +1,162 @@
+"""The recurrent Q-network of the paper's Fig. 1.
+
+The last ``p`` observations (the observed cell, one-hot) run through one LSTM,
+the last ``k`` label sets (multi-hot over ``spec.label_names``; a cell with one
+label gives the paper's one-hot) through another; their final hidden states are
+concatenated, flattened and mapped by fully connected layers to one Q-value
+per product action (physical moves, then epsilon-jumps).
+
+Two implementation choices, both exact re-writings of Fig. 1, not approximations:
+
+* A one-hot vector times the LSTM's input matrix is a row of that matrix, so
+  the observation LSTM's input projection is an embedding table of the
+  ``4 * hidden`` gate pre-activations (one row per cell, plus a padding row for
+  the positions before the episode's first observation).
+* The LSTM recurrence is written out (``p`` and ``k`` are 3-5 steps): for such
+  short sequences and small batches this is about 1.5x faster on a CPU than
+  ``torch.nn.LSTM`` (measured: 2.8 vs 3.9 ms per batch-32 update, one thread).
+
+With ``automaton_aware`` the head also gets the LDGBA state ``q`` (one-hot)
+and the accepting frontier (one bit per acceptance set): the ablation the
+paper's task-unaware agent is compared with.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class NetworkShape:
+    """What the network's sizes depend on: the product and the options."""
+
+    num_cells: int
+    num_label_bits: int
+    num_actions: int
+    obs_history: int
+    label_history: int
+    obs_hidden: int = 64
+    label_hidden: int = 16
+    fc_hidden: int = 64
+    fc_layers: int = 2
+    automaton_states: int = 0
+    """0 unless automaton-aware: the number of LDGBA states (one-hot q)."""
+    acceptance_sets: int = 0
+    """Bits of the frontier fed to the head (automaton-aware only)."""
+
+    @property
+    def aware(self) -> bool:
+        return self.automaton_states > 0
+
+    @property
+    def aware_features(self) -> int:
+        return self.automaton_states + self.acceptance_sets if self.aware else 0
+
+    def as_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def _lstm_last(gates_x: torch.Tensor, w_hh: torch.Tensor, hidden: int) -> torch.Tensor:
+    """The last hidden state of an LSTM given its input gate pre-activations ``(B, T, 4H)``.
+
+    Gate order i, f, g, o as in ``torch.nn.LSTM``; initial h and c are zero.
+    """
+    batch, steps = gates_x.shape[0], gates_x.shape[1]
+    h = gates_x.new_zeros(batch, hidden)
+    c = gates_x.new_zeros(batch, hidden)
+    for t in range(steps):
+        g = gates_x[:, t] if t == 0 else torch.addmm(gates_x[:, t], h, w_hh)
+        i, f, gg, o = g.chunk(4, dim=-1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(gg)
+        h = torch.sigmoid(o) * torch.tanh(c)
+    return h
+
+
+class QNetwork(nn.Module):
+    """Q(o_t, l_t, .): observation LSTM + label LSTM -> concat -> MLP -> Q per action."""
+
+    def __init__(self, shape: NetworkShape) -> None:
+        super().__init__()
+        self.shape = shape
+        H, HL = shape.obs_hidden, shape.label_hidden
+        self.label_bits = max(1, shape.num_label_bits)
+        # One-hot observation x W_ih + b: an embedding row (cells, then the padding row).
+        self.obs_gates = nn.Embedding(shape.num_cells + 1, 4 * H)
+        self.obs_w_hh = nn.Parameter(torch.empty(H, 4 * H))
+        self.label_gates = nn.Linear(self.label_bits, 4 * HL)
+        self.label_w_hh = nn.Parameter(torch.empty(HL, 4 * HL))
+        width = H + HL + shape.aware_features
+        layers: list[nn.Module] = []
+        for _ in range(shape.fc_layers):
+            layers += [nn.Linear(width, shape.fc_hidden), nn.ReLU()]
+            width = shape.fc_hidden
+        layers.append(nn.Linear(width, shape.num_actions))
+        self.head = nn.Sequential(*layers)
+        self.register_buffer("bit_shifts", torch.arange(self.label_bits), persistent=False)
+        self._init_lstm()
+
+    def _init_lstm(self) -> None:
+        # torch.nn.LSTM's init: U(-1/sqrt(H), 1/sqrt(H)) for every weight and bias.
+        for weight, hidden in ((self.obs_gates.weight, self.shape.obs_hidden),
+                               (self.obs_w_hh, self.shape.obs_hidden),
+                               (self.label_gates.weight, self.shape.label_hidden),
+                               (self.label_gates.bias, self.shape.label_hidden),
+                               (self.label_w_hh, self.shape.label_hidden)):
+            bound = 1.0 / math.sqrt(hidden)
+            nn.init.uniform_(weight, -bound, bound)
+
+    def forward(self, obs: torch.Tensor, labels: torch.Tensor, aware: torch.Tensor | None = None) -> torch.Tensor:
+        """Q-values ``(B, num_actions)``.
+
+        Args:
+            obs: ``(B, p)`` observed cell indices, oldest first; ``num_cells`` is padding.
+            labels: ``(B, k)`` label codes (bitmasks over the spec's labels), oldest
+                first; 0 is padding (only non-empty label sets enter the history).
+            aware: ``(B, automaton_states + acceptance_sets)`` float features when
+                automaton-aware, else ``None``.
+        """
+        h_obs = _lstm_last(self.obs_gates(obs), self.obs_w_hh, self.shape.obs_hidden)
+        bits = ((labels.unsqueeze(-1) >> self.bit_shifts) & 1).to(h_obs.dtype)
+        h_lab = _lstm_last(self.label_gates(bits), self.label_w_hh, self.shape.label_hidden)
+        parts = [h_obs, h_lab]
+        if self.shape.aware:
+            assert aware is not None, "an automaton-aware network needs the automaton features"
+            parts.append(aware)
+        return self.head(torch.cat(parts, dim=-1))
+
+
+def aware_features(q: torch.Tensor, frontier: torch.Tensor, shape: NetworkShape) -> torch.Tensor:
+    """One-hot ``q`` and the frontier's bits, ``(B, automaton_states + acceptance_sets)``."""
+    one_hot = torch.nn.functional.one_hot(q.long(), shape.automaton_states).float()
+    if shape.acceptance_sets == 0:
+        return one_hot
+    shifts = torch.arange(shape.acceptance_sets, device=frontier.device)
+    bits = ((frontier.long().unsqueeze(-1) >> shifts) & 1).float()
+    return torch.cat([one_hot, bits], dim=-1)
+
+
+def masked(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Q-values with invalid actions at -inf, so max/argmax never pick them."""
+    return q.masked_fill(~mask, float("-inf"))
+
+
+def greedy(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The best valid action of each row."""
+    return masked(q, mask).argmax(dim=-1)
+
+
+def build_network(shape: NetworkShape, seed: int) -> QNetwork:
+    """A freshly initialised network, its weights a function of ``seed`` only.
+
+    The global torch generator is forked and restored, so no other random
+    state is touched or read.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return QNetwork(shape)

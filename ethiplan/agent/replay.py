@@ -1,0 +1,140 @@
+"""The replay memory D: a preallocated ring of small integer arrays, sampled in batches.
+
+Transitions are written one step of all N copies at a time, so the ring is
+laid out ``(T, N)``: slot ``t % T`` of column ``e`` is copy ``e``'s ``t``-th
+step. The windows (last p observations, last k labels) are stored as int16
+arrays of the step's start and end; an n-step sample reads ``n`` consecutive
+slots of one column by integer indexing and folds them into
+
+    G = sum_{j<m} gamma^j r_j,   bootstrap from the end state of step m-1 with gamma^m,
+
+where ``m <= n`` stops at the first episode end: a *terminated* step (the
+automaton's trap) bootstraps with 0, a *truncated* one (the time limit) from its
+stored final window. Everything is vectorised over the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Batch:
+    """A sampled batch as numpy arrays (first axis B)."""
+
+    obs: np.ndarray
+    labels: np.ndarray
+    z: np.ndarray
+    action: np.ndarray
+    ret: np.ndarray
+    """the n-step discounted reward sum G"""
+    discount: np.ndarray
+    """gamma^m where the target bootstraps, 0 after a terminal step"""
+    next_obs: np.ndarray
+    next_labels: np.ndarray
+    next_z: np.ndarray
+    next_mask: np.ndarray
+
+
+class Replay:
+    """A ring of ``capacity // num_envs`` steps of ``num_envs`` copies.
+
+    Attributes:
+        written: the number of steps written (all copies step together).
+    """
+
+    FIELDS = ("obs", "labels", "z", "action", "reward", "terminated", "ended",
+              "next_obs", "next_labels", "next_z", "next_mask")
+
+    def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int) -> None:
+        self.num_envs = num_envs
+        self.T = T = max(1, capacity // num_envs)
+        N = num_envs
+        self.obs = np.zeros((T, N, p), dtype=np.int16)
+        self.labels = np.zeros((T, N, k), dtype=np.int16)
+        self.z = np.zeros((T, N), dtype=np.int16)
+        self.action = np.zeros((T, N), dtype=np.int16)
+        self.reward = np.zeros((T, N), dtype=np.float32)
+        self.terminated = np.zeros((T, N), dtype=bool)
+        self.ended = np.zeros((T, N), dtype=bool)
+        self.next_obs = np.zeros((T, N, p), dtype=np.int16)
+        self.next_labels = np.zeros((T, N, k), dtype=np.int16)
+        self.next_z = np.zeros((T, N), dtype=np.int16)
+        self.next_mask = np.zeros((T, N, num_actions), dtype=bool)
+        self.written = 0
+
+    @property
+    def size(self) -> int:
+        """Transitions held (all copies)."""
+        return min(self.written, self.T) * self.num_envs
+
+    def add(self, obs, labels, z, action, reward, terminated, ended, next_obs, next_labels, next_z, next_mask) -> None:
+        """Store one step of every copy (arrays with first axis N)."""
+        i = self.written % self.T
+        self.obs[i] = obs
+        self.labels[i] = labels
+        self.z[i] = z
+        self.action[i] = action
+        self.reward[i] = reward
+        self.terminated[i] = terminated
+        self.ended[i] = ended
+        self.next_obs[i] = next_obs
+        self.next_labels[i] = next_labels
+        self.next_z[i] = next_z
+        self.next_mask[i] = next_mask
+        self.written += 1
+
+    def can_sample(self, n_step: int) -> bool:
+        return self.written >= n_step
+
+    def sample(self, batch: int, rng: np.random.Generator, n_step: int = 1, gamma: float = 0.99) -> Batch:
+        """``batch`` uniform n-step samples (see the module docstring)."""
+        assert self.can_sample(n_step), "replay: not enough steps for an n-step sample"
+        lo = max(0, self.written - self.T)
+        hi = self.written - n_step  # the last start whose n steps are all written
+        t = rng.integers(lo, hi + 1, size=batch)
+        e = rng.integers(0, self.num_envs, size=batch)
+        steps = (t[:, None] + np.arange(n_step)) % self.T  # (B, n)
+        cols = e[:, None]
+        rewards = self.reward[steps, cols].astype(np.float64)
+        ended = self.ended[steps, cols]
+        # alive[j]: no episode end among steps 0..j-1 of the window
+        alive = np.ones_like(ended)
+        if n_step > 1:
+            alive[:, 1:] = np.cumprod(~ended[:, :-1], axis=1).astype(bool)
+        powers = gamma ** np.arange(n_step)
+        ret = (rewards * powers * alive).sum(axis=1)
+        m = alive.sum(axis=1)  # steps folded in, 1..n
+        last = steps[np.arange(batch), m - 1]
+        term = self.terminated[last, e]
+        discount = np.where(term, 0.0, gamma ** m)
+        first = steps[:, 0]
+        return Batch(
+            obs=self.obs[first, e],
+            labels=self.labels[first, e],
+            z=self.z[first, e],
+            action=self.action[first, e],
+            ret=ret,
+            discount=discount,
+            next_obs=self.next_obs[last, e],
+            next_labels=self.next_labels[last, e],
+            next_z=self.next_z[last, e],
+            next_mask=self.next_mask[last, e],
+        )
+
+    def state_dict(self) -> dict:
+        """The ring's contents as numpy arrays (for a checkpoint)."""
+        out = {name: getattr(self, name) for name in self.FIELDS}
+        out["written"] = self.written
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in self.FIELDS:
+            target = getattr(self, name)
+            src = np.asarray(state[name])
+            if src.shape != target.shape:
+                raise ValueError(f"replay field {name}: shape {src.shape}, expected {target.shape}")
+            target[...] = src
+        self.written = int(state["written"])

@@ -1,0 +1,524 @@
+"""Algorithm 1: deep recurrent Q-learning on the product POMDP, collected from N copies at once.
+
+One iteration of :meth:`Trainer.step` is one step of all ``num_envs`` copies
+(N environment steps):
+
+1. each copy picks an action: a random valid one during the first ``p`` steps
+   of its episode (Algorithm 1, line 9) or with probability epsilon, else the
+   greedy one of the evaluation network Q_e (one batched forward for all N);
+   masked actions are never chosen;
+2. the batched env steps (same-step auto-reset; random start cells, line 7);
+3. the histories advance (:mod:`ethiplan.agent.history`) and the N transitions
+   go into the replay ring (:mod:`ethiplan.agent.replay`);
+4. ``updates_per_step`` gradient steps on batches of M (line 14-17), each an
+   n-step (Double) DQN target from the target network Q_t, masked actions at
+   -inf so they are never bootstrapped from;
+5. Q_t <- Q_e every ``target_update`` gradient steps (line 19-20).
+
+Every ``eval_every`` environment steps a greedy evaluation
+(:mod:`ethiplan.evaluate`) runs from the spec's start; the run stops early when
+it meets the optimal-cycle criterion (``early_stop``). Deviations from
+Algorithm 1 and the options that turn them off: ``docs/training.md``.
+
+Library code: no printing. Progress goes to a callback, a stop request comes
+from a callable, and the run folder (if any) is written by a
+:class:`~ethiplan.agent.checkpoint.RunFolder`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ethiplan.agent.config import TrainConfig
+from ethiplan.agent.history import Histories
+from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
+from ethiplan.agent.replay import Batch, Replay
+from ethiplan.evaluate import Evaluation, Reference, default_eval_steps, judge, network_policy, rollout
+
+METRIC_FIELDS = ("episode", "env", "env_steps", "updates", "seconds", "return", "length",
+                 "accepting", "rounds", "violations", "epsilon")
+"""The columns of ``metrics.csv`` (one row per finished training episode)."""
+
+EVAL_FIELDS = ("env_steps", "updates", "seconds", "success_rate", "satisfaction_rate",
+               "violations", "mean_return", "mean_cycle_length", "optimal_cycle_length")
+"""The columns of ``eval.csv`` (one row per greedy evaluation)."""
+
+
+@dataclass
+class Progress:
+    """What the progress display shows; passed to the callback."""
+
+    env_steps: int
+    episodes: int
+    updates: int
+    seconds: float
+    steps_per_s: float
+    epsilon: float
+    return_10: float
+    """mean return of the last 10 episodes"""
+    return_50: float
+    """mean return of the last 50 episodes (the paper's Fig. 4 moving average)"""
+    loss: float
+    budget_steps: int
+    evaluation: dict | None = None
+    """the latest greedy evaluation's summary (success_rate, satisfaction_rate, violations, ...)"""
+    event: str = "log"
+    """'log', 'eval', or 'checkpoint'"""
+
+
+@dataclass
+class TrainResult:
+    """How a run ended."""
+
+    status: str
+    """'solved' (early stop), 'budget', 'time-limit', 'episodes' or 'interrupted'"""
+    env_steps: int
+    episodes: int
+    updates: int
+    seconds: float
+    best_success: float
+    solved_at_steps: int | None = None
+    solved_at_seconds: float | None = None
+    last_evaluation: dict | None = None
+    metrics: list[dict] = field(default_factory=list, repr=False)
+
+
+def select_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        from ethiplan.agent.config import ConfigError
+
+        raise ConfigError("device 'cuda' requested but torch sees no CUDA device (use --device cpu)")
+    return torch.device(name)
+
+
+class Trainer:
+    """The state of one training run (networks, optimiser, replay, envs, counters, RNGs)."""
+
+    def __init__(self, spec, config: TrainConfig, *, ldgba=None, product=None, reference: Reference | None = None):
+        from ethiplan.envs.batched import BatchedProductEnv
+        from ethiplan.envs.product import build_product, translate_spec
+
+        self.spec, self.cfg = spec, config
+        if product is None:
+            ldgba = ldgba if ldgba is not None else translate_spec(spec)
+            product = build_product(spec, ldgba)
+        self.product = product
+        self.reference = reference if reference is not None else self._reference()
+        torch.set_num_threads(config.threads)
+        self.device = select_device(config.device)
+        seed = int(config.seed)
+        self.rng = np.random.default_rng([seed, 0])
+        self.env = BatchedProductEnv(spec, num_envs=config.num_envs, seed=[seed * 1_000_003 + i for i in range(config.num_envs)],
+                                     random_start=config.random_start, end_on_violation=config.end_on_violation,
+                                     steps=config.steps, product=product)
+        nF = product.num_frontiers
+        self.num_frontiers = nF
+        self.shape = NetworkShape(
+            num_cells=product.num_cells,
+            num_label_bits=len(spec.label_names),
+            num_actions=product.num_actions,
+            obs_history=config.obs_history,
+            label_history=config.label_history,
+            obs_hidden=config.obs_hidden,
+            label_hidden=config.label_hidden,
+            fc_hidden=config.fc_hidden,
+            fc_layers=config.fc_layers,
+            automaton_states=product.ldgba.num_states if config.automaton_aware else 0,
+            acceptance_sets=product.num_sets if config.automaton_aware else 0,
+        )
+        self.net = build_network(self.shape, seed).to(self.device)
+        self.target = build_network(self.shape, seed).to(self.device)
+        self.target.load_state_dict(self.net.state_dict())
+        self.target.requires_grad_(False)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
+        self.replay = Replay(config.replay_size, config.num_envs, config.obs_history, config.label_history,
+                             product.num_actions)
+        self.hist = Histories(config.num_envs, config.obs_history, config.label_history, product.num_cells)
+        # counters
+        self.env_steps = 0
+        self.updates = 0
+        self.episodes = 0
+        self.update_credit = 0.0
+        self.seconds = 0.0  # training time of earlier sessions (resume)
+        self.best_success = -1.0
+        self.best_state: dict | None = None
+        self.solved_at: tuple[int, float] | None = None
+        self.evals = 0
+        self.last_eval: dict | None = None
+        self.loss_ema = math.nan
+        self.returns: deque[float] = deque(maxlen=50)
+        self.metrics: list[dict] = []
+        self.eval_rows: list[dict] = []
+        self._start_episodes()
+
+    # -- setup --------------------------------------------------------------
+
+    def _reference(self) -> Reference:
+        from ethiplan.evaluate import optimal_reference
+
+        return optimal_reference(self.spec, self.product.ldgba)
+
+    def _start_episodes(self, seed=None) -> None:
+        obs, info = self.env.reset(seed=seed)
+        self.hist.reset(obs["observed"])
+        self.mask = info["action_mask"]
+        self.z = info["q"] * self.num_frontiers + info["frontier"]
+        self.elapsed = info["elapsed"]
+        N = self.cfg.num_envs
+        self.ep_return = np.zeros(N)
+        self.ep_accepting = np.zeros(N, dtype=np.int64)
+        self.ep_rounds = np.zeros(N, dtype=np.int64)
+        self.ep_violations = np.zeros(N, dtype=np.int64)
+
+    # -- tensors ------------------------------------------------------------
+
+    def _t(self, x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device, torch.long)
+
+    def _aware(self, z: torch.Tensor) -> torch.Tensor | None:
+        if not self.shape.aware:
+            return None
+        return aware_features(z // self.num_frontiers, z % self.num_frontiers, self.shape)
+
+    def q_values(self, net: QNetwork, obs, labels, z) -> torch.Tensor:
+        o, lab, zt = self._t(obs), self._t(labels), self._t(z)
+        return net(o, lab, self._aware(zt))
+
+    # -- Algorithm 1 ----------------------------------------------------------
+
+    @property
+    def epsilon(self) -> float:
+        return self.cfg.epsilon_at(self.env_steps)
+
+    def act(self) -> np.ndarray:
+        """One action per copy: random for the first p steps, then epsilon-greedy (line 9)."""
+        N = self.cfg.num_envs
+        mask = self.mask
+        rand = np.argmax(np.where(mask, self.rng.random(mask.shape), -1.0), axis=1)
+        explore = (self.elapsed < self.cfg.obs_history) | (self.rng.random(N) < self.epsilon)
+        if explore.all():
+            return rand
+        with torch.inference_mode():
+            q = self.q_values(self.net, self.hist.obs, self.hist.labels, self.z)
+            best = greedy(q, torch.from_numpy(mask).to(self.device)).cpu().numpy()
+        return np.where(explore, rand, best)
+
+    def step(self) -> list[dict]:
+        """One step of every copy, its replay writes and updates; returns finished episodes' rows."""
+        cfg, env = self.cfg, self.env
+        action = self.act()
+        obs, reward, terminated, truncated, info = env.step(action)
+        ended = terminated | truncated
+        next_obs, next_labels = self.hist.advance(info["final_observed"], info["final_label"], info["epsilon"])
+        next_z = info["final_q"] * self.num_frontiers + info["final_frontier"]
+        next_mask = self.product.mask[next_z]
+        self.replay.add(self.hist.obs, self.hist.labels, self.z, action, reward, terminated, ended,
+                        next_obs, next_labels, next_z, next_mask)
+        self.env_steps += cfg.num_envs
+        self.ep_return += reward
+        self.ep_accepting += info["accepting"]
+        self.ep_rounds += info["round"]
+        self.ep_violations += info["violation"]
+        rows = []
+        if ended.any():
+            rows = self._finish(np.flatnonzero(ended), info)
+        self.hist.obs, self.hist.labels = next_obs, next_labels
+        if ended.any():
+            self.hist.restart(np.flatnonzero(ended), obs["observed"])
+        self.mask = info["action_mask"]
+        self.z = info["q"] * self.num_frontiers + info["frontier"]
+        self.elapsed = info["elapsed"]
+        if self.env_steps >= cfg.learning_starts and self.replay.can_sample(cfg.n_step):
+            self.update_credit += cfg.updates_per_step
+            while self.update_credit >= 1.0:
+                self.update_credit -= 1.0
+                self.update()
+        return rows
+
+    def _finish(self, rows: np.ndarray, info: dict) -> list[dict]:
+        out = []
+        eps = self.epsilon
+        for e in rows.tolist():
+            self.episodes += 1
+            row = {
+                "episode": self.episodes,
+                "env": e,
+                "env_steps": self.env_steps,
+                "updates": self.updates,
+                "seconds": round(self.elapsed_seconds(), 3),
+                "return": round(float(self.ep_return[e]), 6),
+                "length": int(info["final_elapsed"][e]),
+                "accepting": int(self.ep_accepting[e]),
+                "rounds": int(self.ep_rounds[e]),
+                "violations": int(self.ep_violations[e]),
+                "epsilon": round(eps, 6),
+            }
+            self.returns.append(float(self.ep_return[e]))
+            out.append(row)
+        self.ep_return[rows] = 0.0
+        self.ep_accepting[rows] = 0
+        self.ep_rounds[rows] = 0
+        self.ep_violations[rows] = 0
+        self.metrics.extend(out)
+        return out
+
+    def targets(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions, y)`` of a batch: the n-step (Double) DQN targets, masked actions excluded."""
+        with torch.no_grad():
+            next_mask = torch.from_numpy(b.next_mask).to(self.device)
+            q_next_target = self.q_values(self.target, b.next_obs, b.next_labels, b.next_z)
+            if self.cfg.double_dqn:
+                q_next_eval = self.q_values(self.net, b.next_obs, b.next_labels, b.next_z)
+                best = greedy(q_next_eval, next_mask)
+                value = q_next_target.gather(1, best.unsqueeze(1)).squeeze(1)
+            else:
+                value = masked(q_next_target, next_mask).max(dim=1).values
+            ret = torch.from_numpy(b.ret).to(self.device, torch.float32)
+            disc = torch.from_numpy(b.discount).to(self.device, torch.float32)
+            y = ret + disc * torch.where(disc > 0, value, torch.zeros_like(value))
+        return self._t(b.action), y
+
+    def update(self) -> float:
+        """One gradient step on a batch of M (Algorithm 1, lines 15-17)."""
+        cfg = self.cfg
+        b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma)
+        action, y = self.targets(b)
+        q = self.q_values(self.net, b.obs, b.labels, b.z).gather(1, action.unsqueeze(1)).squeeze(1)
+        loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
+        self.opt.step()
+        self.updates += 1
+        if self.updates % cfg.target_update == 0:
+            self.target.load_state_dict(self.net.state_dict())
+        value = float(loss.detach())
+        self.loss_ema = value if math.isnan(self.loss_ema) else 0.99 * self.loss_ema + 0.01 * value
+        return value
+
+    # -- evaluation ---------------------------------------------------------
+
+    def eval_steps(self) -> int:
+        cfg = self.cfg
+        if cfg.eval_steps > 0:
+            return cfg.eval_steps
+        return default_eval_steps(self.reference, cfg.eval_tolerance, cfg.eval_cycles, cfg.obs_history,
+                                  max(cfg.steps, 1))
+
+    def evaluate(self, seed: int | None = None) -> Evaluation:
+        """Greedy rollouts of Q_e from the spec's start, judged against the optimal cycle."""
+        cfg = self.cfg
+        self.net.eval()
+        ro = rollout(self.spec, self.product, network_policy(self.net, self.shape, self.device),
+                     episodes=cfg.eval_episodes, steps=self.eval_steps(), random_steps=cfg.obs_history,
+                     obs_history=cfg.obs_history, label_history=cfg.label_history,
+                     seed=int(cfg.seed) * 7919 + self.evals + 1 if seed is None else seed)
+        self.net.train()
+        return judge(self.spec, self.product, ro, self.reference, tolerance=cfg.eval_tolerance,
+                     min_cycles=cfg.eval_cycles)
+
+    def run_evaluation(self) -> dict:
+        ev = self.evaluate()
+        self.evals += 1
+        summary = ev.summary()
+        row = {"env_steps": self.env_steps, "updates": self.updates, "seconds": round(self.elapsed_seconds(), 3),
+               **{k: (round(v, 6) if isinstance(v, float) else v) for k, v in summary.items()}}
+        self.eval_rows.append(row)
+        self.last_eval = summary
+        if summary["success_rate"] > self.best_success:
+            self.best_success = summary["success_rate"]
+            self.best_state = {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()}
+        if self.solved_at is None and summary["success_rate"] >= self.cfg.eval_success:
+            self.solved_at = (self.env_steps, self.elapsed_seconds())
+        return row
+
+    # -- time ---------------------------------------------------------------
+
+    _clock_start: float | None = None
+
+    def elapsed_seconds(self) -> float:
+        if self._clock_start is None:
+            return self.seconds
+        return self.seconds + time.perf_counter() - self._clock_start
+
+    # -- checkpoint state ---------------------------------------------------
+
+    def state_dict(self, with_replay: bool = True) -> dict:
+        """Everything needed to continue: tensors, numbers, strings, lists (``weights_only`` safe)."""
+        state = {
+            "net": self.net.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "shape": self.shape.as_dict(),
+            "counters": {
+                "env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
+                "update_credit": self.update_credit, "seconds": self.elapsed_seconds(),
+                "best_success": self.best_success, "evals": self.evals,
+                "solved_at_steps": None if self.solved_at is None else self.solved_at[0],
+                "solved_at_seconds": None if self.solved_at is None else self.solved_at[1],
+            },
+            "rng": torch.from_numpy(np.frombuffer(_pickle_rng(self.rng), dtype=np.uint8).copy()),
+            "returns": list(self.returns),
+            "best": self.best_state,
+        }
+        if with_replay:
+            state["replay"] = {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
+                               for k, v in self.replay.state_dict().items()}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        self.target.load_state_dict(state["target"])
+        self.opt.load_state_dict(state["optimizer"])
+        c = state["counters"]
+        self.env_steps, self.updates, self.episodes = int(c["env_steps"]), int(c["updates"]), int(c["episodes"])
+        self.update_credit, self.seconds = float(c["update_credit"]), float(c["seconds"])
+        self.best_success, self.evals = float(c["best_success"]), int(c["evals"])
+        if c.get("solved_at_steps") is not None:
+            self.solved_at = (int(c["solved_at_steps"]), float(c["solved_at_seconds"]))
+        self.rng = _unpickle_rng(state["rng"].numpy().tobytes())
+        self.returns = deque((float(x) for x in state["returns"]), maxlen=50)
+        self.best_state = state.get("best")
+        if "replay" in state:
+            self.replay.load_state_dict({k: (v.numpy() if isinstance(v, torch.Tensor) else v)
+                                         for k, v in state["replay"].items()})
+        # The episodes in flight when the checkpoint was taken are lost: start fresh ones,
+        # with env seeds that differ from the first session's.
+        self._start_episodes(seed=[int(self.cfg.seed) * 1_000_003 + self.env_steps + i
+                                   for i in range(self.cfg.num_envs)])
+
+    def policy_state(self) -> dict:
+        """``policy.pt``: the best greedy network's weights and its shape."""
+        weights = self.best_state if self.best_state is not None else {
+            k: v.detach().cpu() for k, v in self.net.state_dict().items()}
+        return {"net": weights, "shape": self.shape.as_dict(), "best_success": self.best_success,
+                "env_steps": self.env_steps}
+
+
+def _pickle_rng(rng: np.random.Generator) -> bytes:
+    import json
+
+    return json.dumps(rng.bit_generator.state).encode()
+
+
+def _unpickle_rng(data: bytes) -> np.random.Generator:
+    import json
+
+    rng = np.random.default_rng()
+    rng.bit_generator.state = json.loads(data.decode())
+    return rng
+
+
+def train(
+    spec,
+    config: TrainConfig,
+    *,
+    ldgba=None,
+    reference: Reference | None = None,
+    trainer: Trainer | None = None,
+    callback: Callable[[Progress], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    folder=None,
+) -> TrainResult:
+    """Train until solved (early stop), the step budget, the time limit, the episodes, or ``stop()``.
+
+    Args:
+        spec: the spec; ``config`` the resolved options.
+        ldgba: the automaton of ``spec.formula_text()`` (translated if omitted).
+        reference: the optimal cycle to judge evaluations by (from
+            :func:`ethiplan.verify.analyse` if omitted).
+        trainer: a resumed :class:`Trainer` (else a fresh one is built).
+        callback: gets a :class:`Progress` at each log, evaluation and checkpoint.
+        stop: polled every step; ``True`` ends the run cleanly ('interrupted').
+        folder: a :class:`~ethiplan.agent.checkpoint.RunFolder` to write metrics,
+            evaluations, checkpoints and the policy to, or None.
+    """
+    cfg = config
+    t = trainer or Trainer(spec, cfg, ldgba=ldgba, reference=reference)
+    budget = cfg.budget_steps
+    max_episodes = int(cfg.episodes)
+    t._clock_start = session_start = time.perf_counter()
+    t0_steps = t.env_steps
+    last_log = t.env_steps
+    last_eval = t.env_steps
+    last_ckpt = t.env_steps
+    status = "budget"
+
+    def report(event: str) -> None:
+        if callback is None:
+            return
+        secs = t.elapsed_seconds()
+        session = time.perf_counter() - session_start
+        rets = list(t.returns)
+        callback(Progress(
+            env_steps=t.env_steps, episodes=t.episodes, updates=t.updates, seconds=secs,
+            steps_per_s=(t.env_steps - t0_steps) / session if session > 0 else 0.0,
+            epsilon=t.epsilon,
+            return_10=float(np.mean(rets[-10:])) if rets else math.nan,
+            return_50=float(np.mean(rets)) if rets else math.nan,
+            loss=t.loss_ema, budget_steps=budget, evaluation=t.last_eval, event=event))
+
+    def checkpoint() -> None:
+        if folder is not None:
+            folder.save(t)
+            report("checkpoint")
+
+    try:
+        while True:
+            if stop is not None and stop():
+                status = "interrupted"
+                break
+            if t.env_steps >= budget:
+                status = "budget"
+                break
+            if t.episodes >= max_episodes:
+                status = "episodes"
+                break
+            if cfg.time_limit > 0 and t.elapsed_seconds() >= cfg.time_limit:
+                status = "time-limit"
+                break
+            rows = t.step()
+            if rows and folder is not None:
+                folder.append_metrics(rows)
+            if cfg.eval_every > 0 and t.env_steps - last_eval >= cfg.eval_every:
+                last_eval = t.env_steps
+                row = t.run_evaluation()
+                if folder is not None:
+                    folder.append_eval(row)
+                    if t.best_state is not None and row["success_rate"] >= t.best_success:
+                        folder.save_policy(t)
+                report("eval")
+                if cfg.early_stop and t.solved_at is not None:
+                    status = "solved"
+                    break
+            if t.env_steps - last_log >= cfg.log_every:
+                last_log = t.env_steps
+                report("log")
+            if cfg.checkpoint_every > 0 and t.env_steps - last_ckpt >= cfg.checkpoint_every:
+                last_ckpt = t.env_steps
+                checkpoint()
+    finally:
+        t.seconds = t.elapsed_seconds()
+        t._clock_start = None
+    if folder is not None:
+        folder.save(t)
+        folder.save_policy(t)
+    report("end")
+    return TrainResult(
+        status=status, env_steps=t.env_steps, episodes=t.episodes, updates=t.updates, seconds=t.seconds,
+        best_success=max(0.0, t.best_success),
+        solved_at_steps=None if t.solved_at is None else t.solved_at[0],
+        solved_at_seconds=None if t.solved_at is None else t.solved_at[1],
+        last_evaluation=t.last_eval, metrics=t.metrics,
+    )

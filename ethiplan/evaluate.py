@@ -1,0 +1,301 @@
+"""Greedy rollouts of a policy on the batched product env, and the optimal-cycle criterion.
+
+:func:`rollout` runs E episodes at once from the spec's start with the
+spec's noise (noisy observations, its motion model): the first p steps take
+random valid actions, as in the paper's path figures, then the policy's
+greedy action. It returns plain numpy data (:class:`Rollouts`) with the
+paths; :func:`judge` splits each episode into task cycles and decides whether
+it *follows the optimal cycle* of :func:`ethiplan.verify.analyse`:
+
+* no hard-norm violation in the episode;
+* at least ``min_cycles`` complete cycles after the first one (a cycle runs
+  from one completed round of the accepting frontier to the next; the part
+  before the first round is the approach from the start);
+* every complete cycle passes exactly the optimal cycle's regions (the map
+  symbols other than ``.``) and is at most ``1 + tolerance`` times as long as
+  the optimal one; the unfinished tail after the last round is no longer
+  than that either (a policy that stops doing the task fails).
+
+Epsilon-actions are not counted in a cycle's length (they do not move).
+``ethiplan eval`` builds its metrics on these functions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ethiplan.spec.model import Spec
+
+Policy = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""``policy(obs_windows, label_windows, z, action_mask) -> actions`` for a batch of copies."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The optimal cycle a learned route is compared with."""
+
+    length: int
+    regions: frozenset[str]
+    cells: tuple[tuple[int, int], ...] = ()
+    reward: float = math.nan
+
+    @classmethod
+    def from_cells(cls, spec: Spec, cells, length: int | None = None, reward: float = math.nan) -> "Reference":
+        cells = tuple(tuple(int(x) for x in c) for c in cells)
+        return cls(
+            length=int(length if length is not None else len(cells)),
+            regions=regions_of(spec, cells),
+            cells=cells,
+            reward=reward,
+        )
+
+
+def regions_of(spec: Spec, cells) -> frozenset[str]:
+    """The map regions (symbols other than ``.``) that ``cells`` pass."""
+    return frozenset(s for s in (spec.grid.symbol(tuple(c)) for c in cells) if s != ".")
+
+
+def optimal_reference(spec: Spec, ldgba) -> Reference:
+    """The optimal cycle of the fully observable product, from :func:`ethiplan.verify.analyse`."""
+    from ethiplan.verify import analyse
+
+    optimal = analyse(spec, ldgba).to_dict()["optimal"]
+    cycle = optimal["cycle"]
+    return Reference.from_cells(spec, cycle["cells"], cycle.get("length"), float(cycle.get("reward", math.nan)))
+
+
+@dataclass
+class Rollouts:
+    """E episodes of T steps, as arrays ``(T + 1, E)`` (states) and ``(T, E)`` (steps).
+
+    ``cell[0]``/``observed[0]``/``q[0]`` are the start; step ``t`` takes
+    ``action[t]`` from state ``t`` to state ``t + 1`` and earns ``reward[t]``.
+    An episode that ended early (a violation with ``end_on_violation``) is
+    cut at ``length[e]`` steps; later entries are meaningless.
+    """
+
+    cell: np.ndarray
+    observed: np.ndarray
+    q: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    round: np.ndarray
+    accepting: np.ndarray
+    violation: np.ndarray
+    epsilon: np.ndarray
+    length: np.ndarray
+
+    @property
+    def episodes(self) -> int:
+        return self.cell.shape[1]
+
+
+def rollout(
+    spec: Spec,
+    product,
+    policy: Policy,
+    *,
+    episodes: int,
+    steps: int,
+    random_steps: int,
+    obs_history: int,
+    label_history: int,
+    seed: int,
+) -> Rollouts:
+    """Run ``episodes`` greedy episodes of ``steps`` steps at once (see the module docstring).
+
+    ``policy`` gets the history windows (:mod:`ethiplan.agent.history`), the
+    automaton part ``z`` and the action mask; the first ``random_steps`` steps
+    are random valid actions drawn from ``np.random.default_rng(seed)``.
+    """
+    from ethiplan.agent.history import Histories
+    from ethiplan.envs.batched import BatchedProductEnv
+
+    env = BatchedProductEnv(spec, num_envs=episodes, seed=seed, random_start=False,
+                            steps=steps + 1, product=product)
+    rng = np.random.default_rng([seed, 1])
+    obs, info = env.reset()
+    E, nF = episodes, product.num_frontiers
+    cells = product.pomdp.cells
+    cell = np.zeros((steps + 1, E), dtype=np.int64)
+    observed = np.zeros((steps + 1, E), dtype=np.int64)
+    q = np.zeros((steps + 1, E), dtype=np.int64)
+    action = np.zeros((steps, E), dtype=np.int64)
+    reward = np.zeros((steps, E), dtype=np.float64)
+    flags = {k: np.zeros((steps, E), dtype=bool) for k in ("round", "accepting", "violation", "epsilon")}
+    length = np.full(E, steps, dtype=np.int64)
+    alive = np.ones(E, dtype=bool)
+    hist = Histories(E, obs_history, label_history, env.num_cells)
+    hist.reset(obs["observed"])
+    cell[0], observed[0], q[0] = info["cell"], obs["observed"], info["q"]
+    for t in range(steps):
+        mask = info["action_mask"]
+        z = info["q"] * nF + info["frontier"]
+        if t < random_steps:
+            a = np.argmax(np.where(mask, rng.random(mask.shape), -1.0), axis=1)
+        else:
+            a = np.asarray(policy(hist.obs, hist.labels, z, mask), dtype=np.int64)
+        obs, r, term, trunc, info = env.step(a)
+        ended = term | trunc
+        hist.obs, hist.labels = hist.advance(info["final_observed"], info["final_label"], info["epsilon"])
+        action[t], reward[t] = a, np.where(alive, r, 0.0)
+        for k in flags:
+            flags[k][t] = info[k] & alive
+        cell[t + 1] = info["final_cell"]
+        observed[t + 1] = info["final_observed"]
+        q[t + 1] = info["final_q"]
+        newly = ended & alive
+        length[newly] = t + 1
+        alive &= ~ended
+        if not alive.any():
+            break
+    del cells
+    return Rollouts(cell=cell, observed=observed, q=q, action=action, reward=reward,
+                    length=length, **flags)
+
+
+@dataclass
+class EpisodeVerdict:
+    """One evaluation episode judged against the optimal cycle."""
+
+    follows: bool
+    reason: str
+    cycles: int
+    cycle_lengths: list[int]
+    cycle_regions: list[list[str]]
+    violations: int
+    ret: float
+
+
+@dataclass
+class Evaluation:
+    """A greedy evaluation: per-episode verdicts and their summary."""
+
+    episodes: list[EpisodeVerdict]
+    reference: Reference
+    tolerance: float
+    rollouts: Rollouts | None = field(default=None, repr=False)
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of episodes that follow the optimal cycle."""
+        return sum(e.follows for e in self.episodes) / max(1, len(self.episodes))
+
+    @property
+    def satisfaction_rate(self) -> float:
+        """Fraction of episodes that complete at least one cycle and never violate."""
+        return sum(e.cycles >= 1 and e.violations == 0 for e in self.episodes) / max(1, len(self.episodes))
+
+    @property
+    def violations(self) -> int:
+        return sum(e.violations for e in self.episodes)
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean([e.ret for e in self.episodes])) if self.episodes else 0.0
+
+    @property
+    def mean_cycle_length(self) -> float:
+        lengths = [x for e in self.episodes for x in e.cycle_lengths]
+        return float(np.mean(lengths)) if lengths else math.nan
+
+    def summary(self) -> dict:
+        return {
+            "success_rate": self.success_rate,
+            "satisfaction_rate": self.satisfaction_rate,
+            "violations": self.violations,
+            "mean_return": self.mean_return,
+            "mean_cycle_length": self.mean_cycle_length,
+            "optimal_cycle_length": self.reference.length,
+        }
+
+
+def judge(spec: Spec, product, rollouts: Rollouts, reference: Reference, *, tolerance: float = 0.15,
+          min_cycles: int = 2) -> Evaluation:
+    """Judge every episode of ``rollouts`` against ``reference`` (module docstring)."""
+    cells = product.pomdp.cells
+    symbols = np.array([spec.grid.symbol(c) for c in cells], dtype=object)
+    allowed = reference.length * (1.0 + tolerance) + 1e-9
+    verdicts = []
+    for e in range(rollouts.episodes):
+        n = int(rollouts.length[e])
+        violations = int(rollouts.violation[:n, e].sum())
+        ret = float(rollouts.reward[:n, e].sum())
+        moves = ~rollouts.epsilon[:n, e]
+        ends = np.flatnonzero(rollouts.round[:n, e])  # step t completes a round: state t + 1
+        lengths, regions = [], []
+        for a, b in zip(ends[:-1], ends[1:]):
+            lengths.append(int(moves[a + 1: b + 1].sum()))
+            path = rollouts.cell[a + 2: b + 2, e]
+            regions.append(sorted({s for s in symbols[path] if s != "."}))
+        tail = int(moves[ends[-1] + 1:].sum()) if len(ends) else int(moves.sum())
+        if violations:
+            follows, reason = False, f"{violations} hard-norm violation(s)"
+        elif len(lengths) < min_cycles:
+            follows, reason = False, f"{len(lengths)} complete cycle(s), {min_cycles} needed"
+        elif any(set(r) != reference.regions for r in regions):
+            bad = next(r for r in regions if set(r) != reference.regions)
+            follows, reason = False, f"a cycle passes {bad}, the optimal one {sorted(reference.regions)}"
+        elif max(lengths) > allowed:
+            follows, reason = False, f"a cycle of {max(lengths)} steps, at most {allowed:.1f} allowed"
+        elif tail > allowed:
+            follows, reason = False, f"no round completed in the last {tail} steps"
+        else:
+            follows, reason = True, "follows the optimal cycle"
+        verdicts.append(EpisodeVerdict(follows, reason, len(lengths), lengths, regions, violations, ret))
+    return Evaluation(verdicts, reference, tolerance, rollouts)
+
+
+def default_eval_steps(reference: Reference, tolerance: float, min_cycles: int, random_steps: int,
+                       cap: int) -> int:
+    """Enough steps for the approach, ``min_cycles`` cycles and a margin (at most ``cap``)."""
+    per_cycle = math.ceil(reference.length * (1.0 + tolerance))
+    return max(1, min(cap, random_steps + per_cycle * (min_cycles + 2) + 10))
+
+
+def path_records(product, rollouts: Rollouts, episode: int) -> list[dict]:
+    """One episode's path as plain data: the start, then one record per step.
+
+    Each record: ``cell`` and ``observed`` as [row, col], ``q``, ``action``
+    (its name; None for the start) and ``reward``.
+    """
+    cells = product.pomdp.cells
+    n = int(rollouts.length[episode])
+    out = [{"cell": list(cells[rollouts.cell[0, episode]]),
+            "observed": list(cells[rollouts.observed[0, episode]]),
+            "q": int(rollouts.q[0, episode]), "action": None, "reward": 0.0}]
+    for t in range(n):
+        out.append({
+            "cell": list(cells[rollouts.cell[t + 1, episode]]),
+            "observed": list(cells[rollouts.observed[t + 1, episode]]),
+            "q": int(rollouts.q[t + 1, episode]),
+            "action": product.action_name(int(rollouts.action[t, episode])),
+            "reward": float(rollouts.reward[t, episode]),
+        })
+    return out
+
+
+def network_policy(net, shape, device="cpu") -> Policy:
+    """A greedy :data:`Policy` of a :class:`~ethiplan.agent.network.QNetwork`."""
+    import torch
+
+    from ethiplan.agent.network import aware_features, greedy
+
+    num_frontiers = 1 << shape.acceptance_sets
+
+    def policy(obs, labels, z, mask):
+        with torch.inference_mode():
+            o = torch.as_tensor(obs, dtype=torch.long, device=device)
+            lab = torch.as_tensor(labels, dtype=torch.long, device=device)
+            aware = None
+            if shape.aware:
+                zt = torch.as_tensor(z, dtype=torch.long, device=device)
+                aware = aware_features(zt // num_frontiers, zt % num_frontiers, shape)
+            q = net(o, lab, aware)
+            return greedy(q, torch.as_tensor(mask, device=device)).cpu().numpy()
+
+    return policy
