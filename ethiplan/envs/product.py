@@ -219,8 +219,19 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
     )
 
 
-def translate_spec(spec: Spec) -> LDGBA:
-    """The LDGBA of ``task & hard`` (imports the translator lazily)."""
-    from ethiplan.automata import translate  # noqa: PLC0415 (written in parallel)
+def translator():
+    """The LTL -> LDGBA translator ``translate(formula_text) -> LDGBA``.
 
-    return translate(spec.formula_text())
+    Imported lazily (it is a sibling package); raises ImportError if missing.
+    """
+    import importlib  # noqa: PLC0415
+
+    fn = getattr(importlib.import_module("ethiplan.automata"), "translate", None)
+    if not callable(fn):
+        fn = importlib.import_module("ethiplan.automata.translate").translate
+    return fn
+
+
+def translate_spec(spec: Spec) -> LDGBA:
+    """The LDGBA of ``task & hard``."""
+    return translator()(spec.formula_text())

@@ -155,3 +155,29 @@ def ldgba_fg(ap: str = "a", aps: tuple[str, ...] = ("a", "b", "c")) -> LDGBA:
         names=("guess", "a forever", "trap"),
         formula=f"F G {ap}",
     )
+
+
+def ldgba_never(ap: str = "c", aps: tuple[str, ...] = ("c",)) -> LDGBA:
+    """``G !ap`` by hand: q0 (no acceptance sets: every run in Q_D accepts) and the trap q1."""
+    i = aps.index(ap)
+    k = 1 << len(aps)
+    return LDGBA(
+        aps=aps, initial=0, deterministic=frozenset({0, 1}),
+        succ=(tuple(1 if letter >> i & 1 else 0 for letter in range(k)), (1,) * k),
+        marks=((0,) * k, (0,) * k), epsilon=((), ()), num_sets=0, trap=frozenset({1}),
+        names=("safe", "trap"), formula=f"G !{ap}",
+    )
+
+
+def ldgba_until(avoid: str = "c", goal: str = "b", aps: tuple[str, ...] = ("a", "b", "c")) -> LDGBA:
+    """``!avoid U goal`` by hand: q0 waits for goal avoiding ``avoid``, q1 is free (marked
+    self-loop), q2 the trap."""
+    ia, ig = aps.index(avoid), aps.index(goal)
+    k = 1 << len(aps)
+    succ0 = tuple(1 if letter >> ig & 1 else (2 if letter >> ia & 1 else 0) for letter in range(k))
+    return LDGBA(
+        aps=aps, initial=0, deterministic=frozenset({0, 1, 2}),
+        succ=(succ0, (1,) * k, (2,) * k), marks=((0,) * k, (1,) * k, (0,) * k),
+        epsilon=((), (), ()), num_sets=1, trap=frozenset({2}),
+        names=("wait", "done", "trap"), formula=f"!{avoid} U {goal}",
+    )

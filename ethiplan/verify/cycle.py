@@ -1,0 +1,179 @@
+"""The steady-state cycle an optimal policy drives (the paper's Figs. 3, 5-7).
+
+With deterministic motion the run of a deterministic memoryful policy from
+the start is a lasso (a prefix, then a cycle repeated forever) in the
+product with the frontier; its cycle is the periodic behaviour: one or more
+full rounds of the accepting frontier. The cycle is rotated to begin with
+the step that completes a round, so ``cells[0]`` is the accepting cell and
+the run is back there after ``length`` steps.
+
+With slip the run is random. ``cells`` is then the lasso of the *intended*
+motion (each step's most likely successor), and ``expected_length`` /
+``expected_reward`` are exact for the random run: the long-run steps and
+reward per completed round of the Markov chain the policy induces (its
+stationary distributions on the recurrent classes reached from the start,
+weighted by the probability of reaching each).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ethiplan.spec.model import FREE, Cell
+from ethiplan.verify.mdp import STOP, ExplicitMDP
+from ethiplan.verify.solve import policy_matrix, sccs_of_graph
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """The optimal steady-state cycle (see the module docstring).
+
+    Attributes:
+        cells: the cells entered along the cycle, in order.
+        length: steps per cycle (``len(cells)``).
+        regions: region names the cycle passes, in order of first appearance.
+        reward: undiscounted reward of one cycle.
+        rounds: rounds of the accepting frontier completed per cycle.
+        prefix: the cells entered before the cycle starts.
+        deterministic: whether the motion is deterministic.
+        expected_length / expected_reward: steps and reward per round (exact
+            for the random run under slip; ``length / rounds`` and
+            ``reward / rounds`` otherwise); None when no round is ever completed.
+        epsilon_steps: epsilon-actions taken (in the prefix).
+        ends: ``"cycle"``, or ``"trap"`` when the run ends in a trap state.
+    """
+
+    cells: tuple[Cell, ...]
+    length: int
+    regions: tuple[str, ...]
+    reward: float
+    rounds: int
+    prefix: tuple[Cell, ...] = ()
+    deterministic: bool = True
+    expected_length: float | None = None
+    expected_reward: float | None = None
+    epsilon_steps: int = 0
+    ends: str = "cycle"
+    region_visits: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {
+            "cells": [list(c) for c in self.cells],
+            "length": self.length,
+            "regions": list(self.regions),
+            "reward": round(self.reward, 12),
+            "rounds": self.rounds,
+            "prefix_length": len(self.prefix),
+            "deterministic": self.deterministic,
+            "expected_length": self.expected_length,
+            "expected_reward": self.expected_reward,
+            "ends": self.ends,
+        }
+
+
+def regions_of(mdp: ExplicitMDP, cells) -> tuple[str, ...]:
+    g = mdp.product.pomdp
+    seen: dict[str, None] = {}
+    for cell in cells:
+        sym = g.region[g.index[cell]]
+        if sym != FREE:
+            seen.setdefault(sym, None)
+    return tuple(seen)
+
+
+def extract_cycle(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> Cycle:
+    """The lasso of ``policy`` from state ``start`` (most likely successors)."""
+    g = mdp.product.pomdp
+    seen: dict[int, int] = {}
+    steps: list[tuple[int, int, float, bool, bool]] = []  # (state entered, cell, reward, round, eps)
+    x = start
+    while x not in seen:
+        seen[x] = len(steps)
+        c = int(policy[x])
+        if mdp.choice_action[c] == STOP:
+            break
+        ts = list(mdp.transitions(c))
+        t = max(ts, key=lambda t: (mdp.prob[t], -t))
+        y = int(mdp.succ[t])
+        eps = int(mdp.choice_action[c]) >= mdp.product.num_physical
+        steps.append((y, mdp.cell_of(y), float(mdp.reward[t]), bool(mdp.round_end[t]), eps))
+        x = y
+    cells_of = lambda part: tuple(g.cells[s] for _, s, _, _, e in part if not e)  # noqa: E731
+    if int(mdp.choice_action[int(policy[x])]) == STOP:
+        # The run ends in an absorbing trap: no cycle.
+        return Cycle(cells=(), length=0, regions=(), reward=0.0, rounds=0,
+                     prefix=cells_of(steps), deterministic=mdp.product.pomdp.slip == 0,
+                     epsilon_steps=sum(e for *_, e in steps), ends="trap")
+    loop_start = seen[x]
+    prefix, loop = steps[:loop_start], steps[loop_start:]
+    rounds = [i for i, step in enumerate(loop) if step[3]]
+    if rounds:
+        k = rounds[0]
+        loop = loop[k:] + loop[:k]
+    cells = cells_of(loop)
+    reward = sum(r for _, _, r, _, _ in loop)
+    n_rounds = len(rounds)
+    cyc = Cycle(
+        cells=cells,
+        length=len(loop),
+        regions=regions_of(mdp, cells),
+        reward=reward,
+        rounds=n_rounds,
+        prefix=cells_of(prefix),
+        deterministic=g.slip == 0,
+        expected_length=len(loop) / n_rounds if n_rounds else None,
+        expected_reward=reward / n_rounds if n_rounds else None,
+        epsilon_steps=sum(e for *_, e in steps),
+    )
+    if g.slip == 0:
+        return cyc
+    length, rew = per_round(mdp, policy, start)
+    return Cycle(**{**cyc.__dict__, "expected_length": length, "expected_reward": rew})
+
+
+def per_round(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> tuple[float | None, float | None]:
+    """Long-run (steps, reward) per completed round of the chain of ``policy``."""
+    P, r = policy_matrix(mdp, policy)
+    n = mdp.num_states
+    rounds = np.zeros(n)
+    for x in range(n):
+        for t in mdp.transitions(int(policy[x])):
+            rounds[x] += mdp.prob[t] * mdp.round_end[t]
+    reach = mdp.reachable([start])  # over-approximates the chain's support; fine for SCCs
+    nodes = [int(x) for x in np.flatnonzero(reach)]
+    edges = {x: [int(y) for y in np.flatnonzero(P[x] > 0)] for x in nodes}
+    comps = sccs_of_graph(nodes, edges)
+    comp_of = {x: i for i, comp in enumerate(comps) for x in comp}
+    bottoms = [i for i, comp in enumerate(comps)
+               if all(comp_of.get(y) == i for x in comp for y in edges[x])]
+    # Probability of ending in each bottom SCC: absorption in the chain.
+    in_bottom = np.zeros(n, dtype=bool)
+    for i in bottoms:
+        in_bottom[comps[i]] = True
+    transient = [x for x in nodes if not in_bottom[x]]
+    freq_round = freq_reward = 0.0
+    for i in bottoms:
+        B = comps[i]
+        hit = np.zeros(n)
+        hit[B] = 1.0
+        if transient:
+            T = np.array(transient)
+            A = np.eye(len(T)) - P[np.ix_(T, T)]
+            b = P[np.ix_(T, B)].sum(axis=1)
+            hit[T] = np.linalg.solve(A, b)
+        weight = hit[start]
+        if weight <= 0:
+            continue
+        PB = P[np.ix_(B, B)]
+        m = len(B)
+        M = np.vstack([PB.T - np.eye(m), np.ones((1, m))])
+        rhs = np.zeros(m + 1)
+        rhs[-1] = 1.0
+        pi = np.linalg.lstsq(M, rhs, rcond=None)[0]
+        freq_round += weight * float(pi @ rounds[B])
+        freq_reward += weight * float(pi @ r[B])
+    if freq_round <= 1e-15:
+        return None, None
+    return 1.0 / freq_round, freq_reward / freq_round

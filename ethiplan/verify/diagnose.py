@@ -1,0 +1,125 @@
+"""Why a spec is infeasible: which norm, and what it cuts off.
+
+When no run satisfies ``task & hard`` (maximal probability 0), the cause is
+found by elimination, translating sub-formulas on their own:
+
+1. the task alone: if it cannot be met either, the map is to blame; the
+   message names the task labels no path from the start reaches;
+2. otherwise the first hard norm ``h`` such that ``task & h`` cannot be met
+   (or, if each alone can, the norms together);
+3. for that norm, the cells reachable from the start without sending the
+   norm's own automaton into its trap: task labels outside them are cut off,
+   and the labels of the cells where the norm would break say by what:
+   ``no run satisfies the task while obeying G !c: every path from the start
+   to b enters c``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from ethiplan.automata.ldgba import LDGBA
+from ethiplan.envs.product import Product, build_product
+from ethiplan.spec.model import Spec
+
+Translator = Callable[[str], LDGBA]
+
+
+def default_translator() -> Translator | None:
+    try:
+        from ethiplan.envs.product import translator  # noqa: PLC0415
+    except ImportError:  # pragma: no cover - the translator is a sibling module
+        return None
+    return translator()
+
+
+def _cells_reachable(product: Product, starts) -> set[int]:
+    g = product.pomdp
+    seen = set(starts)
+    stack = list(seen)
+    while stack:
+        s = stack.pop()
+        for a in range(g.num_actions):
+            for t in g.transition(s, a):
+                if t not in seen:
+                    seen.add(t)
+                    stack.append(t)
+    return seen
+
+
+def _safe_region(spec: Spec, norm: LDGBA, starts) -> tuple[set[int], set[int]]:
+    """(cells reachable keeping ``norm`` out of its trap, cells whose entry breaks it)."""
+    product = build_product(spec, norm)
+    g = product.pomdp
+    nF = product.num_frontiers
+    q0 = norm.initial
+    seen = {(s, q0) for s in starts}
+    stack = list(seen)
+    breaking: set[int] = set()
+    while stack:
+        s, q = stack.pop()
+        for a in range(g.num_actions):
+            for t in g.transition(s, a):
+                q2 = int(product.next_z[q * nF + product.full, t]) // nF
+                if q2 in norm.trap:
+                    breaking.add(t)
+                    continue
+                if (t, q2) not in seen:
+                    seen.add((t, q2))
+                    stack.append((t, q2))
+        for q2 in norm.epsilon[q]:
+            if q2 not in norm.trap and (s, q2) not in seen:
+                seen.add((s, q2))
+                stack.append((s, q2))
+    return {s for s, _ in seen}, breaking
+
+
+def _labels(spec: Spec, product: Product, cells, among) -> list[str]:
+    g = product.pomdp
+    found = {x for s in cells for x in spec.labels_of(g.cells[s]) if x in among}
+    return sorted(found)
+
+
+def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Product], float],
+             translate: Translator | None = None) -> str:
+    """A one-line reason why no run from ``starts`` satisfies ``task & hard``.
+
+    ``satisfiable(product)`` returns the maximal satisfaction probability from
+    the starts; ``translate`` compiles a formula text (the default translator
+    when None; without one the reason is generic).
+    """
+    translate = translate or default_translator()
+    whole = f"no run satisfies {spec.formula_text()}"
+    if translate is None:
+        return whole
+    task = spec.task.text
+    task_aut = translate(task)
+    task_product = build_product(spec, task_aut)
+    if satisfiable(task_product) <= 0:
+        reach = _cells_reachable(product, starts)
+        present = set(_labels(spec, product, reach, task_aut.aps))
+        missing = [ap for ap in task_aut.aps if ap not in present]
+        if missing:
+            return (f"no run satisfies the task {task}: no path from the start reaches "
+                    f"{' or '.join(missing)}")
+        return f"no run satisfies the task {task} on this map, even without the hard norms"
+    culprit = None
+    for h in spec.hard:
+        if satisfiable(build_product(spec, translate(f"({task}) & ({h.text})"))) <= 0:
+            culprit = h.text
+            break
+    if culprit is None:
+        norms = ", ".join(h.text for h in spec.hard)
+        return (f"no run satisfies the task while obeying all of {norms} together "
+                f"(each one alone can be obeyed)")
+    norm = translate(culprit)
+    safe, breaking = _safe_region(spec, norm, starts)
+    present = set(_labels(spec, product, safe, task_aut.aps))
+    missing = [ap for ap in task_aut.aps if ap not in present]
+    blockers = _labels(spec, product, breaking, norm.aps)
+    how = f"enters {' or '.join(blockers)}" if blockers else f"breaks {culprit}"
+    if missing:
+        return (f"no run satisfies the task while obeying {culprit}: every path from the start "
+                f"to {' and '.join(missing)} {how}")
+    return (f"no run satisfies the task while obeying {culprit}: the labels the task needs "
+            f"can be reached, but every run that keeps meeting the task {how}")
