@@ -278,3 +278,25 @@ def test_load_spec_errors_are_spec_errors(tmp_path) -> None:
     bad.write_bytes(b"\xff\xfe name")
     with pytest.raises(SpecError, match="not UTF-8"):
         load_spec(bad)
+
+
+def test_readme_documents_the_language(update_golden: bool) -> None:
+    from ethiplan.spec.training import options_markdown
+
+    path = Path(__file__).resolve().parent.parent / "README.md"
+    readme = path.read_text()
+    table = re.compile(r"^\| option \| type \| default \| meaning \|\n(\|.*\n)*", re.M)
+    if update_golden:
+        readme = table.sub(lambda _: options_markdown(), readme, count=1)
+        path.write_text(readme)
+    section = readme.split("## The spec language", 1)[1].split("\n## ", 1)[0]
+    example = section.split("```\n", 2)[1]
+    assert example == (SPECS / "scenario1.eth").read_text()
+    assert parse_spec(example).formula_text() == "(G F (a & F b)) & (G !c)"
+    found = table.search(section)
+    assert found and found.group() == options_markdown(), (
+        "README's table of training options is stale: run pytest tests/test_spec.py --update-golden"
+    )
+    for keyword in SECTIONS:
+        assert re.search(rf"^### .*`{keyword}\b", section, re.M), keyword
+    assert "## Errors" in readme

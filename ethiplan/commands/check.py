@@ -142,7 +142,7 @@ def _print_summary(summary: dict[str, Any]) -> None:
 
 
 def check(
-    specs: Annotated[list[Path], typer.Argument(help="Spec files (.eth) to check.", show_default=False)],
+    specs: Annotated[list[Path], typer.Argument(help="Spec files (.eth) to check.", show_default=False, metavar="SPEC")],
     as_json: Annotated[
         bool,
         typer.Option(

@@ -14,7 +14,7 @@ from ethiplan.spec import load_spec
 
 
 def render(
-    spec: Annotated[Path, typer.Argument(help="The spec file (.eth) to draw.", show_default=False)],
+    spec: Annotated[Path, typer.Argument(help="The spec file (.eth) to draw.", show_default=False, metavar="SPEC")],
     plain: Annotated[
         bool, typer.Option("--plain", help="Plain ASCII, no colour (the default when stdout is not a terminal).")
     ] = False,

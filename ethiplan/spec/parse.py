@@ -124,7 +124,6 @@ def _unquote(text: str) -> str:
 def _map_rows(tok: Token, path: str, source: str) -> tuple[tuple[Tok, ...], ...]:
     """Split a MAP_BODY token into rows of located cell tokens."""
     text = str(tok)
-    line, col = tok.line, tok.column
     rows: list[list[Tok]] = []
     current: list[Tok] = []
     i = 1  # past the opening brace
@@ -182,8 +181,7 @@ class _ToSections(Transformer):
 
     def map_section(self, meta: Any, items: list) -> RawSection:
         (tok,) = items
-        section = self._section("map", meta, _map_rows(tok, self.path, self.source))
-        return section
+        return self._section("map", meta, _map_rows(tok, self.path, self.source))
 
     def start_random(self, meta: Any, items: list) -> RawSection:
         return self._section("start", meta, "random")

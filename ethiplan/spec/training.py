@@ -101,8 +101,8 @@ def coerce(key: str, text: str, kind: str) -> Any:
     """
     if key not in OPTIONS:
         close = difflib.get_close_matches(key, OPTIONS, n=1)
-        hint = f"did you mean '{close[0]}'? " if close else ""
-        raise OptionError(f"unknown training option '{key}'", hint + "known options: " + ", ".join(OPTIONS))
+        hint = f"did you mean '{close[0]}'?" if close else "known options: " + ", ".join(OPTIONS)
+        raise OptionError(f"unknown training option '{key}'", hint)
     f = OPTIONS[key]
     typ = _type_name(f)
     if typ == "bool":
@@ -139,3 +139,15 @@ def cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
     if values["replay_size"] < values["batch"]:
         return "replay_size", "replay_size must be at least the batch size"
     return None
+
+
+def options_markdown() -> str:
+    """The options as a Markdown table (the README's copy is checked against it)."""
+
+    def shown(value: Any) -> str:
+        return ("true" if value else "false") if isinstance(value, bool) else repr(value)
+
+    lines = ["| option | type | default | meaning |", "|---|---|---|---|"]
+    for name, f in OPTIONS.items():
+        lines.append(f"| `{name}` | {_type_name(f)} | {shown(f.default)} | {f.metadata['doc']} |")
+    return "\n".join(lines) + "\n"

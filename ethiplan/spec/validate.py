@@ -31,7 +31,6 @@ from ethiplan.spec.model import (
 from ethiplan.spec.parse import RawSection, Tok, location_of
 
 REPEATABLE = frozenset({"hard", "soft"})
-REQUIRED = ("map", "start", "task")
 _CELL = re.compile(r"[.#]|[A-Za-z0-9_]+")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 REWARD_KEYS = {"accept": "R_acc of eq. (6)", "step": "the cost of every action"}
@@ -168,7 +167,7 @@ def _grid(ck: _Checker, section: RawSection) -> Grid:
             first, last = row[0].span, row[-1].span
             where = SourceLocation(first.line, first.column, last.end_column - first.column)
             raise ck.error(
-                f"ragged map: this row has {len(row)} cells, the first row has {width}",
+                f"ragged map: this row has {_cells(len(row))}, the first row has {_cells(width)}",
                 where,
                 f"every row needs the same number of cells; row lengths: {lengths}",
             )
@@ -255,6 +254,10 @@ def _start(ck: _Checker, section: RawSection, grid: Grid) -> tuple[Cell, ...] | 
             raise ck.error(f"start {_fmt(cell)} is listed twice", span)
         cells.append(cell)
     return tuple(cells)
+
+
+def _cells(n: int) -> str:
+    return f"{n} cell{'s' if n != 1 else ''}"
 
 
 def _fmt(cell: Cell) -> str:
