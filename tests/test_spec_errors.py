@@ -223,3 +223,60 @@ def test_mutated_specs_fail_cleanly(text: str) -> None:
 @given(st.lists(st.sampled_from(ALPHABET), max_size=40).map("".join))
 def test_random_text_fails_cleanly(text: str) -> None:
     _check_clean(text)
+
+
+# --- locations as properties: the error points exactly at the planted mistake ------
+
+SCENARIO1 = (ROOT / "specs" / "scenario1.eth").read_text()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_unknown_proposition_is_located_exactly(data: st.DataObject) -> None:
+    lines = SCENARIO1.split("\n")
+    formula_lines = [i for i, line in enumerate(lines) if line.startswith(("task ", "hard "))]
+    i = data.draw(st.sampled_from(formula_lines))
+    line = lines[i]
+    aps = [m for m in re.finditer(r"\b[abc]\b", line.split("#")[0][5:])]
+    m = data.draw(st.sampled_from(aps))
+    name = data.draw(st.from_regex(r"[d-z][a-z0-9_]{0,6}", fullmatch=True).filter(lambda n: n not in ("xor", "true", "false")))
+    column = 5 + m.start() + 1
+    lines[i] = line[: column - 1] + name + line[column:]
+    with pytest.raises(SpecError) as info:
+        parse_spec("\n".join(lines))
+    err = info.value
+    assert err.message == f"unknown proposition '{name}'"
+    assert (err.line, err.column, err.location.length) == (i + 1, column, len(name))
+    assert err.hint.endswith("declared labels: a, b, c")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_ragged_row_is_located_exactly(data: st.DataObject) -> None:
+    lines = SCENARIO1.split("\n")
+    first = lines.index("map {") + 1
+    rows = list(range(first + 1, first + 10))  # rows 1..9 (row 0 fixes the width)
+    i = data.draw(st.sampled_from(rows))
+    cells = lines[i].split()
+    k = data.draw(st.integers(0, len(cells)))
+    if data.draw(st.booleans()) or not cells:
+        cells.insert(k, data.draw(st.sampled_from([".", "#", "a", "zz"])))
+    else:
+        del cells[min(k, len(cells) - 1)]
+    lines[i] = "  " + " ".join(cells)
+    with pytest.raises(SpecError) as info:
+        parse_spec("\n".join(lines))
+    err = info.value
+    assert err.message.startswith(f"ragged map: this row has {len(cells)} cell")
+    assert (err.line, err.column) == (i + 1, 3)
+    expected = ", ".join(str(len(lines[j].split())) for j in range(first, first + 10))
+    assert err.hint.endswith(f"row lengths: {expected}")
+
+
+def test_spec_error_helper_points_into_the_source() -> None:
+    spec = parse_spec(BASE, "tiny.eth")
+    err = spec.error("hard norm cannot be met", spec.hard[0].span, "drop it")
+    assert str(err) == (
+        "tiny.eth:15:6: error: hard norm cannot be met\n    hard G !hazard\n         ^^^^^^^^^\nhint: drop it"
+    )
+    assert str(spec.error("no location")) == "tiny.eth: error: no location"
