@@ -115,7 +115,7 @@ def _rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
             "training",
             ", ".join(f"{k} {json.dumps(v)}" for k, v in changed.items()) + "; others at their defaults"
             if changed
-            else "every option at its default (the paper's values)",
+            else "every option at its default",
         )
     )
     shown = {"path", "valid", "name", "grid", "regions", "labels", "start", "actions", "motion", "observation"}
@@ -163,7 +163,7 @@ def check(
             summary = summarize(load_spec(path))
         except SpecError as err:
             ok = False
-            stderr.print(str(err), markup=False, highlight=False, soft_wrap=True)
+            stderr.print(str(err), markup=False, highlight=False, emoji=False, soft_wrap=True)
             results.append(error_summary(str(path), err))
             continue
         results.append(summary)
