@@ -222,14 +222,13 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
 def translator():
     """The LTL -> LDGBA translator ``translate(formula_text) -> LDGBA``.
 
-    Imported lazily (it is a sibling package); raises ImportError if missing.
+    Imported lazily from the module itself: the package attribute
+    ``ethiplan.automata.translate`` is a lazy wrapper that the submodule of the
+    same name replaces once imported.
     """
-    import importlib  # noqa: PLC0415
+    from ethiplan.automata.translate import translate  # noqa: PLC0415
 
-    fn = getattr(importlib.import_module("ethiplan.automata"), "translate", None)
-    if not callable(fn):
-        fn = importlib.import_module("ethiplan.automata.translate").translate
-    return fn
+    return translate
 
 
 def translate_spec(spec: Spec) -> LDGBA:

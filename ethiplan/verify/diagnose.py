@@ -16,6 +16,7 @@ found by elimination, translating sub-formulas on their own:
 
 from __future__ import annotations
 
+import re
 from typing import Callable
 
 from ethiplan.automata.ldgba import LDGBA
@@ -74,6 +75,15 @@ def _safe_region(spec: Spec, norm: LDGBA, starts) -> tuple[set[int], set[int]]:
     return {s for s, _ in seen}, breaking
 
 
+_OPERATORS = {"F", "G", "X", "U", "R", "W", "M", "true", "false", "xor"}
+
+
+def _props(text: str, aps) -> list[str]:
+    """The automaton's propositions that occur in ``text``, in the automaton's order."""
+    words = set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", text)) - _OPERATORS
+    return [ap for ap in aps if ap in words]
+
+
 def _labels(spec: Spec, product: Product, cells, among) -> list[str]:
     g = product.pomdp
     found = {x for s in cells for x in spec.labels_of(g.cells[s]) if x in among}
@@ -97,8 +107,9 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
     task_product = build_product(spec, task_aut)
     if satisfiable(task_product) <= 0:
         reach = _cells_reachable(product, starts)
-        present = set(_labels(spec, product, reach, task_aut.aps))
-        missing = [ap for ap in task_aut.aps if ap not in present]
+        needed = _props(task, task_aut.aps)
+        present = set(_labels(spec, product, reach, needed))
+        missing = [ap for ap in needed if ap not in present]
         if missing:
             return (f"no run satisfies the task {task}: no path from the start reaches "
                     f"{' or '.join(missing)}")
@@ -114,8 +125,9 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
                 f"(each one alone can be obeyed)")
     norm = translate(culprit)
     safe, breaking = _safe_region(spec, norm, starts)
-    present = set(_labels(spec, product, safe, task_aut.aps))
-    missing = [ap for ap in task_aut.aps if ap not in present]
+    needed = _props(task, task_aut.aps)
+    present = set(_labels(spec, product, safe, needed))
+    missing = [ap for ap in needed if ap not in present]
     blockers = _labels(spec, product, breaking, norm.aps)
     how = f"enters {' or '.join(blockers)}" if blockers else f"breaks {culprit}"
     if missing:

@@ -196,8 +196,10 @@ def max_reachability(mdp: ExplicitMDP, target: np.ndarray, tol: float = 1e-13,
 class DiscountedSolution:
     """The optimal discounted value and a deterministic optimal policy.
 
-    ``value`` is the exact value of ``policy`` (a linear solve), which agrees
-    with value iteration's fixed point to ``tol``; ``policy[x]`` is a choice index.
+    ``value`` is the exact value of ``policy`` (a linear solve); ``residual``
+    is its Bellman residual ``max |T V - V|``, so ``|value - V*| <=
+    residual / (1 - gamma)``, which is at most the tolerance asked for.
+    ``policy[x]`` is a choice index.
     """
 
     value: np.ndarray
@@ -205,27 +207,40 @@ class DiscountedSolution:
     q: np.ndarray
     iterations: int
     gamma: float
+    residual: float
+
+
+def _bellman(mdp: ExplicitMDP, v: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    q = _backup(mdp, mdp.reward + gamma * v[mdp.succ])
+    return q, _max_per_state(mdp, q)
 
 
 def discounted_value_iteration(mdp: ExplicitMDP, gamma: float, tol: float = 1e-9,
                                max_iter: int = 1_000_000) -> DiscountedSolution:
-    """Value iteration to ``tol`` (sup norm of the error), then exact policy evaluation."""
+    """Value iteration to ``tol`` (sup norm of the error), then exact policy evaluation.
+
+    Stops once ``|V_k+1 - V_k| <= tol (1 - gamma) / gamma``, which bounds
+    ``|V_k+1 - V*|`` by ``tol``; the greedy policy's value is then computed
+    exactly by a linear solve, and its Bellman residual is reported.
+    """
     if not 0 <= gamma < 1:
         raise ValueError(f"the discount must lie in [0, 1), got {gamma}")
     v = np.zeros(mdp.num_states)
     stop = tol * (1 - gamma) / max(gamma, 1e-12)
     it = 0
     for it in range(1, max_iter + 1):
-        q = _backup(mdp, mdp.reward + gamma * v[mdp.succ])
-        new = _max_per_state(mdp, q)
+        _, new = _bellman(mdp, v, gamma)
         delta = float(np.max(np.abs(new - v)))
         v = new
         if delta <= stop:
             break
-    q = _backup(mdp, mdp.reward + gamma * v[mdp.succ])
-    policy = greedy_policy(mdp, q, v)
+    q, best = _bellman(mdp, v, gamma)
+    policy = greedy_policy(mdp, q, best)
     value = evaluate_policy(mdp, policy, gamma)
-    return DiscountedSolution(value=value, policy=policy, q=q, iterations=it, gamma=gamma)
+    _, check = _bellman(mdp, value, gamma)
+    residual = float(np.max(np.abs(check - value)))
+    return DiscountedSolution(value=value, policy=policy, q=q, iterations=it, gamma=gamma,
+                              residual=residual)
 
 
 def greedy_policy(mdp: ExplicitMDP, q: np.ndarray, v: np.ndarray, slack: float = 1e-9) -> np.ndarray:
@@ -242,12 +257,13 @@ def greedy_policy(mdp: ExplicitMDP, q: np.ndarray, v: np.ndarray, slack: float =
 def policy_matrix(mdp: ExplicitMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The Markov chain of a deterministic policy: (P, expected one-step reward)."""
     n = mdp.num_states
+    chosen = np.zeros(mdp.num_choices, dtype=bool)
+    chosen[policy] = True
+    sel = chosen[mdp.trans_choice]
+    rows = mdp.choice_state[mdp.trans_choice[sel]]
     P = np.zeros((n, n))
-    r = np.zeros(n)
-    for x in range(n):
-        for t in mdp.transitions(int(policy[x])):
-            P[x, mdp.succ[t]] += mdp.prob[t]
-            r[x] += mdp.prob[t] * mdp.reward[t]
+    np.add.at(P, (rows, mdp.succ[sel]), mdp.prob[sel])
+    r = np.bincount(rows, weights=mdp.prob[sel] * mdp.reward[sel], minlength=n)
     return P, r
 
 
