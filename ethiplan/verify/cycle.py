@@ -23,7 +23,7 @@ import numpy as np
 
 from ethiplan.spec.model import FREE, Cell
 from ethiplan.verify.mdp import STOP, ExplicitMDP
-from ethiplan.verify.solve import policy_matrix, sccs_of_graph
+from ethiplan.verify.solve import sccs_of_graph
 
 
 @dataclass(frozen=True)
@@ -135,41 +135,48 @@ def extract_cycle(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> Cycle:
 
 def per_round(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> tuple[float | None, float | None]:
     """Long-run (steps, reward) per completed round of the chain of ``policy``."""
-    P, r = policy_matrix(mdp, policy)
-    n = mdp.num_states
-    rounds = np.zeros(n)
-    for x in range(n):
+    # The chain's support from the start, then dense linear algebra on it only.
+    order = [start]
+    index = {start: 0}
+    for x in order:
         for t in mdp.transitions(int(policy[x])):
-            rounds[x] += mdp.prob[t] * mdp.round_end[t]
-    reach = mdp.reachable([start])  # over-approximates the chain's support; fine for SCCs
-    nodes = [int(x) for x in np.flatnonzero(reach)]
-    edges = {x: [int(y) for y in np.flatnonzero(P[x] > 0)] for x in nodes}
-    comps = sccs_of_graph(nodes, edges)
-    comp_of = {x: i for i, comp in enumerate(comps) for x in comp}
-    bottoms = [i for i, comp in enumerate(comps)
-               if all(comp_of.get(y) == i for x in comp for y in edges[x])]
-    # Probability of ending in each bottom SCC: absorption in the chain.
-    in_bottom = np.zeros(n, dtype=bool)
-    for i in bottoms:
-        in_bottom[comps[i]] = True
-    transient = [x for x in nodes if not in_bottom[x]]
+            y = int(mdp.succ[t])
+            if y not in index:
+                index[y] = len(order)
+                order.append(y)
+    m = len(order)
+    P = np.zeros((m, m))
+    r = np.zeros(m)
+    rounds = np.zeros(m)
+    for i, x in enumerate(order):
+        for t in mdp.transitions(int(policy[x])):
+            P[i, index[int(mdp.succ[t])]] += mdp.prob[t]
+            r[i] += mdp.prob[t] * mdp.reward[t]
+            rounds[i] += mdp.prob[t] * mdp.round_end[t]
+    edges = {i: [int(j) for j in np.flatnonzero(P[i] > 0)] for i in range(m)}
+    comps = sccs_of_graph(range(m), edges)
+    comp_of = {i: k for k, comp in enumerate(comps) for i in comp}
+    bottoms = [k for k, comp in enumerate(comps)
+               if all(comp_of[j] == k for i in comp for j in edges[i])]
+    in_bottom = np.zeros(m, dtype=bool)
+    for k in bottoms:
+        in_bottom[comps[k]] = True
+    transient = np.flatnonzero(~in_bottom)
     freq_round = freq_reward = 0.0
-    for i in bottoms:
-        B = comps[i]
-        hit = np.zeros(n)
+    for k in bottoms:
+        B = comps[k]
+        hit = np.zeros(m)
         hit[B] = 1.0
-        if transient:
-            T = np.array(transient)
+        if len(transient):
+            T = transient
             A = np.eye(len(T)) - P[np.ix_(T, T)]
-            b = P[np.ix_(T, B)].sum(axis=1)
-            hit[T] = np.linalg.solve(A, b)
-        weight = hit[start]
+            hit[T] = np.linalg.solve(A, P[np.ix_(T, B)].sum(axis=1))
+        weight = hit[0]
         if weight <= 0:
             continue
         PB = P[np.ix_(B, B)]
-        m = len(B)
-        M = np.vstack([PB.T - np.eye(m), np.ones((1, m))])
-        rhs = np.zeros(m + 1)
+        M = np.vstack([PB.T - np.eye(len(B)), np.ones((1, len(B)))])
+        rhs = np.zeros(len(B) + 1)
         rhs[-1] = 1.0
         pi = np.linalg.lstsq(M, rhs, rcond=None)[0]
         freq_round += weight * float(pi @ rounds[B])

@@ -236,7 +236,7 @@ def discounted_value_iteration(mdp: ExplicitMDP, gamma: float, tol: float = 1e-9
             break
     q, best = _bellman(mdp, v, gamma)
     policy = greedy_policy(mdp, q, best)
-    value = evaluate_policy(mdp, policy, gamma)
+    value = evaluate_policy(mdp, policy, gamma, start=v)
     _, check = _bellman(mdp, value, gamma)
     residual = float(np.max(np.abs(check - value)))
     return DiscountedSolution(value=value, policy=policy, q=q, iterations=it, gamma=gamma,
@@ -254,20 +254,26 @@ def greedy_policy(mdp: ExplicitMDP, q: np.ndarray, v: np.ndarray, slack: float =
     return policy
 
 
-def policy_matrix(mdp: ExplicitMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The Markov chain of a deterministic policy: (P, expected one-step reward)."""
-    n = mdp.num_states
+def evaluate_policy(mdp: ExplicitMDP, policy: np.ndarray, gamma: float,
+                    start: np.ndarray | None = None, tol: float = 1e-14) -> np.ndarray:
+    """The discounted value of a deterministic policy, to ``tol`` (sup norm).
+
+    Iterative and sparse (``V <- r + gamma P V`` on the policy's transitions):
+    a dense solve would cost O(n^3) and, on a busy machine, BLAS threads.
+    """
     chosen = np.zeros(mdp.num_choices, dtype=bool)
     chosen[policy] = True
     sel = chosen[mdp.trans_choice]
     rows = mdp.choice_state[mdp.trans_choice[sel]]
-    P = np.zeros((n, n))
-    np.add.at(P, (rows, mdp.succ[sel]), mdp.prob[sel])
-    r = np.bincount(rows, weights=mdp.prob[sel] * mdp.reward[sel], minlength=n)
-    return P, r
-
-
-def evaluate_policy(mdp: ExplicitMDP, policy: np.ndarray, gamma: float) -> np.ndarray:
-    """The exact discounted value of a deterministic policy."""
-    P, r = policy_matrix(mdp, policy)
-    return np.linalg.solve(np.eye(mdp.num_states) - gamma * P, r)
+    cols, prob = mdp.succ[sel], mdp.prob[sel]
+    n = mdp.num_states
+    r = np.bincount(rows, weights=prob * mdp.reward[sel], minlength=n)
+    v = np.zeros(n) if start is None else start.copy()
+    stop = tol * (1 - gamma) / max(gamma, 1e-12)
+    for _ in range(1_000_000):
+        new = r + gamma * np.bincount(rows, weights=prob * v[cols], minlength=n)
+        delta = float(np.max(np.abs(new - v)))
+        v = new
+        if delta <= stop:
+            break
+    return v
