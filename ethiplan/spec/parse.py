@@ -304,14 +304,15 @@ def _expected_hint(expected: set[str], got: str | None) -> str | None:
     expected = {e for e in expected if not e.startswith("__IGNORE")}
     sections = _section_keywords()
     parts = []
-    if sections <= expected:
+    want_section = sections <= expected
+    if want_section:
         parts.append("a section (" + ", ".join(SECTIONS) + ")")
         expected -= sections
     parts.extend(sorted(_describe_terminal(e) for e in expected))
     if not parts:
         return None
     hint = "expected " + (parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " or " + parts[-1])
-    if got and sections <= expected | sections and got not in SECTIONS:
+    if got and want_section and got not in SECTIONS:
         close = difflib.get_close_matches(got, SECTIONS, n=1)
         if close:
             hint += f"; did you mean '{close[0]}'?"
@@ -337,7 +338,7 @@ def syntax_error(exc: UnexpectedInput, text: str, path: str) -> SpecError:
         tok = exc.token
         expected = set(exc.accepts or exc.expected or ())
         if tok.type == "$END":
-            line, column = _end_position(text)
+            line, column = end_position(text)
             length = 1
         else:
             length = max(1, len(str(tok).strip()))
@@ -387,7 +388,7 @@ def _unclosed_block_before(text: str, tok: Token) -> bool:
     return before.count("{") > before.count("}")
 
 
-def _end_position(text: str) -> tuple[int, int]:
+def end_position(text: str) -> tuple[int, int]:
     """Line and column just after the last non-blank character."""
     stripped = text.rstrip()
     if not stripped:

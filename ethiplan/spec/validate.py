@@ -2,8 +2,9 @@
 
 Each check raises a :class:`~ethiplan.errors.SpecError` located at the text it
 is about, with a hint where one helps (the declared names for an unknown one,
-the row lengths of a ragged map). The checks run section by section in the
-order of the README, so the first problem reported is stable.
+the row lengths of a ragged map). The checks run section by section in a fixed
+order (the map first: labels and start cells refer to it; the formulas last:
+they refer to the labels), so the first problem reported is stable.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from ethiplan.spec.model import (
     Span,
     Spec,
 )
-from ethiplan.spec.parse import RawSection, Tok, location_of
+from ethiplan.spec.parse import RawSection, Tok, end_position, location_of
 
 REPEATABLE = frozenset({"hard", "soft"})
 _CELL = re.compile(r"[.#]|[A-Za-z0-9_]+")
@@ -54,7 +55,7 @@ class _Checker:
         if isinstance(where, Span):
             where = location_of(where)
         if where is None:
-            where = SourceLocation(*_end_position(self.source))
+            where = SourceLocation(*end_position(self.source))
         return SpecError(message, path=self.path, source=self.source, location=where, hint=hint)
 
     def keyword(self, section: RawSection) -> SourceLocation:
@@ -68,14 +69,6 @@ class _Checker:
             rng = f"in [{low:g}, {high:g}]" if low is not None and high is not None else f"at least {low:g}"
             raise self.error(f"{what} must be {rng}, got {tok.value}", tok)
         return value
-
-
-def _end_position(text: str) -> tuple[int, int]:
-    stripped = text.rstrip()
-    if not stripped:
-        return 1, 1
-    lines = stripped.split("\n")
-    return len(lines), len(lines[-1].expandtabs(1)) + 1
 
 
 def _did_you_mean(word: str, options: list[str] | tuple[str, ...]) -> str:
