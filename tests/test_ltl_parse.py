@@ -96,3 +96,32 @@ def test_syntax_errors(text: str, line: int, column: int, fragment: str, expecte
 def test_lexing_error_in_occurrences() -> None:
     with pytest.raises(LtlSyntaxError):
         ap_occurrences("a & $")
+
+
+# --- round-trips on random formulas -----------------------------------------
+
+import numpy as np  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from ethiplan.ltl.formula import to_spin  # noqa: E402
+from ethiplan.ltl.randltl import random_formula  # noqa: E402
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), size=st.integers(1, 25))
+def test_print_parse_round_trip(seed: int, size: int) -> None:
+    f = random_formula(np.random.default_rng(seed), ["a", "b", "c", "d"], size)
+    text = str(f)
+    assert parse_ltl(text) is f, text
+    assert f.size <= size  # & and | are flattened, so the DAG can only shrink
+    assert atomic_propositions(f) <= {"a", "b", "c", "d"}
+    assert [name for name, _, _ in ap_occurrences(text)] == [
+        t for t in text.replace("(", " ").replace(")", " ").replace("!", " ").split()
+        if t[0].islower() and t not in ("xor", "true", "false")]
+
+
+def test_spin_printer() -> None:
+    assert to_spin(parse_ltl("G (a -> F b)")) == "[](((a) -> (<>(b))))"
+    assert "V" in to_spin(parse_ltl("a R b"))
+    assert "W" not in to_spin(parse_ltl("a W b")) and "M" not in to_spin(parse_ltl("a M b"))

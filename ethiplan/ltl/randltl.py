@@ -16,6 +16,8 @@ UNARY_OPS = ("!", "X", "F", "G")
 BINARY_OPS = ("&", "|", "->", "<->", "xor", "U", "R", "W", "M")
 #: the operators spin understands without X (for the differential test)
 SPIN_UNARY = ("!", "F", "G")
+#: binary operators that spin translates without blowing up (it expands <-> and xor)
+SPIN_BINARY = ("&", "|", "->", "U", "R", "W", "M")
 
 
 def random_formula(rng: np.random.Generator, aps: Sequence[str], size: int,
