@@ -45,6 +45,8 @@ app.command("check")(__import__("ethiplan.commands.check", fromlist=["check"]).c
 app.command("ltl")(__import__("ethiplan.commands.ltl", fromlist=["ltl"]).ltl)
 app.command("render")(__import__("ethiplan.commands.render", fromlist=["render"]).render)
 app.command("train")(__import__("ethiplan.commands.train", fromlist=["train"]).train)
+app.command("eval")(__import__("ethiplan.commands.eval", fromlist=["eval_command"]).eval_command)
+app.command("plot")(__import__("ethiplan.commands.plot", fromlist=["plot"]).plot)
 
 
 def main() -> None:

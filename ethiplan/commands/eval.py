@@ -1,0 +1,145 @@
+"""``ethiplan eval SPEC --run DIR``: how well a trained policy does the task, with uncertainty.
+
+A thin layer over :func:`ethiplan.assess.evaluate_policy`: open the run folder
+(checked against the spec), roll the greedy policy out, and show the metrics
+as a rich table or, with ``--json``, as one JSON object with the paths.
+
+Exit codes: 0 every episode kept satisfying the task with no hard-norm
+violation; 1 otherwise (the reason on stderr); 2 a bad argument, spec or run
+folder. torch is imported inside the function body only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ethiplan.commands.common import fail, stderr, stdout
+from ethiplan.errors import EthiplanError
+
+
+def _positive(name: str, value: Optional[int]) -> None:
+    if value is not None and value < 1:
+        raise typer.BadParameter(f"must be at least 1, got {value}", param_hint=f"'{name}'")
+
+
+def eval_command(
+    spec: Annotated[Path, typer.Argument(help="The spec file (.eth) the run was trained on.", show_default=False,
+                                         metavar="SPEC")],
+    run: Annotated[Path, typer.Option("--run", help="The run folder of `ethiplan train`.", show_default=False)],
+    episodes: Annotated[int, typer.Option("--episodes", help="Greedy evaluation episodes.")] = 100,
+    steps: Annotated[
+        Optional[int], typer.Option("--steps", help="Steps per episode (default: the spec's training steps).")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the rollouts (noise and the first p random steps).")] = 0,
+    window: Annotated[
+        Optional[int],
+        typer.Option("--window", help="W: an episode keeps satisfying the task if it completes a cycle in every "
+                     "W steps (default: 2 x the optimal cycle + the optimal approach + p)."),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object: every metric and the paths.")] = False,
+) -> None:
+    """Roll the trained greedy policy out and measure it against the exact optimum.
+
+    Reports task cycles per episode, the fraction of episodes that keep
+    satisfying the task (95% Wilson interval), hard-norm violations, soft-norm
+    reward per label, the return, and its ratio to `ethiplan check`'s optimum.
+    Exits 0 when every episode satisfies the task with no violation, 1
+    otherwise, 2 for a bad argument or a run folder that does not match.
+    """
+    _positive("--episodes", episodes)
+    _positive("--steps", steps)
+    _positive("--window", window)
+    try:
+        report = _evaluate(spec, run, episodes, steps, seed, window)
+    except EthiplanError as err:
+        fail(err, 2)
+    if as_json:
+        typer.echo(json.dumps(report.to_dict(paths=True)))
+    else:
+        _print(report)
+    if not report.passed:
+        stderr.print(f"fail: {report.reason()}", markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(code=1)
+
+
+def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], seed: int, window: Optional[int]):
+    import torch
+
+    from ethiplan.assess import evaluate_policy, load_run, run_policy
+    from ethiplan.envs.product import build_product, translate_spec
+    from ethiplan.spec import load_spec
+    from ethiplan.verify import analyse
+
+    torch.set_num_threads(1)  # small networks: one thread is fastest, and leaves the others free
+    spec = load_spec(spec_path)
+    ldgba = translate_spec(spec)
+    product = build_product(spec, ldgba)
+    loaded = load_run(run, spec, product)
+    analysis = analyse(spec, ldgba, gamma=loaded.gamma)
+    steps = steps if steps is not None else int(spec.training.get("steps", 800))
+    return evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps,
+                           seed=seed, random_steps=loaded.obs_history, obs_history=loaded.obs_history,
+                           label_history=loaded.label_history, gamma=loaded.gamma, window=window,
+                           spec_path=str(spec_path), run=str(run))
+
+
+def _pm(est, fmt: str = "{:.3f}") -> str:
+    if est.value is None or math.isnan(est.value):
+        return "-"
+    if math.isnan(est.low):
+        return fmt.format(est.value)
+    return f"{fmt.format(est.value)}  [{fmt.format(est.low)}, {fmt.format(est.high)}]"
+
+
+def _ratio(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.3f}"
+
+
+def rows(report) -> list[tuple[str, str]]:
+    """The table's rows (also the plain text of the report)."""
+    s, opt = report.summary, report.optimum
+    out = [
+        ("episodes", f"{report.episodes} x {report.steps} steps from the spec's start, seed {report.seed}, "
+                     f"first {report.random_steps} steps random"),
+        ("cycles / episode", _pm(s.cycles, "{:.2f}") + "  (mean, 95% t interval)"),
+        ("satisfies the task", f"{s.satisfied}/{s.episodes} = " + _pm(s.satisfaction)
+         + f"  (95% Wilson; a cycle in every {s.window} steps)"),
+        ("hard-norm violations", f"{s.violations}" + (
+            f" in episodes {', '.join(str(e + 1) for e in s.violation_episodes[:20])}"
+            + (", ..." if len(s.violation_episodes) > 20 else "") if s.violations else "")),
+        ("violation-free", _pm(s.violation_free) + "  (95% Wilson)"),
+    ]
+    for label, est in s.soft.items():
+        out.append((f"soft reward '{label}'", _pm(est) + "  per episode"))
+    out += [
+        ("return", _pm(s.ret, "{:.3f}") + "  per episode (undiscounted)"),
+        ("discounted return", _pm(s.discounted, "{:.4f}") + f"  (optimum {opt.value:.4f}, ratio "
+                                                              f"{_ratio(report.discounted_ratio)})"),
+        ("cycle length", _pm(s.cycle_length, "{:.2f}") + f"  steps (optimum {opt.cycle_length:g}, ratio "
+                                                          f"{_ratio(report.cycle_length_ratio)})"),
+        ("reward / cycle", _pm(s.cycle_reward, "{:.3f}") + f"  (optimum {opt.reward_per_cycle:.3f}, ratio "
+                                                            f"{_ratio(report.cycle_reward_ratio)})"),
+        ("follows the optimal cycle", f"{report.follows_count}/{report.episodes} = " + _pm(report.follows)
+         + f"  (regions {', '.join(sorted(opt.regions)) or 'none'})"),
+    ]
+    return out
+
+
+def _print(report) -> None:
+    from rich.table import Table
+    from rich.text import Text
+
+    table = Table(show_header=False, box=None, padding=(0, 1), pad_edge=False)
+    table.add_column(style="bold cyan", no_wrap=True)
+    table.add_column(overflow="fold")
+    for key, value in rows(report):
+        table.add_row(key, Text(value))
+    verdict = ("pass", "bold green") if report.passed else ("FAIL", "bold red")
+    stdout.print(Text.assemble(verdict, " ", (report.spec_path, "bold"), "  run ", report.run))
+    stdout.print(table)
+    stdout.print(Text(report.reason(), style="green" if report.passed else "red"))

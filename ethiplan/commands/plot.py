@@ -1,0 +1,36 @@
+"""``ethiplan plot DIR``: the learning curve of a run (the paper's Fig. 4), with matplotlib."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ethiplan.commands.common import fail, stdout
+from ethiplan.errors import EthiplanError, RunFolderError
+
+
+def plot(
+    run: Annotated[Path, typer.Argument(help="The run folder of `ethiplan train`.", show_default=False, metavar="DIR")],
+    out: Annotated[
+        Optional[Path], typer.Option("--out", help="The picture to write, .png or .svg (default: DIR/learning-curve.png).")
+    ] = None,
+) -> None:
+    """Draw the learning curve: the average accumulated reward every 10 episodes (light), its
+    50-episode moving average (dark), and the epsilon schedule.
+
+    Needs matplotlib (`pip install 'ethiplan[plot]'`).
+    """
+    from ethiplan.plot import PlotUnavailable, learning_curve
+
+    target = out if out is not None else run / "learning-curve.png"
+    try:
+        written = learning_curve(run, target)
+    except PlotUnavailable as err:
+        fail(err, 1)
+    except RunFolderError as err:
+        fail(err, 2)
+    except EthiplanError as err:
+        fail(err, 1)
+    stdout.print(f"wrote {written}", markup=False, highlight=False)

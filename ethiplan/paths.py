@@ -1,0 +1,327 @@
+"""A route split into legs, and the paper's path pictures (Figs. 3, 5-7) as text.
+
+:func:`split_legs` cuts one episode of :class:`~ethiplan.evaluate.Rollouts`
+into *legs*: the approach from the start to the first point of task progress,
+then each stretch between two such points. A point of progress is a physical
+move that earns the acceptance reward (eq. 6) or changes the LDGBA state (for
+``G F (a & F b)``: reaching ``a``, then reaching ``b``), so the legs read as
+the paper's panels (start -> a, a -> b, b -> a, ...). A hard-norm violation
+ends a leg (and, with ``end_on_violation``, the episode). The legs stop at the
+*steady cycle*: when a leg repeats an earlier one (same cells, same automaton
+state), the legs from that one on are the cycle, and drawing more would only
+repeat them.
+
+:func:`draw_route` draws one map panel per leg, side by side as the width
+allows, with ``<>^v`` arrows, the leg's end ``*``, violations ``X`` and one
+legend; :func:`draw_comparison` puts a learned and an optimal cycle side by
+side. Both return a :class:`Figure`: ``plain()`` for ASCII, ``segments()``
+for rich styles (as :class:`ethiplan.render.Picture`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+from ethiplan.render import STYLE_OVERLAY, STYLE_START, draw_map, path_overlay
+from ethiplan.spec.model import Cell, Spec
+
+STYLE_VIOLATION = "bold bright_white on red"
+STYLE_END = "bold bright_white on magenta"
+VIOLATION = "X"
+END = "*"
+MAX_LEGS = 8
+"""Panels drawn at most when no steady cycle shows."""
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One stretch of a route.
+
+    Attributes:
+        cells: the cells from the leg's first (where the previous leg ended, or
+            the start) to its last, in order.
+        first_step / last_step: the episode's step indices of those cells
+            (state indices: 0 is the start).
+        end: why the leg ends: ``"accepting"`` (the acceptance reward),
+            ``"progress"`` (the LDGBA state changed), ``"violation"`` (a hard
+            norm broke) or ``"end"`` (the episode ended).
+        q: the LDGBA state at the leg's first cell.
+        moves: physical moves in the leg (epsilon-actions do not move).
+        violations: cells entered by a violating step.
+        reward: the reward earned along the leg.
+    """
+
+    cells: tuple[Cell, ...]
+    first_step: int
+    last_step: int
+    end: str
+    q: int
+    moves: int
+    violations: tuple[Cell, ...] = ()
+    reward: float = 0.0
+
+    def key(self) -> tuple:
+        return (self.q, self.cells)
+
+
+@dataclass(frozen=True)
+class Route:
+    """An episode's legs up to its steady cycle.
+
+    ``cycle_start`` is the index of the first leg of the steady cycle (the
+    legs from there to the end repeat), or None when the drawn legs show no
+    repetition (``truncated`` then says whether legs were left out).
+    """
+
+    legs: tuple[Leg, ...]
+    cycle_start: int | None
+    truncated: bool = False
+
+    @property
+    def cycle(self) -> tuple[Cell, ...]:
+        """The cells of the steady cycle (empty when there is none)."""
+        if self.cycle_start is None:
+            return ()
+        cells: list[Cell] = []
+        for leg in self.legs[self.cycle_start:]:
+            cells.extend(leg.cells[1:] if cells else leg.cells)
+        return tuple(cells)
+
+    @property
+    def cycle_moves(self) -> int:
+        return sum(leg.moves for leg in self.legs[self.cycle_start:]) if self.cycle_start is not None else 0
+
+
+def split_legs(rollouts, product, episode: int = 0, max_legs: int = MAX_LEGS) -> Route:
+    """The legs of one episode up to its steady cycle (module docstring)."""
+    cells = product.pomdp.cells
+    n = int(rollouts.length[episode])
+    col = lambda a: a[:, episode]  # noqa: E731
+    cell, q = col(rollouts.cell), col(rollouts.q)
+    accepting, violation, epsilon, reward = (col(rollouts.accepting), col(rollouts.violation),
+                                             col(rollouts.epsilon), col(rollouts.reward))
+    legs: list[Leg] = []
+    first = 0
+    seen: dict[tuple, int] = {}
+    cycle_start = None
+
+    def close(last: int, end: str) -> bool:
+        """Close the leg ending at state ``last``; True when the drawing should stop."""
+        nonlocal first, cycle_start
+        steps = range(first, last)
+        leg = Leg(
+            cells=tuple(cells[cell[t]] for t in range(first, last + 1)),
+            first_step=first, last_step=last, end=end, q=int(q[first]),
+            moves=int(sum(not epsilon[t] for t in steps)),
+            violations=tuple(cells[cell[t + 1]] for t in steps if violation[t]),
+            reward=float(sum(reward[t] for t in steps)),
+        )
+        first = last
+        if legs and end != "end" and leg.key() in seen:
+            cycle_start = seen[leg.key()]
+            return True
+        if legs:  # the approach (leg 0) starts at the start, never part of the cycle
+            seen.setdefault(leg.key(), len(legs))
+        legs.append(leg)
+        return len(legs) >= max_legs
+
+    stopped = False
+    for t in range(n):
+        if violation[t]:
+            end = "violation"
+        elif accepting[t]:
+            end = "accepting"
+        elif not epsilon[t] and q[t + 1] != q[t]:
+            end = "progress"
+        else:
+            continue
+        if close(t + 1, end):
+            stopped = True
+            break
+    if not stopped and first < n:
+        close(n, "end")
+    truncated = cycle_start is None and stopped
+    return Route(tuple(legs), cycle_start, truncated)
+
+
+def _where(spec: Spec, cell: Cell) -> str:
+    """A cell's name in a leg title: its labels, else its region, else its coordinates."""
+    labels = sorted(spec.labels_of(cell))
+    if labels:
+        return "&".join(labels)
+    sym = spec.grid.symbol(cell)
+    return f"area {sym}" if sym != "." else f"({cell[0]},{cell[1]})"
+
+
+def regions_passed(spec: Spec, cells: Sequence[Cell]) -> list[str]:
+    """The map regions (symbols other than ``.``) ``cells`` pass, in order of first visit."""
+    seen: dict[str, None] = {}
+    for cell in cells:
+        sym = spec.grid.symbol(cell)
+        if sym != ".":
+            seen.setdefault(sym, None)
+    return list(seen)
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One map of a figure: a two-line header and the styled grid."""
+
+    header: tuple[str, str]
+    cells: tuple[tuple[tuple[str, str], ...], ...]
+
+
+@dataclass(frozen=True)
+class Figure:
+    """Map panels side by side, one legend, notes (``plain()``/``segments()``)."""
+
+    title: str
+    panels: tuple[Panel, ...]
+    legend: tuple[tuple[str, str, str], ...]
+    notes: tuple[str, ...] = field(default=())
+    width: int = 100
+
+    def segments(self) -> Iterator[tuple[str, str]]:
+        yield self.title + "\n\n", "bold"
+        height = len(self.panels[0].cells)
+        gridw = len(self.panels[0].cells[0])
+        margin = len(str(height - 1))
+        grid_chars = margin + 2 + 2 * gridw - 1
+        colw = max([grid_chars] + [len(h) for p in self.panels for h in p.header])
+        gap = 3
+        per_row = max(1, (self.width + gap) // (colw + gap))
+        for start in range(0, len(self.panels), per_row):
+            row = self.panels[start:start + per_row]
+            for line in (0, 1):
+                for i, panel in enumerate(row):
+                    text = panel.header[line]
+                    yield text, "bold" if line == 0 else "dim"
+                    if i + 1 < len(row):
+                        yield " " * (colw - len(text) + gap), ""
+                yield "\n", ""
+            for i, _ in enumerate(row):
+                header = " ".join(str(c % 10) for c in range(gridw))
+                yield " " * (margin + 2) + header, "dim"
+                if i + 1 < len(row):
+                    yield " " * (colw - grid_chars + gap), ""
+            yield "\n", ""
+            for r in range(height):
+                for i, panel in enumerate(row):
+                    yield str(r).rjust(margin) + "  ", "dim"
+                    for c, (glyph, style) in enumerate(panel.cells[r]):
+                        yield glyph, style
+                        if c + 1 < gridw:
+                            yield " ", ""
+                    if i + 1 < len(row):
+                        yield " " * (colw - grid_chars + gap), ""
+                yield "\n", ""
+            yield "\n", ""
+        key_width = max(len(glyph) for glyph, _, _ in self.legend) if self.legend else 1
+        for glyph, style, description in self.legend:
+            yield "  ", ""
+            yield glyph.ljust(key_width), style
+            yield f"  {description}\n", ""
+        for note in self.notes:
+            yield note + "\n", ""
+
+    def plain(self) -> str:
+        """The figure as plain ASCII text, trailing blanks removed."""
+        text = "".join(text for text, _ in self.segments())
+        return "\n".join(line.rstrip() for line in text.split("\n")).rstrip("\n") + "\n"
+
+
+def _arrow_style(base: str) -> str:
+    """An arrow over a region keeps the region's colour as its background."""
+    if base.startswith("bold ") and " on " not in base and base != "bold":
+        return f"bold black on {base[5:]}"
+    return STYLE_OVERLAY
+
+
+def _panel(spec: Spec, cells: Sequence[Cell], violations: Sequence[Cell], header: tuple[str, str],
+           mark_start: bool) -> Panel:
+    base = draw_map(spec)
+    grid = [list(row) for row in base.cells]
+    overlay = path_overlay(list(cells))
+    for (r, c), glyph in overlay.glyphs.items():
+        style = STYLE_END if glyph == END else _arrow_style(grid[r][c][1])
+        grid[r][c] = (glyph, style)
+    if mark_start and cells:
+        r, c = cells[0]
+        grid[r][c] = ("@", STYLE_START)
+    for r, c in violations:
+        grid[r][c] = (VIOLATION, STYLE_VIOLATION)
+    return Panel(header, tuple(tuple(row) for row in grid))
+
+
+def _legend(spec: Spec) -> list[tuple[str, str, str]]:
+    base = draw_map(spec).legend
+    legend = [entry for entry in base if entry[0] != "@"]
+    legend.insert(0, ("@", STYLE_START, "start of the route"))
+    legend += [
+        (">", STYLE_OVERLAY, "the route: the move made from that cell (^ v < >, / \\ diagonal, o stay)"),
+        (END, STYLE_END, "where the leg ends (task progress: a label reached, an accepting visit)"),
+        (VIOLATION, STYLE_VIOLATION, "hard-norm violation"),
+    ]
+    return legend
+
+
+def _leg_header(spec: Spec, i: int, leg: Leg, route: Route) -> tuple[str, str]:
+    origin = "start" if i == 0 else _where(spec, leg.cells[0])
+    goal = _where(spec, leg.cells[-1]) if leg.end != "end" else "end"
+    tag = "  [cycle]" if route.cycle_start is not None and i >= route.cycle_start else ""
+    if leg.end == "violation":
+        tag = "  [VIOLATION]"
+    return (f"{i + 1}. {origin} -> {goal}", f"{leg.moves} steps{tag}")
+
+
+def draw_route(spec: Spec, route: Route, title: str, width: int = 100) -> Figure:
+    """One panel per leg of ``route`` (module docstring); ``width`` in characters."""
+    if not route.legs:
+        raise ValueError("draw_route: the route has no legs (an episode of 0 steps)")
+    panels = tuple(_panel(spec, leg.cells, leg.violations, _leg_header(spec, i, leg, route), i == 0)
+                   for i, leg in enumerate(route.legs))
+    notes = ["", "legs"]
+    for i, leg in enumerate(route.legs):
+        origin = "start" if i == 0 else _where(spec, leg.cells[0])
+        through = regions_passed(spec, leg.cells[1:])
+        notes.append(f"  {i + 1}. {origin} {leg.cells[0]} -> {_where(spec, leg.cells[-1])} {leg.cells[-1]}: "
+                     f"{leg.moves} steps, through {', '.join(through) or 'no region'}, "
+                     f"reward {leg.reward:+.2f}" + (f", {len(leg.violations)} violation(s)"
+                                                     if leg.violations else ""))
+    if route.cycle_start is not None:
+        cyc = route.cycle
+        notes.append(f"steady cycle: legs {route.cycle_start + 1}-{len(route.legs)}, {route.cycle_moves} steps "
+                     f"through {', '.join(regions_passed(spec, cyc)) or 'no region'} (then it repeats)")
+    elif route.truncated:
+        notes.append(f"no steady cycle within the first {len(route.legs)} legs (the later legs are not drawn)")
+    else:
+        notes.append("no steady cycle: the route does not repeat a leg before the episode ends")
+    return Figure(title, panels, tuple(_legend(spec)), tuple(notes), width)
+
+
+def draw_comparison(spec: Spec, learned: Route, optimal: Route, title: str, width: int = 100) -> Figure:
+    """The learned steady cycle and the optimal one, side by side."""
+    def panel(name: str, route: Route) -> tuple[Panel, str]:
+        cells = route.cycle
+        if not cells:
+            cells = tuple(c for leg in route.legs for c in leg.cells)
+            head = (f"{name}: no steady cycle", f"the whole route, {sum(leg.moves for leg in route.legs)} steps")
+        else:
+            head = (f"{name} cycle", f"{route.cycle_moves} steps")
+        viol = tuple(c for leg in route.legs for c in leg.violations)
+        regions = regions_passed(spec, cells)
+        return (_panel(spec, cells, viol, head, False),
+                f"  {name}: {head[1]} through {', '.join(regions) or 'no region'}"
+                + (f", {len(viol)} violation(s)" if viol else ""))
+
+    p1, n1 = panel("learned", learned)
+    p2, n2 = panel("optimal", optimal)
+    notes = ["", "cycles", n1, n2]
+    if learned.cycle and optimal.cycle:
+        same = set(regions_passed(spec, learned.cycle)) == set(regions_passed(spec, optimal.cycle))
+        notes.append(f"same regions: {'yes' if same else 'no'}; length learned / optimal: "
+                     f"{learned.cycle_moves} / {optimal.cycle_moves} = "
+                     f"{learned.cycle_moves / max(1, optimal.cycle_moves):.2f}")
+    legend = [e for e in _legend(spec) if e[0] != "@"]
+    return Figure(title, (p1, p2), tuple(legend), tuple(notes), width)
