@@ -52,6 +52,7 @@ CASES = [
     ("syntax-name-unquoted", 'name "tiny"', "name tiny", "the name must be a quoted string", 1, 6, None),
     ("syntax-unterminated-string", 'name "tiny"', 'name "tiny', "unterminated string", 1, 6, None),
     ("syntax-missing-formula", "task G F goal", "task", "missing LTL formula", 15, 1, "same line"),
+    ("syntax-wrapped-formula", "task G F goal", "task G F (goal &\n  goal)", "unexpected name 'goal'", 15, 3, "must fit on its keyword's line"),
     ("syntax-negative-space", "soft hazard -0.5", "soft hazard - 0.5", "unexpected character '-'", 16, 13, "without a space"),
     ("map-ragged", "  . # h", "  . # h .", "ragged map", 4, 3, "row lengths: 3, 4"),
     ("map-bad-symbol", "  . # h", "  . # h!", "invalid cell symbol 'h!'", 4, 7, None),
@@ -129,6 +130,13 @@ def test_every_issue_error_kind_is_in_the_table() -> None:
     assert {"syntax", "map", "label", "ltl", "start", "probability", "duplicate", "actions"} <= kinds
     assert {"map-ragged", "label-unknown-symbol", "label-no-region", "ltl-unknown-ap", "ltl-syntax-eof"} <= ids
     assert {"start-obstacle", "start-off-map", "map-empty", "duplicate-section"} <= ids
+
+
+def test_huge_formula_is_a_clean_error() -> None:
+    text = BASE.replace("task G F goal", "task " + " & ".join(["goal"] * 3000))
+    with pytest.raises(SpecError) as info:
+        parse_spec(text)
+    assert (info.value.line, info.value.column) == (14, 6)
 
 
 def test_swapped_start_gets_a_hint() -> None:

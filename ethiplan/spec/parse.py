@@ -355,6 +355,8 @@ def syntax_error(exc: UnexpectedInput, text: str, path: str) -> SpecError:
         if "LABEL_HEAD" in expected and tok.type in ("NAME", "SYMBOL", "INT", "NUMBER"):
             message = f"expected a label name followed by ':', found {_describe_token(tok)}"
             hint = "a label is written  name: region region ...  e.g.  hazard: 1 2"
+        if tok.type != "$END" and _after_formula_line(text, tok):
+            hint = (hint + "; " if hint else "") + "a formula must fit on its keyword's line"
         if tok.type != "$END" and _unclosed_block_before(text, tok):
             hint = (hint + "; " if hint else "") + "is a '}' missing before this line?"
         if tok.type == "LABEL_HEAD" and "LABEL_HEAD" not in expected:
@@ -374,6 +376,17 @@ def syntax_error(exc: UnexpectedInput, text: str, path: str) -> SpecError:
     else:  # pragma: no cover - UnexpectedEOF is not raised by LALR
         message, hint, length = "unexpected end of file", None, 1
     return SpecError(message, path=path, source=text, location=SourceLocation(line, column, length), hint=hint)
+
+
+def _after_formula_line(text: str, tok: Token) -> bool:
+    """Whether ``tok`` starts the line right after a task/hard line (a wrapped formula)."""
+    lines = text.split("\n")
+    if not (isinstance(tok.line, int) and 2 <= tok.line <= len(lines)):
+        return False
+    if lines[tok.line - 1][: tok.column - 1].strip():
+        return False
+    previous = lines[tok.line - 2].split()
+    return bool(previous) and previous[0] in ("task", "hard") and str(tok).strip() not in SECTIONS
 
 
 def _unclosed_block_before(text: str, tok: Token) -> bool:

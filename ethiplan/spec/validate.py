@@ -363,6 +363,9 @@ def _formula(ck: _Checker, section: RawSection, names: tuple[str, ...]) -> LtlTe
         column = span.column + exc.column - 1 if exc.line == 1 else exc.column
         hint = "expected " + ", ".join(exc.expected) if exc.expected else None
         raise ck.error(f"LTL syntax error: {exc.message}", SourceLocation(line, column, max(1, exc.length)), hint) from None
+    except RecursionError:
+        # The LTL parser's tree walk is recursive; a formula this deep is not a real one.
+        raise ck.error("formula too deeply nested", tok, "split it into several hard norms") from None
     for ap, line, column in ap_occurrences(tok.value):
         if ap not in names:
             declared = ", ".join(names) if names else "none (add a labels section)"
