@@ -306,3 +306,10 @@ def test_readme_documents_the_language(update_golden: bool) -> None:
     for keyword in SECTIONS:
         assert re.search(rf"^### .*`{keyword}\b", section, re.M), keyword
     assert "## Errors" in readme
+
+
+def test_crlf_and_tabs_mean_the_same() -> None:
+    text = (SPECS / "scenario1.eth").read_text()
+    spec = strip_spans(parse_spec(text))
+    assert strip_spans(parse_spec(text.replace("\n", "\r\n"))) == spec
+    assert strip_spans(parse_spec(text.replace("  ", "\t"))) == spec
