@@ -41,6 +41,8 @@ def cases():
                          training={"steps": 6, "end_on_violation": False}), ldgba_fg()),
         ("gfagfb", make_spec(SMALL, labels=SMALL_LABELS, start=((1, 0),), task="G F a & G F b", slip=0.1,
                              training={"steps": 11}), ldgba_gf_a_gf_b()),
+        ("random", make_spec(SMALL, labels=SMALL_LABELS, start=((1, 1),), hard=("G !c",),
+                             training={"steps": 5, "random_start": True}), ldgba_gf_a_then_b()),
     ]
 
 
@@ -293,3 +295,16 @@ def test_violation_terminates_by_default():
     assert info["violation"] and not term
     _, _, term, _, info = env.step(0)
     assert not info["violation"] and info["q"] == 2
+
+
+def test_random_starts_cover_the_satisfiable_cells():
+    from ethiplan.verify import satisfiable_cells
+
+    spec, ldgba = CASES["random"]
+    env = BatchedProductEnv(spec, ldgba, num_envs=400, seed=0)
+    obs, info = env.reset()
+    expected = set(satisfiable_cells(env.product))
+    assert set(env.start_cells) == expected
+    assert set(info["cell"].tolist()) == expected  # 400 draws over a handful of cells
+    fixed = BatchedProductEnv(spec, ldgba, num_envs=3, seed=0, random_start=False)
+    assert fixed.start_cells == (fixed.product.pomdp.index[(1, 1)],)

@@ -8,6 +8,7 @@ random physical moves drawn before the clock starts; automatic resets
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -72,6 +73,7 @@ def _fmt(rate: float) -> str:
 
 def run(quick: bool = False) -> str:
     seconds = 0.3 if quick else 2.0
+    load = os.getloadavg()[0]
     rows = []
     for name in SCENARIOS:
         spec, product = _load(name)
@@ -82,8 +84,8 @@ def run(quick: bool = False) -> str:
         "## Environment throughput",
         "",
         "Product steps per second (one copy advanced one step), random physical actions,",
-        "automatic resets included; best of one run of "
-        f"{seconds:g} s per cell{' (quick)' if quick else ''}.",
+        f"automatic resets included; one run of {seconds:g} s per cell{' (quick)' if quick else ''}; "
+        f"load average {load:.1f} when it started (the 2 cores are shared).",
         "",
         head,
         "|" + "---|" * (len(SIZES) + 2),
