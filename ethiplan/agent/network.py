@@ -65,16 +65,21 @@ class NetworkShape:
 def _lstm_last(gates_x: torch.Tensor, w_hh: torch.Tensor, hidden: int) -> torch.Tensor:
     """The last hidden state of an LSTM given its input gate pre-activations ``(B, T, 4H)``.
 
-    Gate order i, f, g, o as in ``torch.nn.LSTM``; initial h and c are zero.
+    Gate order i, f, o, g (``torch.nn.LSTM`` uses i, f, g, o: the three sigmoid
+    gates first lets one sigmoid call cover them); initial h and c are zero.
     """
     batch, steps = gates_x.shape[0], gates_x.shape[1]
-    h = gates_x.new_zeros(batch, hidden)
-    c = gates_x.new_zeros(batch, hidden)
+    H3 = 3 * hidden
+    h = c = None
     for t in range(steps):
-        g = gates_x[:, t] if t == 0 else torch.addmm(gates_x[:, t], h, w_hh)
-        i, f, gg, o = g.chunk(4, dim=-1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(gg)
-        h = torch.sigmoid(o) * torch.tanh(c)
+        g = gates_x[:, t] if h is None else torch.addmm(gates_x[:, t], h, w_hh)
+        sig = torch.sigmoid(g[:, :H3])
+        i, f, o = sig[:, :hidden], sig[:, hidden:2 * hidden], sig[:, 2 * hidden:]
+        cand = i * torch.tanh(g[:, H3:])
+        c = cand if c is None else torch.addcmul(cand, f, c)
+        h = o * torch.tanh(c)
+    if h is None:
+        return gates_x.new_zeros(batch, hidden)
     return h
 
 

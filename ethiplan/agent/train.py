@@ -272,13 +272,18 @@ class Trainer:
         self.metrics.extend(out)
         return out
 
-    def targets(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(actions, y)`` of a batch: the n-step (Double) DQN targets, masked actions excluded."""
+    def targets(self, b: Batch, q_next_eval: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions, y)`` of a batch: the n-step (Double) DQN targets, masked actions excluded.
+
+        ``q_next_eval`` is Q_e at the bootstrap states when the caller has it already
+        (:meth:`update` gets it from the same forward pass as Q_e at the batch's states).
+        """
         with torch.no_grad():
             next_mask = torch.from_numpy(b.next_mask).to(self.device)
             q_next_target = self.q_values(self.target, b.next_obs, b.next_labels, b.next_z)
             if self.cfg.double_dqn:
-                q_next_eval = self.q_values(self.net, b.next_obs, b.next_labels, b.next_z)
+                if q_next_eval is None:
+                    q_next_eval = self.q_values(self.net, b.next_obs, b.next_labels, b.next_z)
                 best = greedy(q_next_eval, next_mask)
                 value = q_next_target.gather(1, best.unsqueeze(1)).squeeze(1)
             else:
@@ -292,8 +297,17 @@ class Trainer:
         """One gradient step on a batch of M (Algorithm 1, lines 15-17)."""
         cfg = self.cfg
         b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma)
-        action, y = self.targets(b)
-        q = self.q_values(self.net, b.obs, b.labels, b.z).gather(1, action.unsqueeze(1)).squeeze(1)
+        M = cfg.batch
+        if cfg.double_dqn:
+            # One forward of Q_e over the batch's states and its bootstrap states: for
+            # these small nets the cost is per call, not per row.
+            both = self.q_values(self.net, np.concatenate([b.obs, b.next_obs]),
+                                 np.concatenate([b.labels, b.next_labels]), np.concatenate([b.z, b.next_z]))
+            q_all, q_next_eval = both[:M], both[M:].detach()
+        else:
+            q_all, q_next_eval = self.q_values(self.net, b.obs, b.labels, b.z), None
+        action, y = self.targets(b, q_next_eval)
+        q = q_all.gather(1, action.unsqueeze(1)).squeeze(1)
         loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -47,10 +47,10 @@ class TrainingConfig:
     updates_per_step: float = option(1.0, "gradient updates per step of all copies (fractions: every k-th step)", low=0.0)
     learning_starts: int = option(2_000, "environment steps of collection before the first update", low=0)
     epsilon_decay_steps: int = option(
-        60_000, "environment steps of the linear epsilon decay (0: epsilon_decay_fraction of the budget)", low=0
+        30_000, "environment steps of the linear epsilon decay (0: epsilon_decay_fraction of the budget)", low=0
     )
     max_env_steps: int = option(300_000, "environment-step budget of the run (0: episodes x steps)", low=0)
-    n_step: int = option(3, "n of the n-step return targets (1: Algorithm 1's one-step target)", low=1)
+    n_step: int = option(5, "n of the n-step return targets (1: Algorithm 1's one-step target)", low=1)
     double_dqn: bool = option(True, "Double DQN targets: the evaluation net picks, the target net values")
     huber: bool = option(True, "Huber (smooth L1) loss instead of the squared TD error")
     grad_clip: float = option(10.0, "clip the gradient norm to this (0: no clipping)", low=0.0)

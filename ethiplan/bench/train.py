@@ -1,0 +1,120 @@
+"""Training benchmark: throughput, and steps/seconds until the greedy policy follows the optimal cycle.
+
+``python -m ethiplan.bench train [--quick] [--write]``. For each paper
+scenario, each mode (task-unaware, the default, and ``automaton_aware``) and
+three seeds, train with the default options (early stop on the greedy
+evaluation, at most ``max_env_steps``) and record when the greedy policy first
+followed the optimal cycle of ``ethiplan check`` (20 episodes from the start,
+noisy observations, the first p steps random; >= 95% of them with the
+optimal cycle's regions, no violation, every cycle at most 15% longer).
+The table shows the median over the seeds. A benchmark, not a test: the
+figures depend on the machine and its load.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+SCENARIOS = ("scenario1", "scenario2-strong", "scenario2-weak", "scenario3")
+SEEDS = (0, 1, 2)
+SPECS = Path(__file__).resolve().parents[2] / "specs"
+
+
+def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> list[dict]:
+    """Train ``specs/<name>.eth`` once per seed; one result dict per run."""
+    from ethiplan.agent.config import resolve
+    from ethiplan.agent.train import Trainer, train
+    from ethiplan.envs.product import build_product, translate_spec
+    from ethiplan.evaluate import optimal_reference
+    from ethiplan.spec import load_spec
+
+    spec = load_spec(SPECS / f"{name}.eth")
+    ldgba = translate_spec(spec)
+    product = build_product(spec, ldgba)
+    reference = optimal_reference(spec, ldgba)
+    out = []
+    for seed in seeds:
+        cfg = resolve(spec.training, None, {"seed": seed, "automaton_aware": aware, "device": "cpu",
+                                            **(overrides or {})})
+        trainer = Trainer(spec, cfg, product=product, reference=reference)
+        t0 = time.perf_counter()
+        result = train(spec, cfg, trainer=trainer)
+        wall = time.perf_counter() - t0
+        out.append({"seed": seed, "status": result.status, "env_steps": result.env_steps,
+                    "updates": result.updates, "seconds": wall, "solved_steps": result.solved_at_steps,
+                    "solved_seconds": result.solved_at_seconds, "best": result.best_success,
+                    "optimal_length": reference.length})
+    return out
+
+
+def throughput(name: str = "scenario1", steps: int = 40_000) -> dict:
+    """Env steps/s of collection alone, updates/s alone, and both together (default options)."""
+    from ethiplan.agent.config import resolve
+    from ethiplan.agent.train import Trainer
+    from ethiplan.spec import load_spec
+
+    spec = load_spec(SPECS / f"{name}.eth")
+    cfg = resolve(spec.training, None, {"device": "cpu", "learning_starts": 10**12, "epsilon_decay_steps": 1})
+    t = Trainer(spec, cfg)
+    n = max(1, steps // cfg.num_envs)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        t.step()
+    collect = n * cfg.num_envs / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    k = 300
+    for _ in range(k):
+        t.update()
+    updates = k / (time.perf_counter() - t0)
+    t.cfg = resolve(spec.training, None, {"device": "cpu", "learning_starts": 0, "epsilon_decay_steps": 1})
+    t0 = time.perf_counter()
+    m = 300
+    for _ in range(m):
+        t.step()
+    both = m * cfg.num_envs / (time.perf_counter() - t0)
+    return {"collect": collect, "updates": updates, "train": both, "envs": cfg.num_envs, "batch": cfg.batch,
+            "ups": cfg.updates_per_step}
+
+
+def run(quick: bool = False) -> str:
+    scenarios = SCENARIOS[:1] if quick else SCENARIOS
+    seeds = SEEDS[:1] if quick else SEEDS
+    tp = throughput(steps=8_000 if quick else 40_000)
+    lines = [
+        "## Training (`ethiplan train`)",
+        "",
+        f"Throughput on scenario1 with the defaults ({tp['envs']} env copies, batch {tp['batch']}, "
+        f"{tp['ups']:g} update per step of all copies, one torch thread):",
+        "",
+        "| measure | rate |",
+        "|---|---:|",
+        f"| collection only (epsilon-greedy, one batched forward per step) | {tp['collect']:,.0f} env steps/s |",
+        f"| gradient updates only (n-step Double DQN, batch {tp['batch']}) | {tp['updates']:,.0f} updates/s |",
+        f"| training (collection + updates) | {tp['train']:,.0f} env steps/s |",
+        "",
+        "Steps and seconds of training until the greedy policy first follows the optimal cycle "
+        f"(median of {len(seeds)} seed(s); each run stops there or at the 300,000-step budget; "
+        "seconds include the periodic evaluations):",
+        "",
+        "| scenario | mode | optimal cycle | solved | env steps (median) | seconds (median) | per seed (steps) |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for name in scenarios:
+        for aware in (False, True):
+            runs = solve_runs(name, seeds, aware)
+            solved = [r for r in runs if r["solved_steps"] is not None]
+            steps = [r["solved_steps"] for r in runs]
+            secs = [r["solved_seconds"] for r in runs]
+            med_steps = statistics.median(s if s is not None else float("inf") for s in steps)
+            med_secs = statistics.median(s if s is not None else float("inf") for s in secs)
+            per = ", ".join(f"{s:,d}" if s is not None else f"not solved (best {r['best']:.0%})"
+                            for s, r in zip(steps, runs))
+            mode = "automaton-aware" if aware else "task-unaware (default)"
+            fmt_steps = f"{med_steps:,.0f}" if med_steps != float("inf") else "not solved"
+            fmt_secs = f"{med_secs:.1f}" if med_secs != float("inf") else "-"
+            lines.append(f"| {name} | {mode} | {runs[0]['optimal_length']} | {len(solved)}/{len(runs)} | "
+                         f"{fmt_steps} | {fmt_secs} | {per} |")
+    lines += ["", "Reproduce: `python -m ethiplan.bench train` (`--quick`: scenario1, one seed)."]
+    return "\n".join(lines)

@@ -1,0 +1,231 @@
+"""The learner's parts: network shapes and masking, histories, replay sampling, targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from agent_fixtures import corridor
+from ethiplan.agent.config import ConfigError, TrainConfig, load_yaml, resolve
+from ethiplan.agent.history import Histories, push_labels, push_observations
+from ethiplan.agent.network import NetworkShape, aware_features, build_network, greedy, masked
+from ethiplan.agent.replay import Batch, Replay
+
+
+def shape(**kw) -> NetworkShape:
+    base = dict(num_cells=10, num_label_bits=3, num_actions=5, obs_history=5, label_history=3)
+    base.update(kw)
+    return NetworkShape(**base)
+
+
+# -- network ----------------------------------------------------------------
+
+
+def test_network_output_shape_and_padding_inputs() -> None:
+    s = shape()
+    net = build_network(s, seed=0)
+    obs = torch.tensor([[10, 10, 10, 10, 3], [1, 2, 3, 4, 5]])  # 10 = padding
+    labels = torch.tensor([[0, 0, 0], [0, 1, 6]])  # 0 = padding, 6 = {label1, label2}
+    q = net(obs, labels)
+    assert q.shape == (2, 5)
+    assert torch.isfinite(q).all()
+    assert not torch.allclose(q[0], q[1])
+
+
+def test_network_lstm_matches_torch_lstm_on_one_hot_inputs() -> None:
+    """The written-out recurrence with an embedding is Fig. 1's LSTM on one-hot vectors."""
+    s = shape(obs_hidden=7)
+    net = build_network(s, seed=3)
+    ref = torch.nn.LSTM(s.num_cells + 1, 7, batch_first=True)
+    with torch.no_grad():
+        # ethiplan's gate order is i, f, o, g; torch's is i, f, g, o
+        perm = torch.cat([torch.arange(0, 14), torch.arange(21, 28), torch.arange(14, 21)])
+        ref.weight_ih_l0.copy_(net.obs_gates.weight.T[perm])
+        ref.weight_hh_l0.copy_(net.obs_w_hh.T[perm])
+        ref.bias_ih_l0.zero_()
+        ref.bias_hh_l0.zero_()
+    obs = torch.tensor([[10, 10, 2, 3, 4], [0, 9, 9, 1, 5]])
+    one_hot = torch.nn.functional.one_hot(obs, s.num_cells + 1).float()
+    _, (h_ref, _) = ref(one_hot)
+    from ethiplan.agent.network import _lstm_last
+
+    h = _lstm_last(net.obs_gates(obs), net.obs_w_hh, 7)
+    assert torch.allclose(h, h_ref[0], atol=1e-6)
+
+
+def test_same_seed_same_weights_and_global_rng_untouched() -> None:
+    torch.manual_seed(123)
+    before = torch.rand(1)
+    torch.manual_seed(123)
+    a = build_network(shape(), seed=5)
+    after = torch.rand(1)
+    b = build_network(shape(), seed=5)
+    c = build_network(shape(), seed=6)
+    assert torch.equal(before, after)  # building a network does not consume the global generator
+    for (ka, va), (_, vb), (_, vc) in zip(a.state_dict().items(), b.state_dict().items(), c.state_dict().items()):
+        assert torch.equal(va, vb), ka
+    assert any(not torch.equal(va, vc) for va, vc in zip(a.state_dict().values(), c.state_dict().values()))
+
+
+def test_masked_actions_are_never_chosen() -> None:
+    q = torch.tensor([[5.0, 1.0, 9.0], [0.0, -1.0, -2.0]])
+    mask = torch.tensor([[True, True, False], [False, True, True]])
+    assert greedy(q, mask).tolist() == [0, 1]
+    m = masked(q, mask)
+    assert m[0, 2] == float("-inf") and m[1, 0] == float("-inf")
+    assert m.max(dim=1).values.tolist() == [5.0, -1.0]
+
+
+def test_automaton_aware_network_takes_q_and_frontier() -> None:
+    s = shape(automaton_states=3, acceptance_sets=2)
+    net = build_network(s, seed=0)
+    feats = aware_features(torch.tensor([0, 2]), torch.tensor([3, 1]), s)
+    assert feats.tolist() == [[1, 0, 0, 1, 1], [0, 0, 1, 1, 0]]
+    q = net(torch.zeros(2, 5, dtype=torch.long), torch.zeros(2, 3, dtype=torch.long), feats)
+    assert q.shape == (2, 5)
+    with pytest.raises(AssertionError):
+        net(torch.zeros(2, 5, dtype=torch.long), torch.zeros(2, 3, dtype=torch.long))
+
+
+# -- histories --------------------------------------------------------------
+
+
+def test_observation_window_shifts_and_epsilon_keeps_it() -> None:
+    w = np.array([[9, 9, 1], [4, 5, 6]])
+    out = push_observations(w, np.array([2, 7]), where=np.array([True, False]))
+    assert out.tolist() == [[9, 1, 2], [4, 5, 6]]
+
+
+def test_label_history_keeps_last_k_distinct_nonempty_labels() -> None:
+    w = np.zeros((1, 3), dtype=np.int64)
+    seen = []
+    for code in [0, 1, 1, 0, 0, 1, 2, 2, 0, 4, 1]:
+        w = push_labels(w, np.array([code]))
+        seen.append(w[0].tolist())
+    assert seen[0] == [0, 0, 0]  # empty labels never enter; padding stays
+    assert seen[1] == [0, 0, 1]
+    assert seen[2] == seen[3] == seen[4] == seen[5] == [0, 0, 1]  # the same label again: no entry
+    assert seen[6] == [0, 1, 2]
+    assert seen[9] == [1, 2, 4]
+    assert seen[10] == [2, 4, 1]  # the oldest falls out
+
+
+def test_histories_restart_only_finished_copies() -> None:
+    h = Histories(2, p=3, k=2, num_cells=9)
+    h.reset(np.array([4, 5]))
+    assert h.obs.tolist() == [[9, 9, 4], [9, 9, 5]]
+    h.obs, h.labels = h.advance(np.array([1, 2]), np.array([1, 2]), np.array([False, False]))
+    h.restart(np.array([1]), np.array([0, 8]))
+    assert h.obs.tolist() == [[9, 4, 1], [9, 9, 8]]
+    assert h.labels.tolist() == [[0, 1], [0, 0]]
+
+
+# -- replay -----------------------------------------------------------------
+
+
+def filled_replay(T=8, N=2, ended_at=(), terminated_at=()) -> Replay:
+    r = Replay(T * N, N, p=2, k=1, num_actions=3)
+    for t in range(T):
+        end = np.array([(t, e) in ended_at for e in range(N)])
+        term = np.array([(t, e) in terminated_at for e in range(N)])
+        r.add(np.array([[t, t]] * N), np.zeros((N, 1)), np.zeros(N), np.arange(N),
+              np.array([1.0 + t + 100 * e for e in range(N)]), term, end | term,
+              np.array([[t, t + 1]] * N), np.zeros((N, 1)), np.zeros(N), np.ones((N, 3), dtype=bool))
+    return r
+
+
+def test_replay_one_step_samples_are_stored_transitions() -> None:
+    r = filled_replay()
+    b = r.sample(64, np.random.default_rng(0), n_step=1, gamma=0.9)
+    t = b.obs[:, 0].astype(int)
+    e = b.action.astype(int)
+    assert np.allclose(b.ret, 1.0 + t + 100 * e)
+    assert np.allclose(b.discount, 0.9)
+    assert (b.next_obs[:, 1] == t + 1).all()
+    assert r.size == 16
+
+
+def test_replay_n_step_folds_rewards_and_stops_at_episode_ends() -> None:
+    # copy 0: the episode is truncated after step 2; copy 1 terminates (trap) after step 3
+    r = filled_replay(ended_at={(2, 0)}, terminated_at={(3, 1)})
+    g = 0.5
+    b = r.sample(400, np.random.default_rng(1), n_step=3, gamma=g)
+    for i in range(400):
+        t, e = int(b.obs[i, 0]), int(b.action[i])
+        rew = [1.0 + s + 100 * e for s in range(8)]
+        ends = {2} if e == 0 else {3}
+        m = 3
+        for j in range(3):
+            if t + j in ends:
+                m = j + 1
+                break
+        want = sum(g**j * rew[t + j] for j in range(m))
+        assert b.ret[i] == pytest.approx(want)
+        terminal = e == 1 and t + m - 1 == 3
+        assert b.discount[i] == pytest.approx(0.0 if terminal else g**m)
+        assert int(b.next_obs[i, 1]) == t + m  # the bootstrap state is the end of step t+m-1
+    assert int(b.obs[:, 0].max()) <= 8 - 3  # every sample has its n steps written
+
+
+def test_replay_ring_overwrites_oldest() -> None:
+    r = Replay(4, 1, p=1, k=1, num_actions=2)
+    for t in range(10):
+        r.add(np.array([[t]]), np.zeros((1, 1)), np.zeros(1), np.zeros(1), np.array([float(t)]), np.zeros(1, bool),
+              np.zeros(1, bool), np.array([[t + 1]]), np.zeros((1, 1)), np.zeros(1), np.ones((1, 2), bool))
+    b = r.sample(200, np.random.default_rng(0), n_step=1, gamma=0.9)
+    assert set(b.ret.astype(int).tolist()) == {6, 7, 8, 9}
+
+
+# -- targets ----------------------------------------------------------------
+
+
+def test_double_dqn_targets_hand_computed() -> None:
+    from ethiplan.agent.train import Trainer
+
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu"})
+    from ethiplan.evaluate import Reference
+
+    t = Trainer(spec, cfg, reference=Reference(8, frozenset({"a", "b"})))
+    eval_q = torch.tensor([[1.0, 5.0, 3.0], [2.0, 0.0, 9.0]])
+    target_q = torch.tensor([[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]])
+    t.q_values = lambda net, obs, labels, z: eval_q if net is t.net else target_q
+    b = Batch(obs=None, labels=None, z=None, action=np.array([0, 1]), ret=np.array([1.0, 0.5]),
+              discount=np.array([0.9, 0.0]), next_obs=None, next_labels=None, next_z=None,
+              next_mask=np.array([[True, True, True], [True, True, False]]))
+    _, y = t.targets(b)
+    # Double DQN: Q_e picks (1; 0 since action 2 is masked), Q_t values them (20; 40)
+    assert y.tolist() == pytest.approx([1.0 + 0.9 * 20.0, 0.5])
+    t.cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "double_dqn": False})
+    _, y = t.targets(b)
+    assert y.tolist() == pytest.approx([1.0 + 0.9 * 30.0, 0.5])  # max over Q_t's valid actions
+
+
+# -- configuration ----------------------------------------------------------
+
+
+def test_config_resolution_order_and_errors(tmp_path) -> None:
+    spec = corridor()
+    f = tmp_path / "c.yaml"
+    f.write_text("batch: 64\nn_step: 2\nlearning_rate: 0.0005\n")
+    cfg = resolve(spec.training, load_yaml(f), {"batch": 16, "seed": None})
+    assert (cfg.batch, cfg.n_step, cfg.learning_rate, cfg.steps) == (16, 2, 0.0005, 100)
+    f.write_text("bach: 64\n")
+    with pytest.raises(ConfigError, match="unknown training option 'bach'.*batch"):
+        load_yaml(f)
+    f.write_text("gamma: 2\n")
+    with pytest.raises(ConfigError, match="gamma.*at most 1"):
+        load_yaml(f)
+    f.write_text("- 1\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_yaml(f)
+    with pytest.raises(ConfigError, match="device"):
+        resolve(None, None, {"device": "tpu"})
+
+
+def test_epsilon_schedule() -> None:
+    cfg = TrainConfig(epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_steps=100)
+    assert [round(cfg.epsilon_at(s), 6) for s in (0, 50, 100, 1000)] == [1.0, 0.55, 0.1, 0.1]
+    cfg = TrainConfig(episodes=10, steps=100, max_env_steps=0, epsilon_decay_steps=0, epsilon_decay_fraction=0.5)
+    assert cfg.epsilon_steps == 500

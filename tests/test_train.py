@@ -1,0 +1,161 @@
+"""The training loop and `ethiplan train`: determinism, solving a small spec, resume, corrupt checkpoints."""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from agent_fixtures import CORRIDOR, corridor
+from ethiplan.agent.checkpoint import RunFolder, load_policy
+from ethiplan.agent.config import resolve
+from ethiplan.agent.train import Trainer, train
+from ethiplan.cli import app
+from ethiplan.errors import RunFolderError
+from ethiplan.evaluate import Reference
+
+REF = Reference(8, frozenset({"a", "b"}))
+SHORT = {"num_envs": 4, "learning_starts": 200, "eval_every": 500, "eval_episodes": 4, "max_env_steps": 1200,
+         "device": "cpu", "early_stop": False, "log_every": 400, "updates_per_step": 0.5}
+FAST = {"num_envs": 8, "learning_starts": 500, "epsilon_decay_steps": 6000, "eval_every": 2000,
+        "device": "cpu", "max_env_steps": 60_000}
+
+
+def short_run(seed: int, **extra):
+    spec = corridor()
+    cfg = resolve(spec.training, None, {**SHORT, "seed": seed, **extra})
+    return train(spec, cfg, reference=REF)
+
+
+def strip_seconds(rows):
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
+
+
+def test_same_seed_same_metrics_other_seed_other_metrics() -> None:
+    a, b, c = short_run(1), short_run(1), short_run(2)
+    assert a.episodes > 0 and a.updates > 0
+    assert strip_seconds(a.metrics) == strip_seconds(b.metrics)
+    assert a.last_evaluation == b.last_evaluation
+    assert strip_seconds(a.metrics) != strip_seconds(c.metrics)
+    assert {"violations", "return", "epsilon"} <= set(a.metrics[0])
+
+
+def test_trains_the_corridor_until_the_greedy_policy_follows_the_optimal_cycle() -> None:
+    spec = corridor()
+    cfg = resolve(spec.training, None, {**FAST, "seed": 0})
+    t0 = time.perf_counter()
+    result = train(spec, cfg, reference=REF)
+    assert result.status == "solved", result
+    assert result.solved_at_steps <= 60_000
+    assert result.last_evaluation["violations"] == 0
+    assert time.perf_counter() - t0 < 60
+
+
+def test_stop_request_keeps_a_checkpoint_and_resume_continues(tmp_path: Path) -> None:
+    spec = corridor()
+    cfg = resolve(spec.training, None, {**SHORT, "seed": 3, "max_env_steps": 2000, "checkpoint_every": 400})
+    folder = RunFolder(tmp_path / "run")
+    folder.create(spec.source, "{}\n")
+    calls = {"n": 0}
+
+    def stop() -> bool:
+        calls["n"] += 1
+        return calls["n"] > 150  # 150 steps of 4 copies, then "Ctrl-C"
+
+    result = train(spec, cfg, reference=REF, stop=stop, folder=folder)
+    folder.close()
+    assert result.status == "interrupted" and result.env_steps == 600
+    state = RunFolder(tmp_path / "run").load_checkpoint()
+    assert state["counters"]["env_steps"] == 600
+    assert (tmp_path / "run" / "policy.pt").exists()
+    net, shape = load_policy(tmp_path / "run")
+    assert shape.num_actions == 4
+
+    resumed = Trainer(spec, cfg, reference=REF)
+    resumed.load_state_dict(state)
+    assert (resumed.env_steps, resumed.updates, resumed.episodes) == (600, result.updates, result.episodes)
+    folder = RunFolder(tmp_path / "run")
+    result2 = train(spec, cfg, trainer=resumed, reference=REF, folder=folder)
+    folder.close()
+    assert result2.status == "budget" and result2.env_steps == 2000
+    assert result2.episodes > result.episodes
+
+
+def write_spec(tmp_path: Path) -> Path:
+    path = tmp_path / "corridor.eth"
+    path.write_text(CORRIDOR)
+    return path
+
+
+def cli(*args):
+    return CliRunner().invoke(app, ["train", *map(str, args)])
+
+
+def metric_rows(run: Path) -> list[dict]:
+    with open(run / "metrics.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_cli_run_folder_and_resume_after_a_kill(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path)
+    conf = tmp_path / "c.yaml"
+    conf.write_text("num_envs: 4\nlearning_starts: 200\neval_every: 400\neval_episodes: 4\n"
+                    "checkpoint_every: 400\nearly_stop: false\ndevice: cpu\nupdates_per_step: 0.5\n")
+    run = tmp_path / "run"
+    r = cli(spec, "--out", run, "--config", conf, "--max-env-steps", 1000, "--seed", 4, "--plain")
+    assert r.exit_code == 0, r.output
+    assert {p.name for p in run.iterdir()} >= {"spec.eth", "config.yaml", "metrics.csv", "eval.csv",
+                                                "checkpoint.pt", "policy.pt"}
+    assert (run / "spec.eth").read_text() == CORRIDOR
+    config_text = (run / "config.yaml").read_text()
+    assert "torch_version" in config_text and "ethiplan_version" in config_text and "seed: 4" in config_text
+    assert "learned path" in r.output
+    rows = metric_rows(run)
+    assert rows and "violations" in rows[0]
+    # A kill after the checkpoint: rows written later than it are in metrics.csv but not in the checkpoint.
+    with open(run / "metrics.csv", "a") as fh:
+        fh.write(f"{len(rows) + 1},0,99999,0,0,0,0,0,0,0,0\n")
+    r = cli("--resume", run, "--max-env-steps", 2000, "--plain")
+    assert r.exit_code == 0, r.output
+    rows = metric_rows(run)
+    episodes = [int(x["episode"]) for x in rows]
+    assert episodes == list(range(1, len(episodes) + 1))  # no duplicate, no gap
+    assert max(int(x["env_steps"]) for x in rows) <= 2000
+    assert RunFolder(run).load_checkpoint()["counters"]["env_steps"] == 2000
+    r = cli(spec, "--out", run)
+    assert r.exit_code == 1 and "--resume" in r.output
+
+
+def test_corrupt_or_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path)
+    run = tmp_path / "run"
+    r = cli(spec, "--out", run, "--max-env-steps", 400, "--envs", 4, "--plain")
+    assert r.exit_code == 0, r.output
+    data = (run / "checkpoint.pt").read_bytes()
+    (run / "checkpoint.pt").write_bytes(data[: len(data) // 2])
+    r = cli("--resume", run)
+    assert r.exit_code == 1
+    assert "corrupt" in r.output and "Traceback" not in r.output
+    (run / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(RunFolderError, match="corrupt"):
+        RunFolder(run).load_checkpoint()
+    (run / "checkpoint.pt").unlink()
+    r = cli("--resume", run)
+    assert r.exit_code == 1 and "no such file" in r.output
+    r = cli("--resume", tmp_path / "nowhere")
+    assert r.exit_code == 1 and "spec.eth" in r.output
+
+
+def test_cli_bad_options_are_errors_not_tracebacks(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path)
+    conf = tmp_path / "c.yaml"
+    conf.write_text("n_steps: 3\n")
+    r = cli(spec, "--config", conf, "--out", tmp_path / "r")
+    assert r.exit_code == 1 and "unknown training option 'n_steps'" in r.output and "n_step" in r.output
+    r = cli(spec, "--envs", 0, "--out", tmp_path / "r")
+    assert r.exit_code == 1 and "num_envs" in r.output
+    r = cli()
+    assert r.exit_code == 1 and "--resume" in r.output
