@@ -128,11 +128,17 @@ def nonempty_states(raw: Raw) -> list[bool]:
 
 
 class Inclusion:
-    """Exact language inclusion between states of the deterministic part (memoised)."""
+    """Exact language inclusion between states of the deterministic part (memoised).
 
-    def __init__(self, raw: Raw) -> None:
+    ``budget`` bounds the product states explored over all calls; once it is
+    spent, unknown pairs answer False ("not shown included"), which every
+    caller treats as "keep the automaton as it is", so only sizes change.
+    """
+
+    def __init__(self, raw: Raw, budget: int | None = None) -> None:
         self.raw = raw
         self._memo: dict[tuple[int, int], bool] = {}
+        self.budget = budget
 
     def __call__(self, p: int, q: int) -> bool:
         """Whether L(p) is a subset of L(q), for p, q in Q_D."""
@@ -153,15 +159,19 @@ class Inclusion:
         edges: list[list[tuple[int, int, int]]] = []
         i = 0
         while i < len(pairs):
+            if self.budget is not None:
+                self.budget -= 1
+                if self.budget < 0:
+                    return False
             a, b = pairs[i]
             out = []
-            for l in range(raw.num_letters):
-                t = (raw.succ[a][l], raw.succ[b][l])
+            for sa, sb, ma, mb in set(zip(raw.succ[a], raw.succ[b], raw.marks[a], raw.marks[b])):
+                t = (sa, sb)
                 j = ids.get(t)
                 if j is None:
                     j = ids[t] = len(pairs)
                     pairs.append(t)
-                out.append((j, raw.marks[a][l], raw.marks[b][l]))
+                out.append((j, ma, mb))
             edges.append(out)
             i += 1
         n = len(pairs)
@@ -172,8 +182,6 @@ class Inclusion:
             labelled = [[(j, m1) for j, m1, m2 in edges[v] if not m2 & bit] for v in range(n)]
             if accepting_sccs(n, labelled, full):
                 return False
-        if raw.num_sets == 0:  # accepting = staying in Q_D: q's run always does
-            return True
         return True
 
 

@@ -157,6 +157,9 @@ class _Translator:
         self._nu_memo: dict = {}
         self._mu_memo: dict = {}
         self._sub_memo: dict = {}
+        self._mu_atoms: dict[int, frozenset[Formula]] = {}
+        self._nu_in_atom: dict[int, bool] = {}
+        self._nu_atom_memo: dict[tuple[int, frozenset[Formula]], Node] = {}
 
     # --- formulas as BDDs over temporal atoms ---------------------------------
     def bdd_of(self, f: Formula) -> Node:
@@ -203,6 +206,17 @@ class _Translator:
             cubes.append(frozenset(lits))
         cubes = [c for c in cubes if not any(d < c for d in cubes)]
         return simplify(fm.Or(*(fm.And(*sorted(c)) for c in set(cubes))))
+
+    def name(self, key: tuple) -> str:
+        """A state's description: its formula (Q_N); the safety formula and the
+        G F trackers (Q_D); names are made only for the states that are kept."""
+        if key[0] == "N":
+            return str(self.formula_of(key[1]))
+        if key[0] == "D":
+            parts = [str(self.formula_of(key[1]))]
+            parts += [f"GF[{self.formula_of(th)}]" for th in key[2]]
+            return " ; ".join(parts)
+        return "false"
 
     # --- the after function ---------------------------------------------------
     def af_formula(self, f: Formula, letter: int) -> Node:
@@ -258,15 +272,32 @@ class _Translator:
 
     def is_cosafety(self, node: Node) -> bool:
         """Whether the state is a μ-formula (no G, R, W anywhere in it)."""
-        return not any(g.op in NU for v in self.bdd.support(node)
-                       for g in self.atoms[v].subformulas())
+        return not any(self._has_nu(v) for v in self.bdd.support(node))
+
+    def _has_nu(self, v: int) -> bool:
+        r = self._nu_in_atom.get(v)
+        if r is None:
+            r = self._nu_in_atom[v] = any(g.op in NU for g in self.atoms[v].subformulas())
+        return r
 
     # --- guesses ----------------------------------------------------------------
+    def _mu_of(self, v: int) -> frozenset[Formula]:
+        r = self._mu_atoms.get(v)
+        if r is None:
+            r = self._mu_atoms[v] = frozenset(g for g in self.atoms[v].subformulas() if g.op in MU)
+        return r
+
+    def _nu_atom(self, v: int, xs: frozenset[Formula]) -> Node:
+        # atom[X]_nu depends on X only through the atom's own mu-subformulas
+        key = (v, xs & self._mu_of(v))
+        r = self._nu_atom_memo.get(key)
+        if r is None:
+            r = self._nu_atom_memo[key] = self.bdd_of(simplify(_nu_sub(self.atoms[v], key[1], self._nu_memo)))
+        return r
+
     def nu_node(self, node: Node, xs: frozenset[Formula]) -> Node:
-        atoms = self.atoms
-        return self.bdd.compose(
-            node, lambda v: self.bdd_of(simplify(_nu_sub(atoms[v], xs, self._nu_memo))),
-            self._sub_memo.setdefault(("nu", xs), {}))
+        return self.bdd.compose(node, lambda v: self._nu_atom(v, xs),
+                                self._sub_memo.setdefault(("nu", xs), {}))
 
     def jumps(self, node: Node) -> list[tuple[Node, tuple[Node, ...]]]:
         """The non-dominated accepting-component entries (S, χ_1..χ_k) of a state."""
@@ -311,15 +342,27 @@ class _Translator:
                         chis.add(chi)
                 else:
                     found.add((s, frozenset(chis)))
-        # (S1, C1) accepts a subset of (S2, C2)'s words when S1 implies S2 and C2 is
-        # a subset of C1; BDDs are canonical, so two candidates never dominate each other.
+        # (S1, C1) accepts a subset of (S2, C2)'s words when S1 implies S2 and each
+        # chi2 in C2 is implied by some chi1 in C1 (G F chi1 implies G F chi2).
+        # Of two candidates that dominate each other, the first in this order stays.
         cands = sorted(found, key=lambda c: (len(c[1]), c[0], sorted(c[1])))
-        keep = []
-        for s1, c1 in cands:
-            if not any((s2, c2) != (s1, c1) and c2 <= c1 and b.implies(s1, s2)
-                       for s2, c2 in cands):
-                keep.append((s1, tuple(sorted(c1))))
-        return keep
+
+        def covers(c1: frozenset[Node], c2: frozenset[Node]) -> bool:
+            return all(any(x == y or b.implies(x, y) for x in c1) for y in c2)
+
+        keep: list[tuple[Node, frozenset[Node]]] = []
+        for i, (s1, c1) in enumerate(cands):
+            dominated = False
+            for j, (s2, c2) in enumerate(cands):
+                if i == j or not b.implies(s1, s2) or not covers(c1, c2):
+                    continue
+                mutual = b.implies(s2, s1) and covers(c2, c1)
+                if not mutual or j < i:
+                    dominated = True
+                    break
+            if not dominated:
+                keep.append((s1, c1))
+        return [(s1, tuple(sorted(c1))) for s1, c1 in keep]
 
     # --- the automaton ------------------------------------------------------------
     def build(self) -> Raw:
@@ -354,11 +397,11 @@ class _Translator:
             if key[0] == "trap":
                 raw.succ[q] = [trap] * nl
                 raw.marks[q] = [0] * nl
-                raw.names[q] = "false"
+                raw.names[q] = ("false",)
                 own_sets[q] = 0
             elif key[0] == "N":
                 node = key[1]
-                raw.names[q] = str(self.formula_of(node))
+                raw.names[q] = ("N", node)
                 for letter in range(nl):
                     t = self.af(node, letter)
                     raw.succ[q].append(trap if t == FALSE_NODE else state(("N", t), False))
@@ -370,9 +413,7 @@ class _Translator:
             else:
                 _, s, chis, thetas = key
                 own_sets[q] = len(chis)
-                parts = [str(self.formula_of(s))]
-                parts += [f"GF[{self.formula_of(th)}]" for th in thetas]
-                raw.names[q] = " ; ".join(parts)
+                raw.names[q] = ("D", s, thetas)
                 for letter in range(nl):
                     s2 = self.af(s, letter)
                     if s2 == FALSE_NODE:
@@ -496,7 +537,7 @@ def _minimise(raw: Raw) -> Raw:
     return analysis.quotient(raw, analysis.bisimulation_blocks(raw))
 
 
-def _finish(raw: Raw, aps: tuple[str, ...], text: str) -> LDGBA:
+def _finish(raw: Raw, aps: tuple[str, ...], text: str, namer) -> LDGBA:
     order = analysis.reachable(raw)
     has_trap = raw.trap in order
     # Renumber: breadth-first from the initial state, the trap last.
@@ -512,12 +553,14 @@ def _finish(raw: Raw, aps: tuple[str, ...], text: str) -> LDGBA:
         epsilon=tuple(tuple(new[t] for t in raw.epsilon[q]) for q in order),
         num_sets=raw.num_sets,
         trap=frozenset({new[raw.trap]}) if has_trap else frozenset(),
-        names=tuple(raw.names[q] for q in order),
+        names=tuple(namer(raw.names[q]) for q in order),
         formula=text,
     )
 
 
 MAX_APS = 10
+# Product states the inclusion checks may explore in one translation (about 0.1 s).
+INCLUSION_BUDGET = 20000
 
 
 def translate(formula: Formula | str) -> LDGBA:
@@ -541,12 +584,12 @@ def translate(formula: Formula | str) -> LDGBA:
     raw = tr.build()
     raw = _merge_empty(raw)
     raw = _minimise(raw)
-    inc = analysis.Inclusion(raw)
+    inc = analysis.Inclusion(raw, budget=INCLUSION_BUDGET)
     _prune_jumps(raw, inc)
     if _replace_by_jump_targets(raw, inc):
         raw = analysis.quotient(raw, list(range(raw.n)))
     _determinise_tail(raw)
     raw = _minimise(raw)
-    out = _finish(raw, aps, str(f))
+    out = _finish(raw, aps, str(f), tr.name)
     out.check()
     return out
