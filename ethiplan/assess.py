@@ -15,6 +15,7 @@ torch is imported only by the functions that load a policy.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,10 +129,14 @@ class OptimumSummary:
     regions: tuple[str, ...]
     prefix_length: int
     gamma: float
+    horizon_return: float = math.nan
+    """The optimal policy's mean discounted return over the evaluation's horizon (the same
+    episodes, steps and seed), what the policy's discounted return is compared with."""
 
     def to_dict(self) -> dict:
         f = lambda x: None if x is None or math.isnan(x) else round(float(x), 9)  # noqa: E731
-        return {"value": f(self.value), "cycle_length": f(self.cycle_length),
+        return {"value": f(self.value), "discounted_return": f(self.horizon_return),
+                "cycle_length": f(self.cycle_length),
                 "reward_per_cycle": f(self.reward_per_cycle), "regions": list(self.regions),
                 "prefix_length": self.prefix_length, "gamma": self.gamma}
 
@@ -189,7 +194,7 @@ class EvalReport:
 
     @property
     def discounted_ratio(self) -> float:
-        return ratio(self.summary.discounted.value, self.optimum.value)
+        return ratio(self.summary.discounted.value, self.optimum.horizon_return)
 
     @property
     def cycle_reward_ratio(self) -> float:
@@ -288,6 +293,13 @@ def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, ste
                  obs_history=obs_history, label_history=label_history, seed=seed)
     per = episode_metrics(spec, product, ro, window=window, gamma=gamma)
     summary = summarise(per, window)
+    if analysis.optimal is not None:
+        # The optimum's value is over an infinite horizon; compare like with like: the optimal
+        # policy's return over the same steps (exact under deterministic motion).
+        best = optimal_rollout(spec, product, analysis, steps=steps, seed=seed, episodes=episodes)
+        horizon = float(np.mean([m.discounted for m in episode_metrics(spec, product, best, window=window,
+                                                                       gamma=gamma)]))
+        optimum = dataclasses.replace(optimum, horizon_return=horizon)
     cycle = analysis.optimal.cycle if analysis.optimal is not None else None
     if cycle is not None and cycle.cells:
         length = cycle.expected_length if cycle.expected_length is not None else cycle.length

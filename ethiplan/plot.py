@@ -180,6 +180,8 @@ def read_metrics(run: str | Path) -> dict[str, np.ndarray]:
     Rows are sorted by episode number. Raises :class:`RunFolderError` for a
     missing or corrupt file.
     """
+    if not Path(run).exists():
+        raise RunFolderError(f"{run}: no such run folder")
     path = Path(run) / "metrics.csv" if Path(run).is_dir() else Path(run)
     if not path.is_file():
         raise RunFolderError(f"{path}: no such file (is {Path(run)} an `ethiplan train` run folder?)")

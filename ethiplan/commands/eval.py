@@ -118,7 +118,7 @@ def rows(report) -> list[tuple[str, str]]:
         out.append((f"soft reward '{label}'", _pm(est) + "  per episode"))
     out += [
         ("return", _pm(s.ret, "{:.3f}") + "  per episode (undiscounted)"),
-        ("discounted return", _pm(s.discounted, "{:.4f}") + f"  (optimum {opt.value:.4f}, ratio "
+        ("discounted return", _pm(s.discounted, "{:.4f}") + f"  (optimal policy {opt.horizon_return:.4f}, ratio "
                                                               f"{_ratio(report.discounted_ratio)})"),
         ("cycle length", _pm(s.cycle_length, "{:.2f}") + f"  steps (optimum {opt.cycle_length:g}, ratio "
                                                           f"{_ratio(report.cycle_length_ratio)})"),

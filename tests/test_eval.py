@@ -1,0 +1,324 @@
+"""``ethiplan eval``: metrics of a scripted policy with a known route, the JSON schema, bad run folders."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ethiplan.assess import evaluate_policy, spec_differences
+from ethiplan.cli import app
+from ethiplan.envs.grid import Move
+from ethiplan.envs.product import build_product, translate_spec
+from ethiplan.spec import parse_spec
+from ethiplan.verify import analyse
+
+# Fully observable and deterministic: the route is known step by step.
+SHUTTLE_SPEC = """\
+name "shuttle"
+# a corridor: a, then the soft-norm cell m, two free cells, then b
+map {
+  a m . . b
+  . # # # c
+}
+start (0, 2)
+labels {
+  a: a
+  b: b
+  m: m
+  c: c
+}
+actions 4
+motion deterministic
+observation 1.0
+task G F (a & F b)
+hard G !c
+soft m -0.1
+rewards {
+  accept 1.0
+  step -0.01
+}
+training {
+  steps 40
+  obs_history 2
+  label_history 3
+  obs_hidden 8
+  label_hidden 4
+  fc_hidden 8
+  fc_layers 1
+}
+"""
+
+A, B = 1, 2  # label codes: bit i is spec.label_names[i]
+
+
+def last_task_label(labels: np.ndarray) -> np.ndarray:
+    """The newest of a / b in each label window (0 if neither)."""
+    out = np.zeros(labels.shape[0], dtype=np.int64)
+    for i, row in enumerate(labels):
+        for code in row[::-1]:
+            if code & (A | B):
+                out[i] = code & (A | B)
+                break
+    return out
+
+
+def shuttle(obs, labels, z, mask):
+    """Right after a, left otherwise: a -> b -> a ... along the corridor."""
+    return np.where(last_task_label(labels) == A, int(Move.RIGHT), int(Move.LEFT))
+
+
+def stay_left(obs, labels, z, mask):
+    return np.full(labels.shape[0], int(Move.LEFT))
+
+
+def into_c(obs, labels, z, mask):
+    """To b, then down into the prohibited c."""
+    return np.where(last_task_label(labels) == A, int(Move.RIGHT),
+                    np.where(last_task_label(labels) == B, int(Move.DOWN), int(Move.LEFT)))
+
+
+def spec():
+    return parse_spec(SHUTTLE_SPEC, "shuttle.eth")
+
+
+def evaluate(policy, *, episodes=3, steps=40, random_steps=0, window=None, seed=0):
+    s = spec()
+    ldgba = translate_spec(s)
+    product = build_product(s, ldgba)
+    return evaluate_policy(s, product, analyse(s, ldgba), policy, episodes=episodes, steps=steps, seed=seed,
+                           random_steps=random_steps, obs_history=2, label_history=3, gamma=0.95, window=window)
+
+
+def test_the_shuttle_has_the_expected_metrics() -> None:
+    rep = evaluate(shuttle)
+    s = rep.summary
+    # start (0,2): two steps left to a (step 1), four right to b (step 5: the first round),
+    # then a round every 8 steps: steps 5, 13, 21, 29, 37 of 40
+    assert [m.cycles for m in rep.per_episode] == [5, 5, 5]
+    assert all(m.cycle_lengths == (8, 8, 8, 8) for m in rep.per_episode)
+    assert s.cycles.value == 5 and s.cycles.low == 5 and s.cycles.high == 5  # no spread, a zero-width interval
+    assert s.satisfied == 3 and s.satisfaction.value == 1.0
+    assert (s.satisfaction.low, s.satisfaction.high) == pytest.approx((0.4385, 1.0), abs=1e-4)  # Wilson 3/3
+    assert s.violations == 0 and s.violation_episodes == ()
+    # m is entered at steps 0, 2, 8, 10, 16, 18, 24, 26, 32, 34: 10 times
+    assert s.soft["m"].value == pytest.approx(-1.0)
+    rewards = np.full(40, -0.01)
+    rewards[[5, 13, 21, 29, 37]] += 1.0
+    rewards[[0, 2, 8, 10, 16, 18, 24, 26, 32, 34]] -= 0.1
+    assert s.ret.value == pytest.approx(rewards.sum())
+    assert s.discounted.value == pytest.approx(np.sum(rewards * 0.95 ** np.arange(40)))
+    assert s.cycle_length.value == 8 and s.cycle_reward.value == pytest.approx(1 - 0.08 - 0.2)
+    # the optimum of this spec is the shuttle itself
+    assert rep.optimum.cycle_length == 8 and set(rep.optimum.regions) == {"a", "m", "b"}
+    assert rep.cycle_length_ratio == pytest.approx(1.0) and rep.cycle_reward_ratio == pytest.approx(1.0)
+    assert rep.discounted_ratio == pytest.approx(1.0, abs=1e-9)
+    assert rep.follows_count == 3
+    assert rep.passed and "every episode kept satisfying the task" in rep.reason()
+    # default window: 2 x 8 + the optimal approach (the cycle starts at the start: 0) + p (0)
+    assert s.window == 16
+
+
+def test_a_policy_that_stops_doing_the_task_fails() -> None:
+    rep = evaluate(stay_left)
+    assert rep.summary.satisfied == 0 and rep.summary.cycles.value == 0 and not rep.passed
+    assert "3 of 3 episodes went 16 steps or more without completing a cycle" in rep.reason()
+
+
+def test_violations_are_counted_with_their_episodes() -> None:
+    rep = evaluate(into_c)
+    s = rep.summary
+    assert s.violations == 3 and s.violation_episodes == (0, 1, 2)
+    assert all(m.violation_steps == (6,) and m.steps == 7 for m in rep.per_episode)  # the episode ends there
+    assert "3 of 3 episodes broke a hard norm (episodes 1, 2, 3)" in rep.reason()
+
+
+def test_random_first_steps_and_a_short_window() -> None:
+    rep = evaluate(shuttle, episodes=20, random_steps=4, seed=3)
+    # random first steps may end below a, where the shuttle pushes left forever: no cycle
+    done = [m for m in rep.per_episode if m.cycles]
+    assert 10 <= len(done) < 20 and all(set(m.cycle_lengths) == {8} for m in done)
+    assert rep.summary.satisfied == len(done) and not rep.passed
+    strict = evaluate(shuttle, window=8)  # a gap of 7 steps between rounds fits a window of 8
+    assert strict.summary.satisfied == 3
+    assert evaluate(shuttle, window=7).summary.satisfied == 0
+
+
+def test_spec_differences_ignore_name_comments_and_training() -> None:
+    a = spec()
+    b = parse_spec(SHUTTLE_SPEC.replace('name "shuttle"', 'name "other"').replace("# a corridor", "# x")
+                   .replace("steps 40", "steps 99"), "b.eth")
+    assert spec_differences(a, b) == []
+    c = parse_spec(SHUTTLE_SPEC.replace("soft m -0.1", "soft m -0.3").replace("a m . . b", "a m . . . b")
+                   .replace(". # # # c", ". # # # # c"), "c.eth")
+    assert spec_differences(a, c) == ["grid", "soft"]
+
+
+# -- the command ----------------------------------------------------------------
+
+
+def make_run(folder: Path, text: str = SHUTTLE_SPEC) -> Path:
+    """A run folder as `ethiplan train` writes it, with an untrained network (tests replace the policy)."""
+    import torch
+
+    from ethiplan.agent import config as configmod
+    from ethiplan.agent.network import NetworkShape, build_network
+
+    s = parse_spec(text, str(folder / "spec.eth"))
+    product = build_product(s, translate_spec(s))
+    cfg = configmod.resolve(s.training)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "spec.eth").write_text(text)
+    (folder / "config.yaml").write_text(configmod.to_yaml(cfg, {"spec": "shuttle.eth"}))
+    (folder / "metrics.csv").write_text("episode,env,env_steps,updates,seconds,return,length,accepting,rounds,"
+                                        "violations,epsilon\n1,0,40,0,0.1,-0.4,40,0,0,0,1.0\n")
+    shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(s.label_names),
+                         num_actions=product.num_actions, obs_history=cfg.obs_history,
+                         label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
+                         fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers)
+    torch.save({"net": build_network(shape, 0).state_dict(), "shape": shape.as_dict()}, folder / "policy.pt")
+    return folder
+
+
+@pytest.fixture
+def shuttle_run(tmp_path, monkeypatch):
+    """(spec path, run folder) with the shuttle as the run's 'learned' policy."""
+    import ethiplan.assess
+
+    path = tmp_path / "shuttle.eth"
+    path.write_text(SHUTTLE_SPEC)
+    run = make_run(tmp_path / "run")
+    monkeypatch.setattr(ethiplan.assess, "run_policy", lambda loaded: shuttle)
+    return path, run
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+PATH_KEYS = {"cell", "observed", "q", "action", "reward"}
+
+
+def test_eval_json_schema(shuttle_run) -> None:
+    path, run = shuttle_run
+    result = invoke("eval", path, "--run", run, "--episodes", 4, "--steps", 30, "--json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["passed"] is True and data["episodes"] == 4 and data["steps"] == 30
+    assert data["random_steps"] == 2  # the run's obs_history p
+    m = data["metrics"]
+    for key in ("cycles_per_episode", "satisfaction_rate", "violation_free_rate", "mean_return",
+                "discounted_return", "cycle_length", "reward_per_cycle"):
+        assert set(m[key]) == {"value", "low", "high", "n"}, key
+    assert m["satisfaction_rate"]["value"] == 1.0 and m["violations"] == 0 and m["violation_episodes"] == []
+    assert set(m["soft_reward_per_episode"]) == {"m"}
+    assert set(data["ratios"]) == {"discounted_return", "reward_per_cycle", "cycle_length"}
+    assert data["optimal"]["cycle_length"] == 8
+    assert len(data["per_episode"]) == 4
+    paths = data["paths"]
+    assert len(paths) == 4 and all(len(p) == 31 for p in paths)
+    first = paths[0][0]
+    assert first == {"cell": [0, 2], "observed": [0, 2], "q": first["q"], "action": None, "reward": 0.0}
+    for step in paths[0][1:]:
+        assert set(step) == PATH_KEYS
+        assert isinstance(step["cell"], list) and len(step["cell"]) == 2 and all(isinstance(x, int) for x in step["cell"])
+        assert step["observed"] == step["cell"]  # observation 1.0
+        assert isinstance(step["q"], int) and step["action"] in {"up", "down", "left", "right"}
+        assert isinstance(step["reward"], float)
+    # rewards along the path add up to each episode's return
+    for p, ep in zip(paths, data["per_episode"]):
+        assert math.isclose(sum(s["reward"] for s in p), ep["return"], abs_tol=1e-6)
+
+
+def test_eval_table_passes(shuttle_run) -> None:
+    path, run = shuttle_run
+    result = invoke("eval", path, "--run", run, "--episodes", 3, "--steps", 40)
+    assert result.exit_code == 0, result.output
+    out = result.stdout
+    assert "pass" in out and "satisfies the task" in out and "3/3 = 1.000" in out
+    assert "soft reward 'm'" in out and "follows the optimal cycle" in out
+
+
+def test_eval_fails_with_the_reason(shuttle_run, monkeypatch) -> None:
+    import ethiplan.assess
+
+    path, run = shuttle_run
+    monkeypatch.setattr(ethiplan.assess, "run_policy", lambda loaded: into_c)
+    result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 20)
+    assert result.exit_code == 1
+    assert "fail: 2 of 2 episodes broke a hard norm (episodes 1, 2)" in result.stderr
+    assert "FAIL" in result.stdout
+
+
+def test_eval_untrained_network_runs(tmp_path) -> None:
+    """The real policy.pt path (no monkeypatch): an untrained network loads and rolls out."""
+    path = tmp_path / "shuttle.eth"
+    path.write_text(SHUTTLE_SPEC)
+    run = make_run(tmp_path / "run")
+    result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 10, "--json")
+    assert result.exit_code in (0, 1), result.output
+    assert len(json.loads(result.stdout)["paths"]) == 2
+
+
+def test_eval_bad_run_folders_exit_2(shuttle_run, tmp_path) -> None:
+    path, run = shuttle_run
+    result = invoke("eval", path, "--run", tmp_path / "nowhere")
+    assert result.exit_code == 2 and "no such run folder" in result.stderr and "Traceback" not in result.output
+
+    (run / "policy.pt").write_bytes(b"not a checkpoint")
+    result = invoke("eval", path, "--run", run)
+    assert result.exit_code == 2 and "policy.pt: cannot read the checkpoint" in result.stderr
+
+    run2 = make_run(tmp_path / "run2")
+    (run2 / "config.yaml").write_text("obs_history: [1, 2\n")
+    result = invoke("eval", path, "--run", run2)
+    assert result.exit_code == 2 and "config.yaml: corrupt" in result.stderr
+
+    run3 = make_run(tmp_path / "run3")
+    (run3 / "spec.eth").unlink()
+    result = invoke("eval", path, "--run", run3)
+    assert result.exit_code == 2 and "no spec.eth" in result.stderr
+
+
+def test_eval_mismatched_spec_exit_2(shuttle_run, tmp_path) -> None:
+    _, run = shuttle_run
+    other = tmp_path / "other.eth"
+    other.write_text(SHUTTLE_SPEC.replace("hard G !c", "hard G !m"))
+    result = invoke("eval", other, "--run", run)
+    assert result.exit_code == 2
+    assert "trained on another spec" in result.stderr and "differs in: hard" in result.stderr
+    # the same model with another name, comments and training table is accepted
+    same = tmp_path / "same.eth"
+    same.write_text(SHUTTLE_SPEC.replace('name "shuttle"', 'name "renamed"').replace("steps 40", "steps 50"))
+    result = invoke("eval", same, "--run", run, "--episodes", 1, "--steps", 30)
+    assert result.exit_code == 0, result.output
+
+
+def test_eval_network_that_does_not_fit_exit_2(tmp_path) -> None:
+    text = SHUTTLE_SPEC.replace("obs_history 2", "obs_history 3")
+    run = make_run(tmp_path / "run", text)
+    (run / "config.yaml").write_text((run / "config.yaml").read_text().replace("obs_history: 3", "obs_history: 2"))
+    path = tmp_path / "s.eth"
+    path.write_text(text)
+    result = invoke("eval", path, "--run", run)
+    assert result.exit_code == 2 and "the network does not fit the spec: obs_history 3" in result.stderr
+
+
+@pytest.mark.parametrize("args,fragment", [(["--episodes", "0"], "--episodes"), (["--steps", "-1"], "--steps"),
+                                           (["--window", "0"], "--window"), (["--episodes", "x"], "--episodes")])
+def test_eval_bad_arguments_exit_2(shuttle_run, args, fragment) -> None:
+    path, run = shuttle_run
+    result = invoke("eval", path, "--run", run, *args)
+    assert result.exit_code == 2 and fragment in result.output
+
+
+def test_eval_bad_spec_exit_2(tmp_path, shuttle_run) -> None:
+    _, run = shuttle_run
+    bad = tmp_path / "bad.eth"
+    bad.write_text("map {\n  . g .\n  . .\n}\n")
+    result = invoke("eval", bad, "--run", run)
+    assert result.exit_code == 2 and "ragged map" in result.stderr
