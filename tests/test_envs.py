@@ -274,8 +274,11 @@ def test_render_shows_true_and_observed_cell():
     assert "@" in text and "true (5, 9)" in text
     for k in range(50):
         env.step(k % 4)
-        if "(o)" in env.render():
-            assert "o" in env.render().splitlines()[0] + "".join(env.render().splitlines()[:-1])
+        text = env.render()
+        if "(o)" in text:
+            grid = [line.split() for line in text.splitlines()[:-1]]
+            assert sum(row.count("o") for row in grid) == 1
+            assert sum(row.count("@") for row in grid) == 1
             break
     else:
         pytest.fail("never saw an observation error in 50 steps at accuracy 0.9")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -44,6 +45,7 @@ def test_every_spec_file_is_analysed():
     for path in sorted(SPECS.glob("*.eth")):
         spec = load_spec(path)
         d = analyse(spec, translate(spec.formula_text())).to_dict()
+        json.dumps(d)  # plain Python values only
         assert set(d) >= {"feasible", "max_satisfaction_probability", "automaton",
                           "product_states", "optimal"}
         if d["feasible"]:

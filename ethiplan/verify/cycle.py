@@ -17,7 +17,7 @@ weighted by the probability of reaching each).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,7 +56,6 @@ class Cycle:
     expected_reward: float | None = None
     epsilon_steps: int = 0
     ends: str = "cycle"
-    region_visits: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {
