@@ -279,3 +279,15 @@ def test_every_cell_pair_round_trip_in_state_numbering():
     for s, q, f in itertools.product(range(product.num_cells), range(3), range(2)):
         x = mdp.state(s, q, f)
         assert (mdp.cell_of(x), mdp.q_of(x)) == (s, q)
+
+
+def test_slip_makes_a_prohibition_infeasible_and_the_reason_says_so():
+    spec = make_spec(slip=0.1, hard=("G !c",))
+    table = {
+        "G F (a & F b)": lambda: ldgba_gf_a_then_b(avoid_c=False),
+        "(G F (a & F b)) & (G !c)": ldgba_gf_a_then_b,
+        "G !c": lambda: ldgba_never("c", ("a", "b", "c")),
+    }
+    analysis = analyse(spec, ldgba_gf_a_then_b(), translate=_translator(table))
+    assert not analysis.feasible
+    assert "motion slip 0.1" in analysis.reason and "probability 1" in analysis.reason

@@ -7,7 +7,10 @@ found by elimination, translating sub-formulas on their own:
    message names the task labels no path from the start reaches;
 2. otherwise the first hard norm ``h`` such that ``task & h`` cannot be met
    (or, if each alone can, the norms together);
-3. for that norm, the cells reachable from the start without sending the
+3. with slip, whether the spec would be feasible with deterministic motion
+   (then slipping is the cause: over an endless run the agent slips into the
+   forbidden cells with probability 1);
+4. for that norm, the cells reachable from the start without sending the
    norm's own automaton into its trap: task labels outside them are cut off,
    and the labels of the cells where the norm would break say by what:
    ``no run satisfies the task while obeying G !c: every path from the start
@@ -17,11 +20,12 @@ found by elimination, translating sub-formulas on their own:
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from typing import Callable
 
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.envs.product import Product, build_product
-from ethiplan.spec.model import Spec
+from ethiplan.spec.model import Motion, Spec
 
 Translator = Callable[[str], LDGBA]
 
@@ -123,6 +127,12 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
         norms = ", ".join(h.text for h in spec.hard)
         return (f"no run satisfies the task while obeying all of {norms} together "
                 f"(each one alone can be obeyed)")
+    if product.pomdp.slip > 0:
+        still = replace(spec, motion=Motion(0.0))
+        if satisfiable(build_product(still, product.ldgba)) > 0:
+            return (f"no run satisfies the task while obeying {culprit} with motion slip "
+                    f"{product.pomdp.slip:g}: the agent keeps slipping and, over an endless run, "
+                    f"breaks it with probability 1 (with deterministic motion the spec is feasible)")
     norm = translate(culprit)
     safe, breaking = _safe_region(spec, norm, starts)
     needed = _props(task, task_aut.aps)
