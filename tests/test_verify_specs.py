@@ -86,3 +86,25 @@ def test_infeasible_spec_file_text():
     assert not analysis.feasible
     assert analysis.reason == ("no run satisfies the task while obeying G !c: "
                                "every path from the start to b enters c")
+
+
+def _word(spec, cells):
+    return [spec.labels_of(tuple(c)) for c in cells]
+
+
+def test_optimal_runs_satisfy_the_formula_by_the_lasso_evaluator():
+    """An oracle sharing no code with the product: the LTL semantics on the optimal lasso."""
+    from ethiplan.automata.translate import translate
+    from ethiplan.ltl.lasso import evaluate
+    from ethiplan.ltl.parse import parse_ltl
+    from ethiplan.spec import load_spec
+
+    for path in sorted(SPECS.glob("*.eth")):
+        spec = load_spec(path)
+        if spec.motion.slip:
+            continue
+        analysis = analyse(spec, translate(spec.formula_text()))
+        cycle = analysis.optimal.cycle
+        assert cycle.ends == "cycle" and cycle.rounds >= 1, path.name
+        formula = parse_ltl(spec.formula_text())
+        assert evaluate(formula, _word(spec, cycle.prefix), _word(spec, cycle.cells)), path.name

@@ -109,8 +109,10 @@ def extract_cycle(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> Cycle:
     prefix, loop = steps[:loop_start], steps[loop_start:]
     rounds = [i for i, step in enumerate(loop) if step[3]]
     if rounds:
+        # rotate so the loop starts with a round's last step; the word stays the same
+        # when the steps rotated out are appended to the prefix
         k = rounds[0]
-        loop = loop[k:] + loop[:k]
+        prefix, loop = prefix + loop[:k], loop[k:] + loop[:k]
     cells = cells_of(loop)
     reward = sum(r for _, _, r, _, _ in loop)
     n_rounds = len(rounds)
