@@ -44,3 +44,9 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
+
+# The paper's section 4: train and evaluate the four scenarios (at most 150 s of
+# training each), write docs/reproduce.md, docs/img/reproduce-*.png and the
+# README's "Reproducing the paper" table.
+reproduce: $(STAMP)
+	$(PY) -m ethiplan.reproduce --time-limit 150
