@@ -32,6 +32,8 @@ oracles: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/ethiplan check specs/scenario1.eth
 	$(VENV)/bin/ethiplan render specs/scenario1.eth
+	rm -rf runs/demo-scenario1
+	$(VENV)/bin/ethiplan train specs/scenario1.eth --out runs/demo-scenario1 --max-env-steps 150000 --time-limit 180
 
 test: $(STAMP) oracles
 	$(PY) -m pytest -q
