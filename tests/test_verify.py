@@ -291,3 +291,9 @@ def test_slip_makes_a_prohibition_infeasible_and_the_reason_says_so():
     analysis = analyse(spec, ldgba_gf_a_then_b(), translate=_translator(table))
     assert not analysis.feasible
     assert "motion slip 0.1" in analysis.reason and "probability 1" in analysis.reason
+
+
+def test_summary_lines():
+    lines = analyse(paper_scenario("scenario1"), hand_ldgba("scenario1")).summary()
+    assert lines[0].startswith("feasible: task and hard norms hold with probability 1")
+    assert "18 steps through b, 5, 4, a" in lines[2]

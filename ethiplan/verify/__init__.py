@@ -127,6 +127,30 @@ class Analysis:
     value_mdp: ExplicitMDP | None = field(default=None, repr=False)
     sat: Satisfaction | None = field(default=None, repr=False)
 
+    def summary(self) -> list[str]:
+        """Plain-text lines for a human-readable report (the CLI styles them)."""
+        if not self.feasible:
+            return [f"infeasible: {self.reason}"]
+        p = self.max_satisfaction_probability
+        lines = [f"feasible: task and hard norms hold with probability {p:.6g} at best "
+                 f"({self.product_states} product states)"]
+        opt = self.optimal
+        if opt is not None:
+            lines.append(f"optimal discounted value {opt.value:.6g} (gamma {opt.gamma:g})")
+            c = opt.cycle
+            if c is not None and c.ends == "cycle":
+                through = ", ".join(c.regions) if c.regions else "no region"
+                text = (f"optimal cycle: {c.length} steps through {through}, "
+                        f"reward {c.reward:.4g} per cycle")
+                if not c.deterministic and c.expected_length is not None:
+                    text += (f"; with slip {c.expected_length:.4g} steps and "
+                             f"{c.expected_reward:.4g} reward per round on average")
+                lines.append(text)
+            elif c is not None:
+                lines.append("the optimal run ends in the automaton's trap")
+        lines += [f"warning: {w}" for w in self.warnings]
+        return lines
+
     def to_dict(self) -> dict:
         out = {
             "feasible": self.feasible,
