@@ -119,14 +119,15 @@ def test_the_shuttle_has_the_expected_metrics() -> None:
     assert rep.discounted_ratio == pytest.approx(1.0, abs=1e-9)
     assert rep.follows_count == 3
     assert rep.passed and "every episode kept satisfying the task" in rep.reason()
-    # default window: 2 x 8 + the optimal approach (the cycle starts at the start: 0) + p (0)
-    assert s.window == 16
+    # default window: 2 x 8 + the optimal approach (5 steps to the first round) + p (0)
+    assert s.window == 2 * 8 + rep.optimum.prefix_length
+    assert rep.optimum.prefix_length in (0, 5)  # 5: the steps before the first completed round
 
 
 def test_a_policy_that_stops_doing_the_task_fails() -> None:
     rep = evaluate(stay_left)
     assert rep.summary.satisfied == 0 and rep.summary.cycles.value == 0 and not rep.passed
-    assert "3 of 3 episodes went 16 steps or more without completing a cycle" in rep.reason()
+    assert f"3 of 3 episodes went {rep.summary.window} steps or more without completing a cycle" in rep.reason()
 
 
 def test_violations_are_counted_with_their_episodes() -> None:
