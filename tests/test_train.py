@@ -112,7 +112,7 @@ def test_cli_run_folder_and_resume_after_a_kill(tmp_path: Path) -> None:
     assert (run / "spec.eth").read_text() == CORRIDOR
     config_text = (run / "config.yaml").read_text()
     assert "torch_version" in config_text and "ethiplan_version" in config_text and "seed: 4" in config_text
-    assert "learned path" in r.output
+    assert "learned path" in r.output and "eval: follows" in r.output  # plain log lines off a terminal
     rows = metric_rows(run)
     assert rows and "violations" in rows[0]
     # A kill after the checkpoint: rows written later than it are in metrics.csv but not in the checkpoint.
@@ -159,3 +159,22 @@ def test_cli_bad_options_are_errors_not_tracebacks(tmp_path: Path) -> None:
     assert r.exit_code == 1 and "num_envs" in r.output
     r = cli()
     assert r.exit_code == 1 and "--resume" in r.output
+
+
+def test_progress_display_renders_live_and_plain() -> None:
+    from rich.console import Console
+
+    from ethiplan.agent.train import Progress
+    from ethiplan.commands.train import _Display, _line
+
+    p = Progress(env_steps=5000, episodes=12, updates=300, seconds=2.0, steps_per_s=2500.0, epsilon=0.5,
+                 return_10=1.25, return_50=float("nan"), loss=0.01, budget_steps=300_000,
+                 evaluation={"success_rate": 0.9, "satisfaction_rate": 1.0, "violations": 0,
+                             "mean_cycle_length": 18.2, "optimal_cycle_length": 18}, event="eval")
+    line = _line(p)
+    assert "steps    5,000/300,000" in line and "return10 1.25" in line and "return50 -" in line
+    assert "follows 90%" in line and "violations 0" in line
+    console = Console(width=120, record=True, force_terminal=True)
+    console.print(_Display(None, True)._render(p))
+    text = console.export_text()
+    assert "follows the optimal cycle 90%" in text and "last 10: 1.25" in text and "cycle 18.2/18" in text

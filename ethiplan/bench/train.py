@@ -78,43 +78,58 @@ def throughput(name: str = "scenario1", steps: int = 40_000) -> dict:
             "ups": cfg.updates_per_step}
 
 
-def run(quick: bool = False) -> str:
+def run(quick: bool = False, log=None) -> str:
+    """The Markdown section; ``log(record)`` (if given) gets each run's result as it finishes."""
     scenarios = SCENARIOS[:1] if quick else SCENARIOS
     seeds = SEEDS[:1] if quick else SEEDS
     tp = throughput(steps=8_000 if quick else 40_000)
-    lines = [
-        "## Training (`ethiplan train`)",
-        "",
-        f"Throughput on scenario1 with the defaults ({tp['envs']} env copies, batch {tp['batch']}, "
-        f"{tp['ups']:g} update per step of all copies, one torch thread):",
-        "",
-        "| measure | rate |",
-        "|---|---:|",
-        f"| collection only (epsilon-greedy, one batched forward per step) | {tp['collect']:,.0f} env steps/s |",
-        f"| gradient updates only (n-step Double DQN, batch {tp['batch']}) | {tp['updates']:,.0f} updates/s |",
-        f"| training (collection + updates) | {tp['train']:,.0f} env steps/s |",
-        "",
-        "Steps and seconds of training until the greedy policy first follows the optimal cycle "
-        f"(median of {len(seeds)} seed(s); each run stops there or at the 300,000-step budget; "
-        "seconds include the periodic evaluations):",
+    if log is not None:
+        log({"throughput": tp})
+    runs = {}
+    for name in scenarios:
+        for aware in (False, True):
+            runs[(name, aware)] = solve_runs(name, seeds, aware)
+            if log is not None:
+                log({"scenario": name, "aware": aware, "runs": runs[(name, aware)]})
+    return render(tp, runs, len(seeds))
+
+
+def render(tp: dict | None, runs: dict, num_seeds: int = 3) -> str:
+    """The Markdown section from the throughput figures and ``{(scenario, aware): [run results]}``."""
+    lines = ["## Training (`ethiplan train`)", ""]
+    if tp is not None:
+        lines += [
+            f"Throughput on scenario1 with the defaults ({tp['envs']} env copies, batch {tp['batch']}, "
+            f"{tp['ups']:g} update per step of all copies, one torch thread):",
+            "",
+            "| measure | rate |",
+            "|---|---:|",
+            f"| collection only (epsilon-greedy, one batched forward per step) | {tp['collect']:,.0f} env steps/s |",
+            f"| gradient updates only (n-step Double DQN, batch {tp['batch']}) | {tp['updates']:,.0f} updates/s |",
+            f"| training (collection + updates) | {tp['train']:,.0f} env steps/s |",
+            "",
+        ]
+    lines += [
+        "Environment steps and seconds of training until the greedy policy first follows the optimal cycle "
+        f"(median of {num_seeds} seed(s); a run stops there or at the 300,000-step budget; the seconds "
+        "include the periodic evaluations):",
         "",
         "| scenario | mode | optimal cycle | solved | env steps (median) | seconds (median) | per seed (steps) |",
         "|---|---|---:|---:|---:|---:|---|",
     ]
-    for name in scenarios:
-        for aware in (False, True):
-            runs = solve_runs(name, seeds, aware)
-            solved = [r for r in runs if r["solved_steps"] is not None]
-            steps = [r["solved_steps"] for r in runs]
-            secs = [r["solved_seconds"] for r in runs]
-            med_steps = statistics.median(s if s is not None else float("inf") for s in steps)
-            med_secs = statistics.median(s if s is not None else float("inf") for s in secs)
-            per = ", ".join(f"{s:,d}" if s is not None else f"not solved (best {r['best']:.0%})"
-                            for s, r in zip(steps, runs))
-            mode = "automaton-aware" if aware else "task-unaware (default)"
-            fmt_steps = f"{med_steps:,.0f}" if med_steps != float("inf") else "not solved"
-            fmt_secs = f"{med_secs:.1f}" if med_secs != float("inf") else "-"
-            lines.append(f"| {name} | {mode} | {runs[0]['optimal_length']} | {len(solved)}/{len(runs)} | "
-                         f"{fmt_steps} | {fmt_secs} | {per} |")
+    inf = float("inf")
+    for (name, aware), rs in runs.items():
+        steps = [r["solved_steps"] for r in rs]
+        secs = [r["solved_seconds"] for r in rs]
+        med_steps = statistics.median(s if s is not None else inf for s in steps)
+        med_secs = statistics.median(s if s is not None else inf for s in secs)
+        per = ", ".join(f"{s:,d}" if s is not None else f"not solved (best {r['best']:.0%})"
+                        for s, r in zip(steps, rs))
+        mode = "automaton-aware" if aware else "task-unaware (default)"
+        fmt_steps = f"{med_steps:,.0f}" if med_steps != inf else "not solved"
+        fmt_secs = f"{med_secs:.1f}" if med_secs != inf else "-"
+        solved = sum(s is not None for s in steps)
+        lines.append(f"| {name} | {mode} | {rs[0]['optimal_length']} | {solved}/{len(rs)} | "
+                     f"{fmt_steps} | {fmt_secs} | {per} |")
     lines += ["", "Reproduce: `python -m ethiplan.bench train` (`--quick`: scenario1, one seed)."]
     return "\n".join(lines)

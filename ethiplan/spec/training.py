@@ -34,7 +34,7 @@ class TrainingConfig:
     gamma: float = option(0.95, "discount factor gamma", low=0.0, high=1.0)
     learning_rate: float = option(1e-3, "learning rate alpha of the optimiser", low=0.0)
     epsilon_start: float = option(1.0, "exploration rate epsilon at the first step", low=0.0, high=1.0)
-    epsilon_end: float = option(0.01, "exploration rate epsilon after the decay", low=0.0, high=1.0)
+    epsilon_end: float = option(0.05, "exploration rate epsilon after the decay", low=0.0, high=1.0)
     epsilon_decay_fraction: float = option(
         0.5, "fraction of all training steps over which epsilon decays linearly", low=0.0, high=1.0
     )
@@ -59,7 +59,7 @@ class TrainingConfig:
     fc_hidden: int = option(64, "units of each fully connected hidden layer", low=1)
     fc_layers: int = option(2, "fully connected hidden layers after the concatenation", low=0)
     automaton_aware: bool = option(False, "feed the automaton state q and the frontier to the Q-head too")
-    eval_every: int = option(10_000, "environment steps between greedy evaluations (0: none)", low=0)
+    eval_every: int = option(5_000, "environment steps between greedy evaluations (0: none)", low=0)
     eval_episodes: int = option(20, "episodes of each greedy evaluation (from the spec's start)", low=1)
     eval_steps: int = option(0, "steps of an evaluation episode (0: enough for eval_cycles optimal cycles)", low=0)
     eval_cycles: int = option(2, "complete task cycles an evaluation episode must show", low=1)
