@@ -70,6 +70,17 @@ def test_ldgba_accepts_exactly_the_models(fw) -> None:
         assert accepts_lasso(aut, u, v) == evaluate(f, u, v), (str(f), u, v)
 
 
+@pytest.mark.parametrize("kinds", [("master",), ("breakpoint",), ("hybrid",)])
+@settings(max_examples=120, deadline=None)
+@given(fw=formula_and_words())
+def test_each_construction_variant_is_exact(kinds, fw) -> None:
+    f, words = fw
+    aut = translate(f, kinds)
+    _check_structure(aut)
+    for u, v in words:
+        assert accepts_lasso(aut, u, v) == evaluate(f, u, v), (kinds, str(f), u, v)
+
+
 @pytest.mark.slow
 @settings(max_examples=3000, deadline=None)
 @given(formula_and_words(max_size=16))
@@ -107,12 +118,12 @@ REGRESSION = [
     ("F a", 2, 0, 1, 0, [([E, E], [A])], [([], [B])]),
     ("X a", 4, 0, 1, 1, [([E, A], [E])], [([A, E], [A])]),
     ("G (a -> X b)", 3, 0, 1, 1, [([], [A | B, B])], [([A], [E])]),
-    ("G (a -> F b)", 5, 2, 1, 1, [([A], [B]), ([A, B], [E])], [([], [A])]),
+    ("G (a -> F b)", 2, 0, 1, 0, [([A], [B]), ([A, B], [E])], [([], [A]), ([A], [E])]),
     ("true", 1, 0, 1, 0, [([], [E])], []),
     ("false", 1, 0, 1, 1, [], [([], [E])]),
     ("G F p0 & G F p1 & G F p2 & G F p3 & G F p4", 1, 0, 5, 0, [], [([], [E])]),
     # specs/*.eth: task & hard norms
-    ("G F (home & F goal) & G (spill -> F wash)", 7, 2, 2, 1, [], []),
+    ("G F (home & F goal) & G (spill -> F wash)", 4, 0, 2, 0, [], []),
     ("G F (pick & F drop)", 2, 0, 1, 0, [], []),
     ("F G home & G !hazard", 3, 1, 1, 1, [], []),
 ]
@@ -155,6 +166,8 @@ def test_aps_are_kept_when_simplified_away() -> None:
 
 
 def test_errors() -> None:
+    with pytest.raises(ValueError):
+        translate("G F a", "tableau")
     with pytest.raises(LtlSyntaxError):
         translate("G F (a")
     with pytest.raises(TranslationError):

@@ -142,8 +142,10 @@ def _subsets(items: list) -> Iterable[tuple]:
 
 
 class _Translator:
-    def __init__(self, phi: Formula, aps: tuple[str, ...]) -> None:
+    def __init__(self, phi: Formula, aps: tuple[str, ...],
+                 kinds: tuple[str, ...] = ("master", "breakpoint")) -> None:
         self.phi = phi
+        self.kinds = kinds
         self.aps = aps
         self.bit = {name: i for i, name in enumerate(aps)}
         self.num_letters = 1 << len(aps)
@@ -159,6 +161,7 @@ class _Translator:
         self._sub_memo: dict = {}
         self._mu_atoms: dict[int, frozenset[Formula]] = {}
         self._nu_in_atom: dict[int, bool] = {}
+        self._mu_atom_memo: dict[tuple[int, frozenset[Formula]], Node] = {}
         self._nu_atom_memo: dict[tuple[int, frozenset[Formula]], Node] = {}
 
     # --- formulas as BDDs over temporal atoms ---------------------------------
@@ -215,6 +218,15 @@ class _Translator:
         if key[0] == "D":
             parts = [str(self.formula_of(key[1]))]
             parts += [f"GF[{self.formula_of(th)}]" for th in key[2]]
+            return " ; ".join(parts)
+        if key[0] == "B":
+            parts = [f"F[{self.formula_of(key[1])}]"] if key[1] != TRUE_NODE else []
+            parts += [str(self.formula_of(key[2]))] if key[2] != TRUE_NODE or not parts else []
+            for st in key[3]:
+                if isinstance(st, tuple):
+                    parts.append(f"G[{self.formula_of(st[0])} / {self.formula_of(st[1])}]")
+                else:
+                    parts.append(f"GF[{self.formula_of(st)}]")
             return " ; ".join(parts)
         return "false"
 
@@ -273,6 +285,10 @@ class _Translator:
     def is_cosafety(self, node: Node) -> bool:
         """Whether the state is a μ-formula (no G, R, W anywhere in it)."""
         return not any(self._has_nu(v) for v in self.bdd.support(node))
+
+    def has_mu(self, node: Node) -> bool:
+        """Whether the state has an F, U or M subformula."""
+        return any(self._mu_of(v) for v in self.bdd.support(node))
 
     def _has_nu(self, v: int) -> bool:
         r = self._nu_in_atom.get(v)
@@ -342,27 +358,94 @@ class _Translator:
                         chis.add(chi)
                 else:
                     found.add((s, frozenset(chis)))
+        return self._pareto(found)
+
+    def _pareto(self, found: set[tuple[Node, frozenset[Node]]]) -> list[tuple[Node, tuple[Node, ...]]]:
+        b = self.bdd
         # (S1, C1) accepts a subset of (S2, C2)'s words when S1 implies S2 and each
-        # chi2 in C2 is implied by some chi1 in C1 (G F chi1 implies G F chi2).
-        # Of two candidates that dominate each other, the first in this order stays.
+        # chi2 in C2 is implied by some chi1 in C1 (G F chi1 implies G F chi2, and
+        # G chi1 implies G chi2). Of two that dominate each other, the first stays.
         cands = sorted(found, key=lambda c: (len(c[1]), c[0], sorted(c[1])))
 
-        def covers(c1: frozenset[Node], c2: frozenset[Node]) -> bool:
-            return all(any(x == y or b.implies(x, y) for x in c1) for y in c2)
+        def tracker_implies(x, y) -> bool:
+            if isinstance(x, tuple):  # (kind, node): only trackers of one kind compare
+                return x[0] == y[0] and (x[1] == y[1] or b.implies(x[1], y[1]))
+            return x == y or b.implies(x, y)
+
+        def covers(c1: frozenset, c2: frozenset) -> bool:
+            return all(any(tracker_implies(x, y) for x in c1) for y in c2)
+
+        def imp(s1, s2) -> bool:  # a node, or a tuple of nodes compared part by part
+            if isinstance(s1, tuple):
+                return all(b.implies(x, y) for x, y in zip(s1, s2))
+            return b.implies(s1, s2)
 
         keep: list[tuple[Node, frozenset[Node]]] = []
         for i, (s1, c1) in enumerate(cands):
             dominated = False
             for j, (s2, c2) in enumerate(cands):
-                if i == j or not b.implies(s1, s2) or not covers(c1, c2):
+                if i == j or not imp(s1, s2) or not covers(c1, c2):
                     continue
-                mutual = b.implies(s2, s1) and covers(c2, c1)
+                mutual = imp(s2, s1) and covers(c2, c1)
                 if not mutual or j < i:
                     dominated = True
                     break
             if not dominated:
                 keep.append((s1, c1))
         return [(s1, tuple(sorted(c1))) for s1, c1 in keep]
+
+    def _mu_atom(self, v: int, ys: frozenset[Formula]) -> Node:
+        key = (v, ys)
+        r = self._mu_atom_memo.get(key)
+        if r is None:
+            r = self._mu_atom_memo[key] = self.bdd_of(simplify(_mu_sub(self.atoms[v], ys, self._mu_memo)))
+        return r
+
+    def breakpoint_jumps(self, node: Node) -> list[tuple[Node, tuple[Node, ...]]]:
+        """Entries (θ, χ_1..χ_k) of the Y-only variant: guess Y ⊆ ν(ψ); accept iff the
+        co-safety formula θ = ψ[Y]_μ eventually holds and, for each ψ_j in Y,
+        G χ_j with χ_j = core(ψ_j)[Y]_μ holds from the jump on (a breakpoint tracker).
+
+        Sound: by induction on Y's nesting, every Y-formula then holds at every
+        later position, so θ implies ψ there. Complete: for Y the ν-subformulas
+        that eventually hold forever and a jump after they stabilise, ψ implies
+        ψ[Y]_μ and each χ_j holds at every later position (the argument of the
+        Master Theorem's Lemma for [Y]_μ).
+        """
+        b = self.bdd
+        subs: set[Formula] = set()
+        for v in b.support(node):
+            subs.update(self.atoms[v].subformulas())
+        nus = sorted(g for g in subs if g.op in NU)
+        if len(nus) > MAX_GUESS_BITS:
+            raise TranslationError(
+                f"translate: {len(nus)} G/R/W subformulas in one state is more than "
+                f"{MAX_GUESS_BITS}; simplify the formula")
+        found: set[tuple[Node, frozenset[Node]]] = set()
+        for yt in _subsets(nus):
+            ys = frozenset(yt)
+            theta = b.compose(node, lambda v: self._mu_atom(v, ys), self._sub_memo.setdefault(("mu", ys), {}))
+            if theta == FALSE_NODE:
+                continue
+            chis: set[Node] = set()
+            safe = TRUE_NODE
+            for psi in yt:
+                chi_f = simplify(_mu_sub(_g_core(psi), ys, self._mu_memo))
+                chi = self.bdd_of(chi_f)
+                if chi == FALSE_NODE:
+                    break
+                if chi == TRUE_NODE:
+                    continue
+                if chi_f.op == EVENTUALLY:  # G F psi: the restarting tracker of the master variant
+                    chis.add(("gf", self.bdd_of(chi_f.args[0])))
+                elif self.has_mu(chi):
+                    chis.add(("bp", chi))
+                else:  # G chi is a safety formula: af tracks it, no acceptance set needed
+                    safe = b.and_(safe, self.bdd_of(simplify(fm.G(chi_f))))
+            else:
+                if safe != FALSE_NODE:
+                    found.add(((theta, safe), frozenset(chis)))
+        return self._pareto(found)
 
     # --- the automaton ------------------------------------------------------------
     def build(self) -> Raw:
@@ -389,6 +472,7 @@ class _Translator:
         raw.trap = trap
         raw.initial = state(("N", self.bdd_of(self.phi)), False)
         own_sets: dict[int, int] = {}
+        gated: set[tuple[int, int]] = set()  # transitions that get no padding marks
         head = 0
         while head < len(queue):
             key = queue[head]
@@ -409,7 +493,62 @@ class _Translator:
                 if self.is_cosafety(node):
                     # a mu-formula holds iff af reaches true: letter moves find it, no jump needed
                     continue
-                raw.epsilon[q] = [state(("D", s, chis, chis), True) for s, chis in self.jumps(node)]
+                targets = []
+                kinds = self.kinds
+                if "hybrid" in kinds:
+                    # a safety state (no F/U/M) has one exact master target, S = itself;
+                    # elsewhere the breakpoint variant is usually smaller
+                    kinds = ("master",) if not self.has_mu(node) else ("breakpoint",)
+                if "master" in kinds:
+                    targets += [state(("D", s, chis, chis), True) for s, chis in self.jumps(node)]
+                if "breakpoint" in kinds:
+                    targets += [state(("B", th, sf, chis,
+                                       tuple(c if k == "gf" else (c, TRUE_NODE) for k, c in chis)), True)
+                                for (th, sf), chis in self.breakpoint_jumps(node)]
+                raw.epsilon[q] = targets
+            elif key[0] == "B":
+                _, theta, safe, chis, pairs = key
+                own_sets[q] = len(chis)
+                raw.names[q] = ("B", theta, safe, pairs)
+                for letter in range(nl):
+                    t0 = self.af(theta, letter)
+                    sf = self.af(safe, letter)
+                    if t0 == FALSE_NODE or sf == FALSE_NODE:
+                        raw.succ[q].append(trap)
+                        raw.marks[q].append(0)
+                        gated.add((q, letter))
+                        continue
+                    mark, new, dead = 0, [], False
+                    for j, ((kind, chi), st) in enumerate(zip(chis, pairs)):
+                        if kind == "gf":
+                            t = self.af(st, letter)
+                            if t == TRUE_NODE:
+                                mark |= 1 << j
+                                t = chi
+                            else:
+                                t = self.bdd.or_(t, chi)
+                            new.append(t)
+                            continue
+                        cur, nxt = st
+                        t1 = self.af(cur, letter)
+                        t2 = self.bdd.and_(self.af(nxt, letter), chi)
+                        if t1 == FALSE_NODE or t2 == FALSE_NODE:
+                            dead = True
+                            break
+                        if t1 == TRUE_NODE:  # the current batch of instances is done
+                            mark |= 1 << j
+                            t1, t2 = t2, TRUE_NODE
+                        new.append((t1, t2))
+                    if dead:
+                        raw.succ[q].append(trap)
+                        raw.marks[q].append(0)
+                        gated.add((q, letter))
+                        continue
+                    if t0 != TRUE_NODE:  # marks count only once theta has been met
+                        mark = 0
+                        gated.add((q, letter))
+                    raw.succ[q].append(state(("B", t0, sf, chis, tuple(new)), True))
+                    raw.marks[q].append(mark)
             else:
                 _, s, chis, thetas = key
                 own_sets[q] = len(chis)
@@ -439,7 +578,7 @@ class _Translator:
             pad = full & ~((1 << k) - 1)
             if q == trap or not pad:
                 continue
-            raw.marks[q] = [m | pad if raw.succ[q][l] != trap else m
+            raw.marks[q] = [m | pad if raw.succ[q][l] != trap and (q, l) not in gated else m
                             for l, m in enumerate(raw.marks[q])]
         return raw
 
@@ -504,8 +643,9 @@ def _replace_by_jump_targets(raw: Raw, inc: analysis.Inclusion) -> bool:
     target, so L(t) is a subset; the walk checks the converse). With q0 this
     skips the initial component: the automaton is deterministic from the start."""
     changed = False
+    live = set(analysis.reachable(raw))
     for q in analysis.reachable(raw):
-        if raw.is_det[q]:
+        if raw.is_det[q] or q not in live:
             continue
         for t in raw.epsilon[q]:
             if _included_from(raw, inc, q, t):
@@ -515,6 +655,7 @@ def _replace_by_jump_targets(raw: Raw, inc: analysis.Inclusion) -> bool:
                     raw.initial = t
                 raw.epsilon[q] = []
                 changed = True
+                live = set(analysis.reachable(raw))
                 break
     return changed
 
@@ -563,24 +704,44 @@ MAX_APS = 10
 INCLUSION_BUDGET = 20000
 
 
-def translate(formula: Formula | str) -> LDGBA:
+def translate(formula: Formula | str, kinds: str | tuple[str, ...] = "auto") -> LDGBA:
     """Translate an LTL formula into an LDGBA (Definition 2; see the module docstring).
 
     Args:
         formula: a formula, or its text in Spot's syntax.
+        kinds: which jump targets to build: ``("master",)`` (the Master Theorem's
+            safety + G F components), ``("breakpoint",)`` (the Y-only variant:
+            co-safety + breakpoint trackers), ``("hybrid",)`` (master for safety
+            states, breakpoint elsewhere), or ``"auto"``: hybrid, and if the result
+            still has an initial part, also master, keeping the smaller.
 
     Raises:
         LtlSyntaxError: the text does not parse.
         TranslationError: too many propositions (more than 10) or guesses.
     """
     f = parse_ltl(formula) if isinstance(formula, str) else formula
+    kinds = (kinds,) if isinstance(kinds, str) else tuple(kinds)
+    unknown = set(kinds) - {"auto", "master", "breakpoint", "hybrid"}
+    if unknown or not kinds:
+        raise ValueError(f"translate: unknown kinds {sorted(unknown)}; use master, breakpoint, hybrid or auto")
+    if kinds == ("auto",):
+        best = _translate(f, ("hybrid",))
+        if best.num_states > len(best.deterministic):
+            other = _translate(f, ("master",))
+            if (other.num_states, other.num_epsilon) < (best.num_states, best.num_epsilon):
+                best = other
+        return best
+    return _translate(f, kinds)
+
+
+def _translate(f: Formula, kinds: tuple[str, ...]) -> LDGBA:
     aps = tuple(sorted(atomic_propositions(f)))
     if len(aps) > MAX_APS:
         raise TranslationError(
             f"translate: {len(aps)} atomic propositions; at most {MAX_APS} are supported "
             "(the alphabet is explicit, 2^|AP| letters)")
     phi = simplify(f)
-    tr = _Translator(phi, aps)
+    tr = _Translator(phi, aps, kinds)
     raw = tr.build()
     raw = _merge_empty(raw)
     raw = _minimise(raw)
