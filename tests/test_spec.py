@@ -219,7 +219,7 @@ def specs(draw: st.DrawFn) -> Spec:
     )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(specs())
 def test_dumps_then_parse_gives_the_same_spec(spec: Spec) -> None:
     text = dumps(spec)

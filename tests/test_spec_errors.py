@@ -221,9 +221,16 @@ def _check_clean(text: str) -> None:
     assert spec.grid.free_cells  # a valid result is a real spec
 
 
-@settings(max_examples=2500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(mutated())
 def test_mutated_specs_fail_cleanly(text: str) -> None:
+    _check_clean(text)
+
+
+@pytest.mark.slow
+@settings(max_examples=20000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mutated())
+def test_many_mutated_specs_fail_cleanly(text: str) -> None:
     _check_clean(text)
 
 
