@@ -41,6 +41,9 @@ def cases():
                          training={"steps": 6, "end_on_violation": False}), ldgba_fg()),
         ("gfagfb", make_spec(SMALL, labels=SMALL_LABELS, start=((1, 0),), task="G F a & G F b", slip=0.1,
                              training={"steps": 11}), ldgba_gf_a_gf_b()),
+        ("exact8", make_spec(SMALL, labels=SMALL_LABELS, start=((0, 1),), actions=8, slip=0.3,
+                             accuracy=1.0, neighbours=8, training={"steps": 13}),
+         ldgba_gf_a_then_b(avoid_c=False)),
         ("random", make_spec(SMALL, labels=SMALL_LABELS, start=((1, 1),), hard=("G !c",),
                              training={"steps": 5, "random_start": True}), ldgba_gf_a_then_b()),
     ]
