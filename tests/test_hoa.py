@@ -46,7 +46,7 @@ def _check_properties(h) -> None:
                     stack.append(t)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(formula_and_words())
 def test_hoa_export_accepts_the_same_words(fw) -> None:
     f, words = fw

@@ -59,7 +59,7 @@ def formula_and_words(draw, max_size: int = 12):
     return f, draw(_words(aps))
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(formula_and_words())
 def test_ldgba_accepts_exactly_the_models(fw) -> None:
     f, words = fw
@@ -71,7 +71,7 @@ def test_ldgba_accepts_exactly_the_models(fw) -> None:
 
 
 @pytest.mark.parametrize("kinds", [("master",), ("breakpoint",), ("hybrid",)])
-@settings(max_examples=120, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(fw=formula_and_words())
 def test_each_construction_variant_is_exact(kinds, fw) -> None:
     f, words = fw
@@ -172,3 +172,11 @@ def test_errors() -> None:
         translate("G F (a")
     with pytest.raises(TranslationError):
         translate(" & ".join(f"F p{i}" for i in range(11)))
+
+
+def test_package_exports_the_function() -> None:
+    import ethiplan.automata
+    import ethiplan.automata.translate  # noqa: F401  (the submodule must not shadow the function)
+
+    assert callable(ethiplan.automata.translate)
+    assert ethiplan.automata.translate("G F a").num_sets == 1

@@ -5,13 +5,9 @@ from __future__ import annotations
 from ethiplan.automata.ldgba import LDGBA
 
 
-def translate(formula):  # noqa: D103 - re-exported lazily to keep imports light
-    from ethiplan.automata.translate import translate as _translate
-
-    return _translate(formula)
-
-
-translate.__doc__ = "Translate an LTL formula (or its text) into an LDGBA; see ethiplan.automata.translate."
+# Imported eagerly: a lazy wrapper named like the submodule would be replaced by
+# the submodule object as soon as ``ethiplan.automata.translate`` is imported.
+from ethiplan.automata.translate import TranslationError, translate  # noqa: E402
 
 
 def automaton_summary(aut: LDGBA) -> dict:
@@ -34,4 +30,4 @@ def automaton_summary(aut: LDGBA) -> dict:
     }
 
 
-__all__ = ["LDGBA", "automaton_summary", "translate"]
+__all__ = ["LDGBA", "TranslationError", "automaton_summary", "translate"]

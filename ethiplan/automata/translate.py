@@ -26,6 +26,22 @@ logic", CAV 2016, as implemented by Owl's ``ltl2ldgba``:
   instance cannot hide later ones). Components with fewer than f trackers
   put the remaining sets on every transition not entering the trap.
 
+* **Breakpoint variant** (Y-only; the dual reading of the same theorem): guess
+  only Y; the target checks that the co-safety formula ``ψ[Y]_μ`` eventually
+  holds and that ``G χ_j`` holds from the jump on, χ_j = core(ψ_j)[Y]_μ for
+  each ψ_j in Y: with a breakpoint tracker (current batch of instances /
+  next batch; set j when the current batch is discharged) where χ_j is a
+  co-safety formula, with the restarting G F tracker where χ_j = F ψ', and as
+  part of a safety formula where χ_j has no F/U/M. Sound because, by
+  induction on Y's nesting, every Y-formula then holds at every later
+  position, so ψ[Y]_μ implies ψ; complete because for Y = the ν-subformulas
+  that eventually hold forever, ψ implies ψ[Y]_μ at every position. It gives
+  deterministic automata where the master variant needs an initial part
+  (``G (a -> F b)``: 2 states). ``translate(kinds="auto")`` (the default)
+  uses the master variant for safety states and the breakpoint variant
+  elsewhere ("hybrid"), and, if an initial part remains, also the pure master
+  variant, keeping the smaller automaton.
+
 Equivalences used on the guesses (all plain LTL identities):
 ``G F (a U b) = G F b``, ``G F (a M b) = G F (a & b)``, ``G F F a = G F a``;
 ``G (a R b) = G b``, ``G (a W b) = G (a | b)``, ``G G a = G a``. Guesses are
