@@ -72,19 +72,21 @@ def _fmt(rate: float) -> str:
 
 
 def run(quick: bool = False) -> str:
-    seconds = 0.3 if quick else 2.0
+    seconds, repeats = (0.3, 1) if quick else (0.7, 3)
     load = os.getloadavg()[0]
     rows = []
     for name in SCENARIOS:
         spec, product = _load(name)
-        rates = [batched_rate(spec, product, n, seconds) for n in SIZES]
-        rows.append((name, *rates, single_rate(spec, product, seconds)))
+        rates = [max(batched_rate(spec, product, n, seconds) for _ in range(repeats)) for n in SIZES]
+        single = max(single_rate(spec, product, seconds) for _ in range(repeats))
+        rows.append((name, *rates, single))
     head = "| spec | " + " | ".join(f"batched N={n}" for n in SIZES) + " | gymnasium env |"
     lines = [
         "## Environment throughput",
         "",
         "Product steps per second (one copy advanced one step), random physical actions,",
-        f"automatic resets included; one run of {seconds:g} s per cell{' (quick)' if quick else ''}; "
+        f"automatic resets included; best of {repeats} run(s) of {seconds:g} s per cell"
+        f"{' (quick)' if quick else ''}; "
         f"load average {load:.1f} when it started (the 2 cores are shared).",
         "",
         head,
