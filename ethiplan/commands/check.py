@@ -1,20 +1,23 @@
-"""``ethiplan check SPEC...``: parse and validate specs, summarise each one.
+"""``ethiplan check SPEC...``: parse, validate and model-check specs, summarise each one.
 
-:func:`summarize` builds the summary as a plain dict; the rich table and
-``--json`` both render that dict, so a later stage adds a result (the
-automaton, model checking) by adding a key.
+:func:`summarize` builds the spec part of the summary as a plain dict and
+:func:`verify` adds the automaton and the exact analysis of the fully
+observable product (feasibility, maximal satisfaction probability, the
+optimal value and cycle); the rich table and ``--json`` both render that dict.
+A spec that parses but cannot meet its task and hard norms is infeasible:
+``check`` reports why and exits 1.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Optional
 
 import typer
 
 from ethiplan.commands.common import stderr, stdout
-from ethiplan.errors import SpecError
+from ethiplan.errors import EthiplanError, SpecError
 from ethiplan.spec import load_spec
 from ethiplan.spec.model import Spec
 
@@ -51,6 +54,22 @@ def summarize(spec: Spec) -> dict[str, Any]:
         "rewards": {"accept": spec.rewards.accept, "step": spec.rewards.step},
         "training": dict(spec.training),
     }
+
+
+def verify(spec: Spec, summary: dict[str, Any]):
+    """Translate the spec's formula and model-check it; add the results to ``summary``.
+
+    Returns the LDGBA (for ``--hoa``) and the :class:`~ethiplan.verify.Analysis`.
+    """
+    from ethiplan.automata import automaton_summary, translate
+    from ethiplan.verify import analyse
+
+    ldgba = translate(spec.formula_text())
+    analysis = analyse(spec, ldgba)
+    summary["automaton"] = automaton_summary(ldgba)
+    summary.update({k: v for k, v in analysis.to_dict().items() if k != "automaton"})
+    summary["analysis"] = analysis.summary()
+    return ldgba, analysis
 
 
 def error_summary(path: str, err: SpecError) -> dict[str, Any]:
@@ -120,6 +139,21 @@ def _rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     )
     shown = {"path", "valid", "name", "grid", "regions", "labels", "start", "actions", "motion", "observation"}
     shown |= {"task", "hard", "soft", "formula", "rewards", "training"}
+    aut = summary.get("automaton")
+    if aut is not None:
+        rows.append(
+            (
+                "automaton",
+                f"LDGBA, {aut['states']} states ({aut['initial_part']} in Q_N, {aut['deterministic_part']} in Q_D), "
+                f"{aut['acceptance_sets']} acceptance set{'s' if aut['acceptance_sets'] != 1 else ''}, "
+                f"{aut['epsilon_jumps']} epsilon-jump{'s' if aut['epsilon_jumps'] != 1 else ''}, "
+                f"{aut['trap_states']} trap state{'s' if aut['trap_states'] != 1 else ''}",
+            )
+        )
+    if "analysis" in summary:
+        rows.append(("model check", "\n".join(summary["analysis"])))
+    shown |= {"automaton", "analysis", "feasible", "max_satisfaction_probability", "product_states", "optimal"}
+    shown |= {"reason", "warnings", "start"}
     for key, value in summary.items():
         if key not in shown:
             rows.append((key, value if isinstance(value, str) else json.dumps(value)))
@@ -135,7 +169,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
     table.add_column(overflow="fold")
     for key, value in _rows(summary):
         table.add_row(key, Text(value))
-    title = Text.assemble(("ok ", "bold green"), (summary["path"], "bold"), "  ", (summary["name"], "italic"))
+    ok = summary.get("feasible", True)
+    title = Text.assemble(("ok " if ok else "infeasible ", "bold green" if ok else "bold red"), (summary["path"], "bold"), "  ", (summary["name"], "italic"))
     stdout.print(title)
     stdout.print(table)
     stdout.print()
@@ -151,24 +186,49 @@ def check(
             'or {"valid": false, "error": {...}} for a spec that fails.',
         ),
     ] = False,
+    hoa: Annotated[
+        Optional[Path],
+        typer.Option("--hoa", metavar="FILE", help="Write each spec's automaton (HOA v1, one after another) to FILE."),
+    ] = None,
 ) -> None:
-    """Parse and validate specs and summarise each: grid, labels, start, norms, formula.
+    """Parse, validate and model-check specs: grid, labels, norms, automaton, feasibility, optimum.
 
-    Exits 0 only if every spec is valid; each invalid spec's error goes to stderr.
+    Exits 0 only if every spec is valid and feasible; each error goes to stderr.
     """
     results: list[dict[str, Any]] = []
+    automata = []
     ok = True
     for path in specs:
         try:
-            summary = summarize(load_spec(path))
-        except SpecError as err:
+            spec = load_spec(path)
+            summary = summarize(spec)
+            ldgba, analysis = verify(spec, summary)
+        except EthiplanError as err:
             ok = False
             stderr.print(str(err), markup=False, highlight=False, emoji=False, soft_wrap=True)
-            results.append(error_summary(str(path), err))
+            if isinstance(err, SpecError):
+                results.append(error_summary(str(path), err))
+            else:
+                results.append({"path": str(path), "valid": False, "error": {"message": str(err), "text": str(err)}})
             continue
+        automata.append(ldgba)
+        if not analysis.feasible:
+            ok = False
+            hard = spec.hard[0].span if spec.hard else spec.task.span
+            err = spec.error(analysis.reason or "no run satisfies the task and the hard norms", hard,
+                             "the task cannot be met while obeying the hard norms; the spec is not trained")
+            stderr.print(str(err), markup=False, highlight=False, emoji=False, soft_wrap=True)
         results.append(summary)
         if not as_json:
             _print_summary(summary)
+    if hoa is not None and automata:
+        from ethiplan.automata.hoa import to_hoa
+
+        try:
+            hoa.write_text("".join(to_hoa(a) for a in automata))
+        except OSError as err:
+            stderr.print(f"{hoa}: error: cannot write the automaton: {err.strerror}", markup=False)
+            ok = False
     if as_json:
         typer.echo(json.dumps(results, indent=2))
     if not ok:
