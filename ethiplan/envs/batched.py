@@ -259,8 +259,9 @@ class BatchedProductEnv:
                 f"actions: expected shape ({self.num_envs},), got {tuple(a.shape)}")
         if a.dtype.kind not in "iu":
             raise InvalidActionError(f"actions must be integers, got dtype {a.dtype}")
-        lo, hi = int(a.min()), int(a.max())
-        if lo < 0 or hi >= self.num_actions:
+        # One reduction: viewed as unsigned, a negative action is huge.
+        top = int(a.view(a.dtype.str.replace("i", "u")).max()) if a.dtype.kind == "i" else int(a.max())
+        if top >= self.num_actions:
             i = int(np.flatnonzero((a < 0) | (a >= self.num_actions))[0])
             raise InvalidActionError(
                 f"copy {i}: action {int(a[i])} is out of range 0..{self.num_actions - 1}")
