@@ -266,7 +266,7 @@ class EvalReport:
 
 def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, steps: int, seed: int,
                     random_steps: int, obs_history: int, label_history: int, gamma: float,
-                    window: int | None = None, spec_path: str = "", run: str = "") -> EvalReport:
+                    window: int | None = None, spec_path: str = "", run: str = "", shield=None) -> EvalReport:
     """Roll ``policy`` out and measure it (the library half of ``ethiplan eval``).
 
     Args:
@@ -278,6 +278,7 @@ def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, ste
         obs_history, label_history: the policy's history windows.
         gamma: the discount of the discounted return.
         window: ``W`` (:func:`default_window` when None).
+        shield: a :class:`~ethiplan.shield.Shield` to restrict the policy's actions to (``--shield``).
     """
     from ethiplan.evaluate import Reference, judge, rollout
     from ethiplan.metrics import episode_metrics, rate_interval, summarise
@@ -290,7 +291,8 @@ def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, ste
     if window is None:
         window = default_window(optimum, random_steps) or steps
     ro = rollout(spec, product, policy, episodes=episodes, steps=steps, random_steps=random_steps,
-                 obs_history=obs_history, label_history=label_history, seed=seed)
+                 obs_history=obs_history, label_history=label_history, seed=seed,
+                 **({"shield": shield} if shield is not None else {}))
     per = episode_metrics(spec, product, ro, window=window, gamma=gamma)
     summary = summarise(per, window)
     if analysis.optimal is not None:

@@ -105,18 +105,25 @@ def rollout(
     obs_history: int,
     label_history: int,
     seed: int,
+    shield=None,
 ) -> Rollouts:
     """Run ``episodes`` greedy episodes of ``steps`` steps at once (see the module docstring).
 
     ``policy`` gets the history windows (:mod:`ethiplan.agent.history`), the
     automaton part ``z`` and the action mask; the first ``random_steps`` steps
     are random valid actions drawn from ``np.random.default_rng(seed)``.
+    With ``shield`` (a :class:`~ethiplan.shield.Shield`), the mask every action
+    is drawn from is the shield's Allowed(B) (``--shield``).
     """
     from ethiplan.agent.history import Histories
     from ethiplan.envs.batched import BatchedProductEnv
 
     env = BatchedProductEnv(spec, num_envs=episodes, seed=seed, random_start=False,
                             steps=steps + 1, product=product)
+    if shield is not None:  # --shield: the mask is Allowed(B) of each copy's belief support
+        from ethiplan.shield import ShieldedBatchedEnv
+
+        env = ShieldedBatchedEnv(env, shield)
     rng = np.random.default_rng([seed, 1])
     obs, info = env.reset()
     E, nF = episodes, product.num_frontiers

@@ -115,7 +115,7 @@ def test_4x4_slip_known_safe_region_is_the_component_without_c():
         assert bool(sh.safe[sid]) == (cells <= left), (cells, sh.safe[sid])
         if cells <= left:
             assert sh.allowed[sid].all()  # nothing in the left part can go wrong
-    with pytest.raises(UnsafeStartError, match=r"every action may lead"):
+    with pytest.raises(UnsafeStartError, match=r"every action may, with the spec.s motion"):
         build_shield(p)
     # Starting on the left only: fine.
     build_shield(p, [cell_ids(p, [(0, 0), (1, 1)])])
@@ -342,26 +342,38 @@ def test_paper_specs_allowed_never_empty_on_any_reachable_support(name, random_s
 # -- the cache -------------------------------------------------------------------------
 
 
-def test_cache_round_trip_stale_and_corrupt(tmp_path):
+def test_cache_round_trip_start_sets_stale_and_corrupt(tmp_path):
     spec = spec_4x4(start=((0, 1), (0, 2)))
     p = product_of(spec)
-    sh, reused = load_or_build(p, default_start_sets(p), tmp_path)
+    evaluation = cell_ids(p, [(0, 1), (0, 2)])
+    sh, reused = load_or_build(p, [evaluation], tmp_path)
     assert not reused and (tmp_path / "shield.npz").exists()
     assert not [f for f in tmp_path.iterdir() if f.name.endswith(".tmp")]
     back = load_shield(tmp_path / "shield.npz")
     for k, v in sh.arrays().items():
         assert np.array_equal(v, back.arrays()[k]), k
-    sh2, reused = load_or_build(p, default_start_sets(p), tmp_path)
+    sh2, reused = load_or_build(p, [evaluation], tmp_path)
     assert reused and sh2.fingerprint == sh.fingerprint
-    # Other start cells: stale, rebuilt and rewritten.
-    sh3, reused = load_or_build(p, [cell_ids(p, [(3, 0)])], tmp_path)
-    assert not reused and load_shield(tmp_path / "shield.npz").fingerprint == sh3.fingerprint
+    # Another start set (training from random cells): the file grows to serve both.
+    training = cell_ids(p, [(3, 0), (1, 1)])
+    sh3, reused = load_or_build(p, [training], tmp_path)
+    assert not reused and set(sh3.start_sets) == {evaluation, training}
+    assert load_or_build(p, [evaluation], tmp_path)[1] and load_or_build(p, [training], tmp_path)[1]
+    # The same start support is the same support in both shields, with the same actions.
+    s_old = start_support(sh, p, (0, 1))
+    s_new = start_support(sh3, p, (0, 1), start=sh3.start_index(evaluation))
+    assert sh.support(s_old) == sh3.support(s_new)
+    assert np.array_equal(sh.allowed[s_old], sh3.allowed[s_new])
+    # Another model (a different automaton): stale, rebuilt for the requested sets only.
+    other = build_product(spec, ldgba_gf_a_then_b(True, ("a", "b", "c")))
+    sh4, reused = load_or_build(other, [evaluation], tmp_path)
+    assert not reused and sh4.start_sets == (evaluation,) and sh4.fingerprint != sh.fingerprint
     (tmp_path / "shield.npz").write_bytes(b"not a zip file")
     assert load_shield(tmp_path / "shield.npz") is None
-    sh4, reused = load_or_build(p, [cell_ids(p, [(3, 0)])], tmp_path)
-    assert not reused and np.array_equal(sh4.allowed, sh3.allowed)
-    save_shield(sh4, tmp_path / "x" / "s.npz")
-    assert load_shield(tmp_path / "x" / "s.npz").num_supports == sh4.num_supports
+    sh5, reused = load_or_build(p, [evaluation], tmp_path)
+    assert not reused and np.array_equal(sh5.allowed, sh.allowed)
+    save_shield(sh5, tmp_path / "x" / "s.npz")
+    assert load_shield(tmp_path / "x" / "s.npz").num_supports == sh5.num_supports
 
 
 def test_bfs_reachability_helper_agrees_with_a_python_bfs():

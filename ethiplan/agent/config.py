@@ -41,6 +41,7 @@ class TrainConfig(TrainingConfig):
     time_limit: float = option(0.0, "stop after this many seconds of training (0: no limit)", low=0.0)
     checkpoint_every: int = option(20_000, "environment steps between checkpoints (0: only at the end)", low=0)
     log_every: int = option(2_000, "environment steps between progress reports", low=1)
+    shield: bool = option(False, "restrict every action to the belief-support shield of the hard norms (docs/shield.md)")
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

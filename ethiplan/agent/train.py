@@ -104,7 +104,8 @@ def select_device(name: str) -> torch.device:
 class Trainer:
     """The state of one training run (networks, optimiser, replay, envs, counters, RNGs)."""
 
-    def __init__(self, spec, config: TrainConfig, *, ldgba=None, product=None, reference: Reference | None = None):
+    def __init__(self, spec, config: TrainConfig, *, ldgba=None, product=None, reference: Reference | None = None,
+                 shield=None):
         from ethiplan.envs.batched import BatchedProductEnv
         from ethiplan.envs.product import build_product, translate_spec
 
@@ -121,6 +122,16 @@ class Trainer:
         self.env = BatchedProductEnv(spec, num_envs=config.num_envs, seed=[seed * 1_000_003 + i for i in range(config.num_envs)],
                                      random_start=config.random_start, end_on_violation=config.end_on_violation,
                                      steps=config.steps, product=product)
+        # --shield (docs/shield.md): the env's action mask becomes Allowed(B) of the belief support.
+        self.shield = shield
+        if self.shield is None and getattr(config, "shield", False):
+            from ethiplan.shield import build_shield, default_start_sets
+
+            self.shield = build_shield(product, default_start_sets(product, self.env.random_start))
+        if self.shield is not None:
+            from ethiplan.shield import ShieldedBatchedEnv
+
+            self.env = ShieldedBatchedEnv(self.env, self.shield)
         nF = product.num_frontiers
         self.num_frontiers = nF
         self.shape = NetworkShape(
@@ -221,7 +232,7 @@ class Trainer:
         ended = terminated | truncated
         next_obs, next_labels = self.hist.advance(info["final_observed"], info["final_label"], info["epsilon"])
         next_z = info["final_q"] * self.num_frontiers + info["final_frontier"]
-        next_mask = self.product.mask[next_z]
+        next_mask = info["final_action_mask"] if "final_action_mask" in info else self.product.mask[next_z]
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, reward, terminated, ended,
                         next_obs, next_labels, next_z, next_mask)
         self.env_steps += cfg.num_envs
@@ -337,7 +348,8 @@ class Trainer:
         ro = rollout(self.spec, self.product, network_policy(self.net, self.shape, self.device),
                      episodes=cfg.eval_episodes, steps=self.eval_steps(), random_steps=cfg.obs_history,
                      obs_history=cfg.obs_history, label_history=cfg.label_history,
-                     seed=int(cfg.seed) * 7919 + self.evals + 1 if seed is None else seed)
+                     seed=int(cfg.seed) * 7919 + self.evals + 1 if seed is None else seed,
+                     **({"shield": self.shield} if self.shield is not None else {}))
         self.net.train()
         return judge(self.spec, self.product, ro, self.reference, tolerance=cfg.eval_tolerance,
                      min_cycles=cfg.eval_cycles)

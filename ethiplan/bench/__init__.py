@@ -10,4 +10,5 @@ TOPICS = (
     "ethiplan.bench.ltl",
     "ethiplan.bench.env",
     "ethiplan.bench.train",
+    "ethiplan.bench.shield",
 )

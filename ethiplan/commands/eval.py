@@ -42,6 +42,10 @@ def eval_command(
                      "W steps (default: 2 x the optimal cycle + the optimal approach + p)."),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object: every metric and the paths.")] = False,
+    shield: Annotated[
+        bool, typer.Option("--shield", help="Restrict the policy to the belief-support shield of the hard norms "
+                                            "(docs/shield.md; cached in the run folder).")
+    ] = False,
 ) -> None:
     """Roll the trained greedy policy out and measure it against the exact optimum.
 
@@ -55,7 +59,7 @@ def eval_command(
     _positive("--steps", steps)
     _positive("--window", window)
     try:
-        report = _evaluate(spec, run, episodes, steps, seed, window)
+        report = _evaluate(spec, run, episodes, steps, seed, window, shield)
     except EthiplanError as err:
         fail(err, 2)
     if as_json:
@@ -67,7 +71,8 @@ def eval_command(
         raise typer.Exit(code=1)
 
 
-def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], seed: int, window: Optional[int]):
+def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], seed: int, window: Optional[int],
+              shield: bool = False):
     import torch
 
     from ethiplan.assess import evaluate_policy, load_run, run_policy
@@ -82,10 +87,15 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
     loaded = load_run(run, spec, product)
     analysis = analyse(spec, ldgba, gamma=loaded.gamma)
     steps = steps if steps is not None else int(spec.training.get("steps", 800))
+    the_shield = None
+    if shield:  # the run folder's shield.npz when it fits (training wrote it), else built now
+        from ethiplan.shield import default_start_sets, load_or_build
+
+        the_shield, _ = load_or_build(product, default_start_sets(product), run)
     return evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps,
                            seed=seed, random_steps=loaded.obs_history, obs_history=loaded.obs_history,
                            label_history=loaded.label_history, gamma=loaded.gamma, window=window,
-                           spec_path=str(spec_path), run=str(run))
+                           spec_path=str(spec_path), run=str(run), shield=the_shield)
 
 
 def _pm(est, fmt: str = "{:.3f}") -> str:

@@ -58,17 +58,21 @@ def train(
         bool, typer.Option("--no-early-stop", help="Train for the whole budget, even once the policy is optimal.")
     ] = False,
     plain: Annotated[bool, typer.Option("--plain", help="Plain log lines instead of the live display.")] = False,
+    shield: Annotated[
+        bool, typer.Option("--shield", help="Safe learning: only actions that keep the hard norms for sure, "
+                                            "given the belief support (docs/shield.md).")
+    ] = False,
 ) -> None:
     """Learn a policy that completes the task, never breaks a hard norm and weighs the soft ones."""
     try:
         _train(spec, out, seed, episodes, steps, envs, max_env_steps, time_limit, config, resume,
-               automaton_aware, device, no_early_stop, plain)
+               automaton_aware, device, no_early_stop, plain, shield)
     except EthiplanError as err:
         fail(err)
 
 
 def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limit, config_path, resume,
-           automaton_aware, device, no_early_stop, plain) -> None:
+           automaton_aware, device, no_early_stop, plain, shield=False) -> None:
     import torch
 
     import ethiplan
@@ -85,6 +89,7 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
         "seed": seed, "episodes": episodes, "steps": steps, "num_envs": envs, "max_env_steps": max_env_steps,
         "time_limit": time_limit, "automaton_aware": automaton_aware, "device": device,
         "early_stop": False if no_early_stop else None,
+        "shield": True if shield else None,
     }
     yaml_options = configmod.load_yaml(config_path) if config_path is not None else {}
     if resume is not None:
@@ -107,7 +112,19 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
     ldgba = translate_spec(spec)
     product = build_product(spec, ldgba)
     reference = optimal_reference(spec, ldgba)
-    trainer = Trainer(spec, cfg, product=product, reference=reference)
+    the_shield = None
+    if cfg.shield:  # built once per spec, cached in the run folder (shield.npz)
+        import time
+
+        from ethiplan.shield import default_start_sets, load_or_build
+
+        t0 = time.perf_counter()
+        the_shield, reused = load_or_build(product, default_start_sets(product, cfg.random_start),
+                                           folder.path if resume is not None else None)
+        shield_note = (f"shield: {the_shield.num_supports:,d} belief supports, "
+                       f"{'reused' if reused else f'built in {time.perf_counter() - t0:.2f} s'} "
+                       f"({folder.path / 'shield.npz'})")
+    trainer = Trainer(spec, cfg, product=product, reference=reference, shield=the_shield)
     if resume is not None:
         state = folder.load_checkpoint()
         try:
@@ -120,6 +137,10 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
         extra = {"ethiplan_version": ethiplan.__version__, "torch_version": str(torch.__version__),
                  "spec": str(spec_path)}
         folder.create(spec.source, configmod.to_yaml(cfg, extra))
+        if the_shield is not None:
+            from ethiplan.shield import save_shield
+
+            save_shield(the_shield, folder.path / "shield.npz")
 
     live = not plain and stdout.is_terminal
     display = _Display(cfg, live)
@@ -131,6 +152,8 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
         stop["requested"] = True
 
     previous = signal.signal(signal.SIGINT, on_sigint)
+    if the_shield is not None:
+        stdout.print(shield_note, markup=False, highlight=False, soft_wrap=True)
     stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.length} steps through "
                  f"{', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the checkpoint)",
                  markup=False, highlight=False, soft_wrap=True)

@@ -53,25 +53,33 @@ def load_shield(path: str | Path) -> Shield | None:
         return None
 
 
-def expected_fingerprint(product, start_sets: Sequence[Sequence[int]], max_supports: int = MAX_SUPPORTS) -> str:
-    sets = tuple(tuple(sorted(int(c) for c in s)) for s in start_sets)
-    return _Model(product).fingerprint(sets, max_supports)
+def model_fingerprint(product) -> str:
+    """The fingerprint a shield of ``product`` carries (:attr:`Shield.fingerprint`)."""
+    return _Model(product).fingerprint()
 
 
 def load_or_build(product, start_sets: Sequence[Sequence[int]], folder: str | Path | None = None, *,
                   max_supports: int = MAX_SUPPORTS) -> tuple[Shield, bool]:
-    """``(shield, reused)``: the folder's ``shield.npz`` if it fits this product, else a fresh one.
+    """``(shield, reused)``: the folder's ``shield.npz`` if it fits, else a fresh one.
 
-    A fresh shield is written to ``folder/shield.npz`` (when a folder is given).
+    A cached shield fits when it was built from the same model and for (at
+    least) these start sets. Otherwise a shield for these start sets (and the
+    cached ones, if the model is the same: training and evaluation start
+    differently and share one file) is built and written to
+    ``folder/shield.npz`` (when a folder is given).
     Raises what :func:`~ethiplan.shield.graph.build_shield` raises.
     """
+    want = [tuple(sorted(int(c) for c in s)) for s in start_sets]
     path = Path(folder) / FILENAME if folder is not None else None
+    fingerprint = model_fingerprint(product)
     if path is not None and path.exists():
         cached = load_shield(path)
-        if cached is not None and cached.fingerprint == expected_fingerprint(product, start_sets, max_supports):
-            check_start_supports(cached, product)
-            return cached, True
-    shield = build_shield(product, start_sets, max_supports=max_supports)
+        if cached is not None and cached.fingerprint == fingerprint:
+            if set(want) <= set(cached.start_sets):
+                check_start_supports(cached, product)
+                return cached, True
+            want += [s for s in cached.start_sets if s not in want]
+    shield = build_shield(product, want, max_supports=max_supports)
     if path is not None:
         save_shield(shield, path)
     return shield, False

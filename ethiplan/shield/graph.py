@@ -93,7 +93,8 @@ class Shield:
         start_sets: the start distributions' supports (cell numbers) it was built for.
         init_keys, init_succ: the start supports, sorted by
             ``key = start_set * num_outcomes + outcome``.
-        fingerprint: a hash of everything the tables were built from.
+        fingerprint: a hash of the model the tables were built from (the supports of
+            motion and observation, the labels, the automaton; not the start sets).
     """
 
     num_supports: int
@@ -230,9 +231,10 @@ class _Model:
         self.eps_targets = tuple(product.eps_targets)
         self.q0 = ldgba.initial
 
-    def fingerprint(self, start_sets, max_supports: int) -> str:
+    def fingerprint(self) -> str:
+        """A hash of the model (not of the start sets: a shield may serve several)."""
         text = repr((FORMAT_VERSION, self.n, self.A, self.nq, self.L, self.label, self.post, self.obs,
-                     self.succ_q, self.trap, self.eps, self.eps_targets, self.q0, start_sets))
+                     self.succ_q, self.trap, self.eps, self.eps_targets, self.q0))
         return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -367,7 +369,7 @@ def build_shield(product, start_sets: Sequence[Sequence[int]] | None = None, *,
         members_ptr=members_ptr, members=members, trap=trap, safe=safe, allowed=allowed,
         keys=keys[perm], succ=dst_a[perm], start_sets=start_sets,
         init_keys=ik[iperm], init_succ=np.array(init_succ, dtype=np.int64)[iperm],
-        fingerprint=m.fingerprint(start_sets, max_supports),
+        fingerprint=m.fingerprint(),
     )
     if check_start:
         check_start_supports(shield, product)
@@ -411,11 +413,14 @@ def check_start_supports(shield: Shield, product) -> None:
     raise UnsafeStartError(
         f"{spec.path}: the shield cannot keep the hard norms ({hard}) for sure: from {which}, "
         f"observed at ({cells[o][0]}, {cells[o][1]}), the agent may be in {shield.describe(sid, product)}, "
-        f"and there every action may lead into a state from which the task and the hard norms can no "
-        f"longer be met (with the spec's slip and observation noise)"
+        f"and from there every action may, with the spec's motion and observation noise, lead into a trap "
+        f"state of the automaton (a hard norm broken, or the task made impossible)"
         + ("" if not shield.trap[sid] else "; the start itself violates them")
-        + "\nhint: move the start (or set `random_start false`), reduce the slip, or make the "
-          "observations more accurate"
+        + "\nhint: start elsewhere"
+        + (" (the random start of training draws from every cell the task can be met from; "
+           "`random_start false` in the training block starts at the spec's start)" if k > 0 else "")
+        + "; with slip, a cell next to a forbidden one is never safe for sure; more accurate "
+          "observations make the agent surer of its cell"
     )
 
 
