@@ -113,7 +113,14 @@ class Optimal:
 
 @dataclass(frozen=True)
 class Analysis:
-    """What :func:`analyse` found (``to_dict`` is ``ethiplan check --json``'s part)."""
+    """What :func:`analyse` found (``to_dict`` is ``ethiplan check --json``'s part).
+
+    ``value_mdp`` is the product MDP with the frontier restricted to the
+    satisfaction-preserving choices (the one solved: ``solution.policy[x]``
+    is a choice index into it, ``value_mdp.choice_action`` maps it to an env
+    action, :data:`~ethiplan.verify.mdp.STOP` in an absorbing trap);
+    ``sat`` holds the satisfaction probabilities of the plain product.
+    """
 
     feasible: bool
     max_satisfaction_probability: float
