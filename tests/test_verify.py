@@ -297,3 +297,74 @@ def test_summary_lines():
     lines = analyse(paper_scenario("scenario1"), hand_ldgba("scenario1")).summary()
     assert lines[0].startswith("feasible: task and hard norms hold with probability 1")
     assert "18 steps through b, 5, 4, a" in lines[2]
+
+
+def _random_mdp(data):
+    """An ExplicitMDP from hypothesis data: per state 1-2 choices, each 1-3 successors."""
+    from fractions import Fraction
+
+    from ethiplan.verify.mdp import ExplicitMDP
+
+    n = data.draw(st.integers(1, 6))
+    choice_start, choice_state, trans_start, succ = [0], [], [0], []
+    for x in range(n):
+        for _ in range(data.draw(st.integers(1, 2))):
+            targets = data.draw(st.sets(st.integers(0, n - 1), min_size=1, max_size=3))
+            choice_state.append(x)
+            succ.extend(sorted(targets))
+            trans_start.append(len(succ))
+        choice_start.append(len(choice_state))
+    T = len(succ)
+    counts = np.diff(trans_start)
+    prob = np.concatenate([np.full(k, 1.0 / k) for k in counts])
+    return ExplicitMDP(
+        product=None, frontier=False, num_states=n,
+        choice_start=np.array(choice_start), choice_state=np.array(choice_state),
+        choice_action=np.zeros(len(choice_state), dtype=np.int64),
+        trans_start=np.array(trans_start), succ=np.array(succ), prob=prob,
+        prob_exact=tuple(Fraction(1, int(k)) for k in counts for _ in range(k)),
+        reward=np.zeros(T), marks=np.zeros(T, dtype=np.int64), round_end=np.zeros(T, dtype=bool),
+        trans_choice=np.repeat(np.arange(len(choice_state)), counts),
+    )
+
+
+def _brute_force_mecs(mdp):
+    """Every state set S whose inside-staying choices make it strongly connected, maximal."""
+    n = mdp.num_states
+    ecs = []
+    for bits in range(1, 1 << n):
+        S = {x for x in range(n) if bits >> x & 1}
+        act = {x: [c for c in mdp.choices(x)
+                   if all(int(mdp.succ[t]) in S for t in mdp.transitions(c))] for x in S}
+        if any(not cs for cs in act.values()):
+            continue
+        edges = {x: {int(mdp.succ[t]) for c in act[x] for t in mdp.transitions(c)} for x in S}
+        root = min(S)
+        seen, stack = {root}, [root]
+        while stack:
+            for y in edges[stack.pop()]:
+                if y not in seen:
+                    seen.add(y)
+                    stack.append(y)
+        back = {x for x in S if root in _reach_from(x, edges)}
+        if seen == S and back == S:
+            ecs.append(frozenset(S))
+    return {S for S in ecs if not any(S < T for T in ecs)}
+
+
+def _reach_from(x, edges):
+    seen, stack = {x}, [x]
+    while stack:
+        for y in edges[stack.pop()]:
+            if y not in seen:
+                seen.add(y)
+                stack.append(y)
+    return seen
+
+
+@settings(max_examples=80, deadline=None)
+@given(data=st.data())
+def test_mec_decomposition_matches_brute_force(data):
+    mdp = _random_mdp(data)
+    found = {mec.states for mec in maximal_end_components(mdp)}
+    assert found == _brute_force_mecs(mdp)
