@@ -464,7 +464,7 @@ class _Translator:
         return self._pareto(found)
 
     # --- the automaton ------------------------------------------------------------
-    def build(self) -> Raw:
+    def build(self, max_states: int | None = None) -> Raw:
         nl = self.num_letters
         raw = Raw(nl, 0)
         ids: dict[object, int] = {}
@@ -475,6 +475,8 @@ class _Translator:
                 key, det = ("D", TRUE_NODE, (), ()), True
             i = ids.get(key)
             if i is None:
+                if max_states is not None and raw.n >= max_states:
+                    raise _TooLarge()
                 i = ids[key] = raw.n
                 raw.succ.append([])
                 raw.marks.append([])
@@ -743,14 +745,21 @@ def translate(formula: Formula | str, kinds: str | tuple[str, ...] = "auto") -> 
     if kinds == ("auto",):
         best = _translate(f, ("hybrid",))
         if best.num_states > len(best.deterministic):
-            other = _translate(f, ("master",))
+            try:  # a second opinion, abandoned if it grows much larger than the first
+                other = _translate(f, ("master",), max_states=3 * best.num_states + 50)
+            except _TooLarge:
+                return best
             if (other.num_states, other.num_epsilon) < (best.num_states, best.num_epsilon):
                 best = other
         return best
     return _translate(f, kinds)
 
 
-def _translate(f: Formula, kinds: tuple[str, ...]) -> LDGBA:
+class _TooLarge(Exception):
+    """The construction passed its state budget (only for the optional second try)."""
+
+
+def _translate(f: Formula, kinds: tuple[str, ...], max_states: int | None = None) -> LDGBA:
     aps = tuple(sorted(atomic_propositions(f)))
     if len(aps) > MAX_APS:
         raise TranslationError(
@@ -758,7 +767,7 @@ def _translate(f: Formula, kinds: tuple[str, ...]) -> LDGBA:
             "(the alphabet is explicit, 2^|AP| letters)")
     phi = simplify(f)
     tr = _Translator(phi, aps, kinds)
-    raw = tr.build()
+    raw = tr.build(max_states)
     raw = _merge_empty(raw)
     raw = _minimise(raw)
     inc = analysis.Inclusion(raw, budget=INCLUSION_BUDGET)
