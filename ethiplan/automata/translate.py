@@ -75,7 +75,7 @@ from ethiplan.ltl.formula import (
     TRUE_OP, UNTIL, WEAK_UNTIL, Formula, atomic_propositions,
 )
 from ethiplan.ltl.parse import parse_ltl
-from ethiplan.ltl.simplify import simplify
+from ethiplan.ltl.simplify import is_suffix_invariant, simplify
 
 MU = frozenset({EVENTUALLY, UNTIL, STRONG_RELEASE})
 NU = frozenset({ALWAYS, RELEASE, WEAK_UNTIL})
@@ -489,6 +489,7 @@ class _Translator:
         trap = state(("trap",), True)
         raw.trap = trap
         raw.initial = state(("N", self.bdd_of(self.phi)), False)
+        invariant = is_suffix_invariant(self.phi)
         own_sets: dict[int, int] = {}
         gated: set[tuple[int, int]] = set()  # transitions that get no padding marks
         head = 0
@@ -504,7 +505,12 @@ class _Translator:
             elif key[0] == "N":
                 node = key[1]
                 raw.names[q] = ("N", node)
-                for letter in range(nl):
+                if q == raw.initial and invariant:
+                    # phi holds at a position iff at every later one, so jumping from
+                    # phi itself at any time is sound and complete: Q_N is one state
+                    raw.succ[q] = [q] * nl
+                    raw.marks[q] = [0] * nl
+                for letter in range(nl if not raw.succ[q] else 0):
                     t = self.af(node, letter)
                     raw.succ[q].append(trap if t == FALSE_NODE else state(("N", t), False))
                     raw.marks[q].append(0)
