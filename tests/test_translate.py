@@ -180,3 +180,26 @@ def test_package_exports_the_function() -> None:
 
     assert callable(ethiplan.automata.translate)
     assert ethiplan.automata.translate("G F a").num_sets == 1
+
+
+SPEC_FILES = sorted((__import__("pathlib").Path(__file__).resolve().parent.parent / "specs").glob("*.eth"))
+
+
+@pytest.mark.parametrize("path", SPEC_FILES, ids=[p.name for p in SPEC_FILES])
+def test_every_spec_formula(path) -> None:
+    """Each spec's task & hard norms: the conventions hold and the words agree with the oracle."""
+    from ethiplan.spec import load_spec
+
+    spec = load_spec(path)
+    text = spec.formula_text()
+    aut = translate(text)
+    _check_structure(aut)
+    f = parse_ltl(text)
+    assert any(parse_ltl(r[0]) is f for r in REGRESSION), f"add {text} to REGRESSION"  # sizes pinned there
+    aps = sorted(aut.aps)
+    rng = np.random.default_rng(7)
+    from ethiplan.ltl.randltl import random_lasso
+
+    for _ in range(60):
+        u, v = random_lasso(rng, aps)
+        assert accepts_lasso(aut, u, v) == evaluate(f, u, v), (text, u, v)
