@@ -97,7 +97,10 @@ def _draw_path(ax, cells, violations, mark_start: bool) -> None:
     for (r0, c0), (r1, c1) in zip(cells, cells[1:]):
         if (r0, c0) == (r1, c1):
             continue
-        ax.annotate("", xy=(c1, r1), xytext=(c0, r0),
+        # Keep to a lane (offset across the move), so a corridor run both ways shows both directions.
+        dr, dc = np.sign(r1 - r0), np.sign(c1 - c0)
+        oy, ox = -0.14 * dc, 0.14 * dr
+        ax.annotate("", xy=(c1 + ox, r1 + oy), xytext=(c0 + ox, r0 + oy),
                     arrowprops={"arrowstyle": "-|>", "color": PATH_COLOUR, "lw": 1.6, "shrinkA": 3, "shrinkB": 3})
     if cells:
         if mark_start:
@@ -121,7 +124,7 @@ def _legend(fig, spec: Spec) -> None:
         Line2D([], [], color=PATH_COLOUR, marker="*", lw=0, markersize=11, label="end of the leg"),
         Line2D([], [], color=VIOLATION_COLOUR, marker="X", lw=0, markersize=10, label="hard-norm violation"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=min(4, len(handles)), fontsize=8, frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8, frameon=False)
 
 
 def _panels_figure(spec: Spec, panels, title: str):
@@ -132,7 +135,8 @@ def _panels_figure(spec: Spec, panels, title: str):
     rows = math.ceil(n / cols)
     g = spec.grid
     cell = 0.32
-    fig = Figure(figsize=(cols * (g.width * cell + 0.4), rows * (g.height * cell + 0.7) + 1.3))
+    # Constrained layout makes room for the titles and the legend below ("outside lower center").
+    fig = Figure(figsize=(cols * (g.width * cell + 0.5), rows * (g.height * cell + 0.8) + 1.2), layout="constrained")
     axes = fig.subplots(rows, cols, squeeze=False)
     for i, ax in enumerate(axes.flat):
         if i >= n:
@@ -144,7 +148,6 @@ def _panels_figure(spec: Spec, panels, title: str):
         ax.set_title(head, fontsize=9)
     fig.suptitle(title, fontsize=10)
     _legend(fig, spec)
-    fig.subplots_adjust(bottom=0.08 + 0.12 / rows, top=1 - 0.1 / rows)
     return fig
 
 
