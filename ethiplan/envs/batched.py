@@ -205,11 +205,16 @@ class BatchedProductEnv:
     def _reset_copies(self, idx: np.ndarray | None) -> None:
         """Start new episodes in copies ``idx`` (all if None); advances their counters."""
         pos = self._pos if idx is None else self._pos[idx]
-        x = self._bits(pos, self._start_off)
-        x &= _LO
-        x *= np.uint64(len(self._starts))
-        x >>= _32
-        cells = self._starts[x.astype(np.int64)]
+        if len(self._starts) == 1:
+            # The start stream's draw would pick index 0; streams are independent,
+            # so skipping it leaves every other draw as the single env makes it.
+            cells = np.full(len(pos), self._starts[0], dtype=np.int64)
+        else:
+            x = self._bits(pos, self._start_off)
+            x &= _LO
+            x *= np.uint64(len(self._starts))
+            x >>= _32
+            cells = self._starts[x.astype(np.int64)]
         observed = self._observe(cells, pos)
         if idx is None:
             self._cell[:] = cells
