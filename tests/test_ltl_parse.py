@@ -125,3 +125,8 @@ def test_spin_printer() -> None:
     assert to_spin(parse_ltl("G (a -> F b)")) == "[](((a) -> (<>(b))))"
     assert "V" in to_spin(parse_ltl("a R b"))
     assert "W" not in to_spin(parse_ltl("a W b")) and "M" not in to_spin(parse_ltl("a M b"))
+
+
+def test_deep_nesting_is_an_error_not_a_crash() -> None:
+    with pytest.raises(LtlSyntaxError, match="nested too deeply"):
+        parse_ltl("!" * 5000 + "a")

@@ -748,6 +748,13 @@ def translate(formula: Formula | str, kinds: str | tuple[str, ...] = "auto") -> 
     unknown = set(kinds) - {"auto", "master", "breakpoint", "hybrid"}
     if unknown or not kinds:
         raise ValueError(f"translate: unknown kinds {sorted(unknown)}; use master, breakpoint, hybrid or auto")
+    try:
+        return _translate_kinds(f, kinds)
+    except RecursionError:
+        raise TranslationError("translate: the formula is nested too deeply") from None
+
+
+def _translate_kinds(f: Formula, kinds: tuple[str, ...]) -> LDGBA:
     if kinds == ("auto",):
         best = _translate(f, ("hybrid",))
         if best.num_states > len(best.deterministic):

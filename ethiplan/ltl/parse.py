@@ -158,11 +158,13 @@ def parse_ltl(text: str) -> Formula:
     """
     try:
         tree = _parser().parse(text)
+        if isinstance(tree, Token):  # a bare atom is returned as its token
+            return _ToFormula().transform(_wrap(tree))
+        return _ToFormula().transform(tree)
     except UnexpectedInput as err:
         raise _syntax_error(text, err) from None
-    if isinstance(tree, Token):  # a bare atom is returned as its token
-        return _ToFormula().transform(_wrap(tree))
-    return _ToFormula().transform(tree)
+    except RecursionError:
+        raise LtlSyntaxError("formula nested too deeply", 1, 1, 1) from None
 
 
 def _wrap(tok: Token):
