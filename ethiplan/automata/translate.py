@@ -236,7 +236,7 @@ class _Translator:
             parts += [f"GF[{self.formula_of(th)}]" for th in key[2]]
             return " ; ".join(parts)
         if key[0] == "B":
-            parts = [f"F[{self.formula_of(key[1])}]"] if key[1] != TRUE_NODE else []
+            parts = [f"reach[{self.formula_of(key[1])}]"] if key[1] != TRUE_NODE else []
             parts += [str(self.formula_of(key[2]))] if key[2] != TRUE_NODE or not parts else []
             for st in key[3]:
                 if isinstance(st, tuple):
