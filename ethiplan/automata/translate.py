@@ -81,7 +81,7 @@ MU = frozenset({EVENTUALLY, UNTIL, STRONG_RELEASE})
 NU = frozenset({ALWAYS, RELEASE, WEAK_UNTIL})
 
 # Guard against formulas whose guesses explode (2^(|mu|+|nu|) per state).
-MAX_GUESS_BITS = 16
+MAX_GUESS_BITS = 12
 
 
 class TranslationError(EthiplanError):
