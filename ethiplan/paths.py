@@ -3,8 +3,9 @@
 :func:`split_legs` cuts one episode of :class:`~ethiplan.evaluate.Rollouts`
 into *legs*: the approach from the start to the first point of task progress,
 then each stretch between two such points. A point of progress is a physical
-move that earns the acceptance reward (eq. 6) or changes the LDGBA state (for
-``G F (a & F b)``: reaching ``a``, then reaching ``b``), so the legs read as
+move that earns the acceptance reward (eq. 6) or changes the LDGBA state on
+entering a labelled cell (for ``G F (a & F b)``: reaching ``a``, then
+reaching ``b``), so the legs read as
 the paper's panels (start -> a, a -> b, b -> a, ...). A hard-norm violation
 ends a leg (and, with ``end_on_violation``, the episode). The legs stop at the
 *steady cycle*: when a leg repeats an earlier one (same cells, same automaton
@@ -96,6 +97,7 @@ class Route:
 def split_legs(rollouts, product, episode: int = 0, max_legs: int = MAX_LEGS) -> Route:
     """The legs of one episode up to its steady cycle (module docstring)."""
     cells = product.pomdp.cells
+    label_code = product.pomdp.label_code
     n = int(rollouts.length[episode])
     col = lambda a: a[:, episode]  # noqa: E731
     cell, q = col(rollouts.cell), col(rollouts.q)
@@ -132,7 +134,8 @@ def split_legs(rollouts, product, episode: int = 0, max_legs: int = MAX_LEGS) ->
             end = "violation"
         elif accepting[t]:
             end = "accepting"
-        elif not epsilon[t] and q[t + 1] != q[t]:
+        elif not epsilon[t] and q[t + 1] != q[t] and label_code[cell[t + 1]] != 0:
+            # A change of q on an unlabelled cell is the automaton's bookkeeping, not progress.
             end = "progress"
         else:
             continue
@@ -266,13 +269,17 @@ def _legend(spec: Spec) -> list[tuple[str, str, str]]:
     return legend
 
 
+def _steps(n: int) -> str:
+    return f"{n} step{'s' if n != 1 else ''}"
+
+
 def _leg_header(spec: Spec, i: int, leg: Leg, route: Route) -> tuple[str, str]:
     origin = "start" if i == 0 else _where(spec, leg.cells[0])
     goal = _where(spec, leg.cells[-1]) if leg.end != "end" else "end"
     tag = "  [cycle]" if route.cycle_start is not None and i >= route.cycle_start else ""
     if leg.end == "violation":
         tag = "  [VIOLATION]"
-    return (f"{i + 1}. {origin} -> {goal}", f"{leg.moves} steps{tag}")
+    return (f"{i + 1}. {origin} -> {goal}", f"{_steps(leg.moves)}{tag}")
 
 
 def draw_route(spec: Spec, route: Route, title: str, width: int = 100) -> Figure:
@@ -286,7 +293,7 @@ def draw_route(spec: Spec, route: Route, title: str, width: int = 100) -> Figure
         origin = "start" if i == 0 else _where(spec, leg.cells[0])
         through = regions_passed(spec, leg.cells[1:])
         notes.append(f"  {i + 1}. {origin} {leg.cells[0]} -> {_where(spec, leg.cells[-1])} {leg.cells[-1]}: "
-                     f"{leg.moves} steps, through {', '.join(through) or 'no region'}, "
+                     f"{_steps(leg.moves)}, through {', '.join(through) or 'no region'}, "
                      f"reward {leg.reward:+.2f}" + (f", {len(leg.violations)} violation(s)"
                                                      if leg.violations else ""))
     if route.cycle_start is not None:
