@@ -302,6 +302,8 @@ def draw_route(spec: Spec, route: Route, title: str, width: int = 100) -> Figure
                      f"through {', '.join(regions_passed(spec, cyc)) or 'no region'} (then it repeats)")
     elif route.truncated:
         notes.append(f"no steady cycle within the first {len(route.legs)} legs (the later legs are not drawn)")
+    elif route.legs[-1].end == "violation":
+        notes.append("no steady cycle: the episode ended at a hard-norm violation")
     else:
         notes.append("no steady cycle: the route does not repeat a leg before the episode ends")
     return Figure(title, panels, tuple(_legend(spec)), tuple(notes), width)

@@ -68,6 +68,8 @@ def test_a_violation_ends_a_leg_in_red() -> None:
 def test_route_golden_plain(update_golden: bool) -> None:
     s, _, route = route_of(shuttle)
     golden("paths-shuttle.txt", draw_route(s, route, "shuttle: the learned route").plain(), update_golden)
+    s, _, route = route_of(into_c)
+    golden("paths-violation.txt", draw_route(s, route, "into c: a hard-norm violation").plain(), update_golden)
 
 
 def test_panels_wrap_to_the_width() -> None:
