@@ -48,11 +48,20 @@ def test_dot() -> None:
 def test_syntax_error_has_a_caret_and_exit_1() -> None:
     result = _run(["G F (a & F b", "F a"])
     assert result.exit_code == 1
-    assert "formula 1:1:13: error: unexpected end of formula" in result.stderr
+    assert "<formula 1>:1:13: error: unexpected end of formula" in result.stderr
     assert "    G F (a & F b\n                ^" in result.stderr
     assert "expected: ')'" in result.stderr
     assert "Traceback" not in result.output
     assert result.stdout.count("--END--") == 1  # the good formula is still translated
+
+
+def test_error_position_in_a_file(tmp_path) -> None:
+    path = tmp_path / "f.ltl"
+    path.write_text("G F a\r\n\r\nF (b U\r\n")
+    result = _run(["-F", str(path), "--stats"])
+    assert result.exit_code == 1
+    assert f"{path}:3:7: error: unexpected end of formula" in result.stderr
+    assert result.stdout.startswith("G F a: ")
 
 
 def test_option_errors(tmp_path) -> None:

@@ -22,9 +22,9 @@ def _n(k: int, noun: str) -> str:
     return f"{k} {noun}{'' if k == 1 else 's'}"
 
 
-def _formulas(formulas: list[str], file: Optional[str]) -> list[tuple[str, str]]:
-    """(where, text) pairs: arguments first, then the file's non-empty lines."""
-    out = [(f"formula {i + 1}", f) for i, f in enumerate(formulas)]
+def _formulas(formulas: list[str], file: Optional[str]) -> list[tuple[str, int, str]]:
+    """(source, first line, text) triples: arguments first, then the file's non-empty lines."""
+    out = [(f"<formula {i + 1}>", 1, f) for i, f in enumerate(formulas)]
     if file is not None:
         if file == "-":
             text, name = sys.stdin.read(), "<stdin>"
@@ -35,7 +35,7 @@ def _formulas(formulas: list[str], file: Optional[str]) -> list[tuple[str, str]]
                 fail(f"error: cannot read {file}: {err.strerror}")
         for n, line in enumerate(text.splitlines(), start=1):
             if line.strip() and not line.lstrip().startswith("#"):
-                out.append((f"{name}:{n}", line))
+                out.append((name, n, line))
     return out
 
 
@@ -77,7 +77,7 @@ def ltl(
     if not items:
         fail("error: no formula given (pass FORMULA arguments or -F FILE)")
     failed = 0
-    for where, text in items:
+    for source, first_line, text in items:
         try:
             formula = parse_ltl(text)
             start = time.perf_counter()
@@ -86,13 +86,13 @@ def ltl(
         except LtlSyntaxError as err:
             failed += 1
             hint = f"\n    expected: {', '.join(err.expected)}" if err.expected else ""
-            stderr.print(f"{where}:{err.line}:{err.column}: error: {err.message}\n"
+            stderr.print(f"{source}:{first_line + err.line - 1}:{err.column}: error: {err.message}\n"
                          f"{_caret(text, err.line, err.column, err.length)}{hint}",
                          markup=False, highlight=False, soft_wrap=True)
             continue
         except EthiplanError as err:
             failed += 1
-            stderr.print(f"{where}: error: {err}", markup=False, highlight=False, soft_wrap=True)
+            stderr.print(f"{source}:{first_line}: error: {err}", markup=False, highlight=False, soft_wrap=True)
             continue
         if dot:
             typer.echo(to_dot(aut), nl=False)
