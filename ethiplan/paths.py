@@ -241,12 +241,32 @@ def _arrow_style(base: str) -> str:
     return STYLE_OVERLAY
 
 
+def _both_ways(cells: Sequence[Cell]) -> dict[Cell, str]:
+    """Cells left both ways along a line: ``=`` (left and right), ``|`` (up and down).
+
+    A panel shows one glyph per cell; a corridor run there and back (a cycle
+    drawn on one map) would otherwise show only the last direction.
+    """
+    moves: dict[Cell, set[tuple[int, int]]] = {}
+    for here, there in zip(cells, cells[1:]):
+        moves.setdefault(here, set()).add((there[0] - here[0], there[1] - here[1]))
+    out = {}
+    for cell, seen in moves.items():
+        if {(0, -1), (0, 1)} <= seen:
+            out[cell] = "="
+        elif {(-1, 0), (1, 0)} <= seen:
+            out[cell] = "|"
+    return out
+
+
 def _panel(spec: Spec, cells: Sequence[Cell], violations: Sequence[Cell], header: tuple[str, str],
            mark_start: bool) -> Panel:
     base = draw_map(spec)
     grid = [list(row) for row in base.cells]
     overlay = path_overlay(list(cells))
+    both = _both_ways(cells)
     for (r, c), glyph in overlay.glyphs.items():
+        glyph = both.get((r, c), glyph) if glyph != END else glyph
         style = STYLE_END if glyph == END else _arrow_style(grid[r][c][1])
         grid[r][c] = (glyph, style)
     if mark_start and cells:
@@ -262,7 +282,8 @@ def _legend(spec: Spec) -> list[tuple[str, str, str]]:
     legend = [entry for entry in base if entry[0] != "@"]
     legend.insert(0, ("@", STYLE_START, "start of the route"))
     legend += [
-        (">", STYLE_OVERLAY, "the route: the move made from that cell (^ v < >, / \\ diagonal, o stay)"),
+        (">", STYLE_OVERLAY, "the route: the move made from that cell (^ v < >, / \\ diagonal, o stay; "
+                             "= | both ways)"),
         (END, STYLE_END, "where the leg ends (task progress: a label reached, an accepting visit)"),
         (VIOLATION, STYLE_VIOLATION, "hard-norm violation"),
     ]
