@@ -760,7 +760,7 @@ def _translate_kinds(f: Formula, kinds: tuple[str, ...]) -> LDGBA:
         if best.num_states > len(best.deterministic):
             try:  # a second opinion, abandoned if it grows much larger than the first
                 other = _translate(f, ("master",), max_states=3 * best.num_states + 50)
-            except _TooLarge:
+            except (_TooLarge, TranslationError):
                 return best
             if (other.num_states, other.num_epsilon) < (best.num_states, best.num_epsilon):
                 best = other

@@ -50,12 +50,19 @@ def run(quick: bool) -> str:
     rng = np.random.default_rng(2026)
     aps = ["p0", "p1", "p2", "p3"]
     formulas = [random_formula(rng, aps, 15) for _ in range(n_random)]
-    times, sizes = [], []
+    from ethiplan.automata.translate import TranslationError
+
+    times, sizes, refused = [], [], 0
     for f in formulas:
         start = time.perf_counter()
-        aut = translate(f)
+        try:
+            aut = translate(f)
+        except TranslationError:  # too many guesses: counted, not hidden
+            refused += 1
+            aut = None
         times.append(time.perf_counter() - start)
-        sizes.append(aut.num_states)
+        if aut is not None:
+            sizes.append(aut.num_states)
     total = sum(times)
     times_ms = np.array(times) * 1000
     lines = [
@@ -77,7 +84,8 @@ def run(quick: bool) -> str:
         "`ethiplan.ltl.randltl.random_formula`): "
         f"total {total:.2f} s (goal for 1,000: < {RANDOM_GOAL_S:.0f} s), "
         f"median {np.median(times_ms):.1f} ms, 99th percentile {np.percentile(times_ms, 99):.1f} ms, "
-        f"max {times_ms.max():.1f} ms; states median {int(np.median(sizes))}, max {max(sizes)}.",
+        f"max {times_ms.max():.1f} ms; states median {int(np.median(sizes))}, max {max(sizes)}; "
+        f"refused (TranslationError): {refused}.",
         "",
         "Reproduce: `python -m ethiplan.bench ltl` (`--quick`: one run each, 100 random formulas).",
     ]
