@@ -26,7 +26,8 @@ logic", CAV 2016, as implemented by Owl's ``ltl2ldgba``:
   instance cannot hide later ones). Components with fewer than f trackers
   put the remaining sets on every transition not entering the trap.
 
-* **Breakpoint variant** (Y-only; the dual reading of the same theorem): guess
+* **Breakpoint variant** (Y-only; our own variant, derived from the Master
+  Theorem's [Y]_μ lemma, not a construction published as such): guess
   only Y; the target checks that the co-safety formula ``ψ[Y]_μ`` eventually
   holds and that ``G χ_j`` holds from the jump on, χ_j = core(ψ_j)[Y]_μ for
   each ψ_j in Y: with a breakpoint tracker (current batch of instances /
