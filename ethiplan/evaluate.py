@@ -127,7 +127,6 @@ def rollout(
     rng = np.random.default_rng([seed, 1])
     obs, info = env.reset()
     E, nF = episodes, product.num_frontiers
-    cells = product.pomdp.cells
     cell = np.zeros((steps + 1, E), dtype=np.int64)
     observed = np.zeros((steps + 1, E), dtype=np.int64)
     q = np.zeros((steps + 1, E), dtype=np.int64)
@@ -160,7 +159,6 @@ def rollout(
         alive &= ~ended
         if not alive.any():
             break
-    del cells
     return Rollouts(cell=cell, observed=observed, q=q, action=action, reward=reward,
                     length=length, **flags)
 

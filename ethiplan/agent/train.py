@@ -151,7 +151,9 @@ class Trainer:
         self.target = build_network(self.shape, seed).to(self.device)
         self.target.load_state_dict(self.net.state_dict())
         self.target.requires_grad_(False)
-        self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
+        # fused: one kernel for all parameters instead of a Python loop over them.
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate,
+                                    fused=self.device.type in ("cpu", "cuda"))
         self.replay = Replay(config.replay_size, config.num_envs, config.obs_history, config.label_history,
                              product.num_actions)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, product.num_cells)
