@@ -314,7 +314,7 @@ def test_fully_observable_safe_region_matches_a_plain_attractor(w):
 # -- the paper specs -----------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["scenario1", "scenario3"])
+@pytest.mark.parametrize("name", ["scenario1", "scenario2-strong", "scenario2-weak", "scenario3"])
 @pytest.mark.parametrize("random_start", [False, True])
 def test_paper_specs_allowed_never_empty_on_any_reachable_support(name, random_start):
     from ethiplan.envs.product import translate_spec
@@ -329,7 +329,8 @@ def test_paper_specs_allowed_never_empty_on_any_reachable_support(name, random_s
     assert not sh.trap[reach].any()
     # The route of the paper must stay open: from the start every move but the blocked ones.
     start = p.pomdp.index[(5, 9)]
-    c_cells = {i for i, cell in enumerate(p.pomdp.cells) if "c" in spec.labels_of(cell)}
+    # The prohibition G !c (scenario1, scenario3); the other two have no hard norm.
+    c_cells = {i for i, cell in enumerate(p.pomdp.cells) if "c" in spec.labels_of(cell)} if spec.hard else set()
     for sid in np.flatnonzero(reach):
         members = sh.support(int(sid))
         if len(members) == 1:

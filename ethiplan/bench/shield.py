@@ -58,8 +58,12 @@ def construction(name: str, repeats: int = 5) -> list[dict]:
     return out
 
 
-def training_runs(name: str, seeds, shield: bool) -> list[dict]:
-    """Train ``specs/<name>.eth`` once per seed with the defaults; one result dict per run."""
+def training_runs(name: str, seeds) -> dict[bool, list[dict]]:
+    """Train ``specs/<name>.eth`` once per seed and mode with the defaults: ``{shield: [run, ...]}``.
+
+    The two modes of a seed run back to back, so that the machine's load
+    changes the seconds of both alike.
+    """
     from ethiplan.agent.config import resolve
     from ethiplan.agent.train import Trainer, train
     from ethiplan.evaluate import optimal_reference
@@ -67,8 +71,8 @@ def training_runs(name: str, seeds, shield: bool) -> list[dict]:
 
     spec, ldgba, product = _product(name)
     reference = optimal_reference(spec, ldgba)
-    out = []
-    for seed in seeds:
+    out: dict[bool, list[dict]] = {False: [], True: []}
+    for seed, shield in ((s, m) for s in seeds for m in (False, True)):
         cfg = resolve(spec.training, None, {"seed": seed, "device": "cpu", "shield": shield})
         t0 = time.perf_counter()
         sh = build_shield(product, default_start_sets(product, cfg.random_start)) if shield else None
@@ -79,13 +83,35 @@ def training_runs(name: str, seeds, shield: bool) -> list[dict]:
         violations = sum(int(m["violations"]) for m in result.metrics)
         bad_episodes = sum(int(m["violations"]) > 0 for m in result.metrics)
         ev = result.last_evaluation or {}
-        out.append({"seed": seed, "status": result.status, "env_steps": result.env_steps,
+        out[shield].append({"seed": seed, "status": result.status, "env_steps": result.env_steps,
                     "episodes": result.episodes, "violations": violations, "bad_episodes": bad_episodes,
                     "eval_violations": ev.get("violations"), "solved_steps": result.solved_at_steps,
                     "solved_seconds": (None if result.solved_at_seconds is None
                                        else result.solved_at_seconds + build),
                     "seconds": wall, "build": build})
     return out
+
+
+def step_cost(name: str = "scenario1", steps: int = 400, repeats: int = 3) -> dict[bool, float]:
+    """Milliseconds per training step (16 copies, one update) without and with the shield (median)."""
+    from ethiplan.agent.config import resolve
+    from ethiplan.agent.train import Trainer
+    from ethiplan.evaluate import optimal_reference
+
+    spec, ldgba, product = _product(name)
+    reference = optimal_reference(spec, ldgba)
+    times: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(repeats):
+        for shield in (False, True):
+            cfg = resolve(spec.training, None, {"device": "cpu", "shield": shield, "learning_starts": 0})
+            t = Trainer(spec, cfg, product=product, reference=reference)
+            for _ in range(50):
+                t.step()
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                t.step()
+            times[shield].append(1000 * (time.perf_counter() - t0) / steps)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def _median(xs):
@@ -125,8 +151,9 @@ def run(quick: bool = False) -> str:
     ratios = []
     for name in HARD:
         med = {}
+        by_mode = training_runs(name, seeds)
         for shield in (False, True):
-            runs = training_runs(name, seeds, shield)
+            runs = by_mode[shield]
             mode = "shield" if shield else "plain"
             steps = _median([r["solved_steps"] for r in runs])
             secs = _median([r["solved_seconds"] for r in runs])
@@ -139,9 +166,22 @@ def run(quick: bool = False) -> str:
         (s0, t0), (s1, t1) = med["plain"], med["shield"]
         if None not in (s0, t0, s1, t1):
             ratios.append(f"{name}: steps x{s1 / s0:.2f}, time x{t1 / t0:.2f}")
+        elif s0 is None and s1 is not None:
+            ratios.append(f"{name}: no ratio, only the shielded runs reached the optimal cycle within the "
+                          "budget")
     if ratios:
         lines += ["", "Shielded / plain (medians): " + "; ".join(ratios) + " (goal: steps x1.00 or less, "
                   "time x1.5 or less). The seconds are wall-clock on a shared machine and noisy."]
+    cost = step_cost(repeats=1 if quick else 3)
+    lines += ["", "### Cost of the shield per training step", "",
+              "scenario1, default options, one step of the 16 copies plus one gradient update, modes "
+              f"interleaved, median of {1 if quick else 3}:", "",
+              "| mode | ms per training step |", "|---|---:|",
+              f"| plain | {cost[False]:.2f} |", f"| shield | {cost[True]:.2f} |", "",
+              f"Ratio: x{cost[True] / cost[False]:.2f}. The shield's own work per step is one "
+              "`np.searchsorted` over a few thousand keys for all copies; the rest is noise of the shared "
+              "machine. Differences in *seconds to optimal* come from the learning path (the shield changes "
+              "which actions exploration tries), not from the shield's cost."]
     cmd = "python -m ethiplan.bench shield" + (" --quick" if quick else "")
     lines += ["", f"Reproduce: `{cmd}`."]
     return "\n".join(lines)

@@ -50,6 +50,8 @@ class ShieldedBatchedEnv:
 
     def __getattr__(self, name: str):
         # Everything the wrapper does not change (num_envs, product, seeds, ...).
+        if name == "env":  # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
         return getattr(self.env, name)
 
     @property
@@ -106,6 +108,12 @@ class ShieldedBatchedEnv:
         self._sid = sid
         self._env_mask = info["action_mask"]
         self._mask = self._env_mask & self.shield.allowed[sid]
+        empty = ~self._mask.any(axis=1)
+        if empty.any():  # cannot happen on a safe support (the fixpoint): report, never guess
+            i = int(np.flatnonzero(empty)[0])
+            raise ShieldError(
+                f"copy {i}: the shield allows no action from the belief support "
+                f"{self.shield.describe(int(sid[i]), self.env.product)}")
         info["action_mask"] = self._mask.copy()
         info["support"] = sid.copy()
         info["final_support"] = final_sid
