@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from agent_fixtures import GUARDED, corridor
@@ -79,6 +80,8 @@ def test_cli_train_and_eval_with_shield(tmp_path):
     report = json.loads(r.stdout)
     assert report["metrics"]["violations"] == 0
     assert "Traceback" not in r.output
+    # Training's file serves the evaluation's start too: read, not rewritten.
+    assert (run / "shield.npz").stat().st_mtime_ns == stamp
     assert load_shield(run / "shield.npz") is not None
 
 
@@ -92,3 +95,17 @@ def test_cli_unsafe_start_with_shield_is_a_clear_error(tmp_path):
     assert r.exit_code == 1, r.output
     assert "cannot keep the hard norms (G !hazard)" in r.output and "random_start false" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow
+def test_scenario1_with_shield_reaches_the_optimal_cycle_without_a_single_violation():
+    # The bar: `ethiplan train specs/scenario1.eth --shield` (default options).
+    from conftest import SPECS
+    from ethiplan.spec import load_spec
+
+    spec = load_spec(SPECS / "scenario1.eth")
+    cfg = resolve(spec.training, None, {"shield": True, "device": "cpu"})
+    result = train(spec, cfg)
+    assert result.status == "solved", result
+    assert result.metrics and all(m["violations"] == 0 for m in result.metrics)
+    assert result.last_evaluation["violations"] == 0

@@ -81,5 +81,8 @@ def load_or_build(product, start_sets: Sequence[Sequence[int]], folder: str | Pa
             want += [s for s in cached.start_sets if s not in want]
     shield = build_shield(product, want, max_supports=max_supports)
     if path is not None:
-        save_shield(shield, path)
+        try:
+            save_shield(shield, path)
+        except OSError:
+            pass  # a cache that cannot be written (a read-only run folder) only costs a rebuild
     return shield, False
