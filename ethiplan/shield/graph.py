@@ -45,6 +45,7 @@ one ``np.searchsorted``.
 from __future__ import annotations
 
 import hashlib
+from array import array
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -55,7 +56,7 @@ from ethiplan.errors import EthiplanError
 FORMAT_VERSION = 1
 """Bumped whenever the tables' meaning changes (invalidates cached shields)."""
 
-MAX_SUPPORTS = 200_000
+MAX_SUPPORTS = 100_000
 """Default cap on the number of belief supports (:class:`ShieldTooLargeError`)."""
 
 
@@ -145,6 +146,8 @@ class Shield:
 
     @staticmethod
     def _lookup(keys: np.ndarray, values: np.ndarray, key: np.ndarray, what: str) -> np.ndarray:
+        if not len(keys):
+            raise RuntimeError(f"shield: the support graph has no {what} at all")
         idx = np.searchsorted(keys, key)
         idx = np.minimum(idx, len(keys) - 1)
         found = keys[idx] == key
@@ -316,7 +319,8 @@ def build_shield(product, start_sets: Sequence[Sequence[int]] | None = None, *,
             init_keys.append(k * K + key)
             init_succ.append(intern(groups[key]))
 
-    src, act, out, dst = [], [], [], []
+    # Flat machine-word arrays, not lists: a large graph has millions of edges.
+    src, act, out, dst = array("q"), array("q"), array("q"), array("q")
     valid_rows = []
     i = 0
     while i < len(order):
@@ -351,12 +355,12 @@ def build_shield(product, start_sets: Sequence[Sequence[int]] | None = None, *,
     S = len(order)
     trap = np.array([bool(mk & trap_bits) for mk in order], dtype=bool)
     valid = np.array(valid_rows, dtype=bool).reshape(S, NA)
-    src_a = np.array(src, dtype=np.int64)
-    act_a = np.array(act, dtype=np.int64)
-    dst_a = np.array(dst, dtype=np.int64)
+    src_a = np.frombuffer(src, dtype=np.int64) if len(src) else np.zeros(0, np.int64)
+    act_a = np.frombuffer(act, dtype=np.int64) if len(act) else np.zeros(0, np.int64)
+    dst_a = np.frombuffer(dst, dtype=np.int64) if len(dst) else np.zeros(0, np.int64)
     safe, allowed = greatest_fixpoint(trap, valid, src_a, act_a, dst_a)
 
-    keys = (src_a * NA + act_a) * K + np.array(out, dtype=np.int64)
+    keys = (src_a * NA + act_a) * K + (np.frombuffer(out, dtype=np.int64) if len(out) else np.zeros(0, np.int64))
     perm = np.argsort(keys, kind="stable")
     sizes = [mk.bit_count() for mk in order]
     members_ptr = np.zeros(S + 1, dtype=np.int64)
