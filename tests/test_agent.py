@@ -229,3 +229,27 @@ def test_epsilon_schedule() -> None:
     assert [round(cfg.epsilon_at(s), 6) for s in (0, 50, 100, 1000)] == [1.0, 0.55, 0.1, 0.1]
     cfg = TrainConfig(episodes=10, steps=100, max_env_steps=0, epsilon_decay_steps=0, epsilon_decay_fraction=0.5)
     assert cfg.epsilon_steps == 500
+
+
+def test_replay_terminal_value_is_added_after_a_violation_only() -> None:
+    r = filled_replay(terminated_at={(3, 1)})
+    g, v = 0.5, -0.2
+    plain = r.sample(300, np.random.default_rng(2), n_step=2, gamma=g)
+    trap = r.sample(300, np.random.default_rng(2), n_step=2, gamma=g, terminal_value=v)
+    terminal = plain.discount == 0
+    assert terminal.any() and (~terminal).any()
+    m = np.where(plain.obs[:, 0] == 3, 1, 2)  # a window starting at the violation folds 1 step
+    assert np.allclose(trap.ret[terminal], plain.ret[terminal] + g ** m[terminal] * v)
+    assert np.allclose(trap.ret[~terminal], plain.ret[~terminal])
+
+
+def test_trap_value_is_the_step_cost_forever() -> None:
+    from ethiplan.agent.train import Trainer
+    from ethiplan.evaluate import Reference
+
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "gamma": 0.9})
+    t = Trainer(spec, cfg, reference=Reference(8, frozenset({"a", "b"})))
+    assert t.trap_value == pytest.approx(-0.01 / (1 - 0.9))
+    t.cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "absorbing_trap": False})
+    assert t.trap_value == 0.0

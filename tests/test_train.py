@@ -178,3 +178,16 @@ def test_progress_display_renders_live_and_plain() -> None:
     console.print(_Display(None, True)._render(p))
     text = console.export_text()
     assert "follows the optimal cycle 90%" in text and "last 10: 1.25" in text and "cycle 18.2/18" in text
+
+
+@pytest.mark.slow
+def test_scenario1_with_the_defaults_follows_the_paper_route() -> None:
+    """The issue's goal on one paper scenario: defaults, seed 0, within the 300,000-step budget."""
+    from ethiplan.spec import load_spec
+
+    spec = load_spec(Path(__file__).resolve().parent.parent / "specs" / "scenario1.eth")
+    cfg = resolve(spec.training, None, {"seed": 0, "device": "cpu"})
+    result = train(spec, cfg)
+    assert result.status == "solved", result
+    assert result.solved_at_steps <= 300_000
+    assert result.last_evaluation["success_rate"] >= 0.95 and result.last_evaluation["violations"] == 0

@@ -9,8 +9,8 @@ slots of one column by integer indexing and folds them into
     G = sum_{j<m} gamma^j r_j,   bootstrap from the end state of step m-1 with gamma^m,
 
 where ``m <= n`` stops at the first episode end: a *terminated* step (the
-automaton's trap) bootstraps with 0, a *truncated* one (the time limit) from its
-stored final window. Everything is vectorised over the batch.
+automaton's trap) bootstraps with a constant (0, or the trap's value), a
+*truncated* one (the time limit) from its stored final window. Everything is vectorised over the batch.
 """
 
 from __future__ import annotations
@@ -89,8 +89,13 @@ class Replay:
     def can_sample(self, n_step: int) -> bool:
         return self.written >= n_step
 
-    def sample(self, batch: int, rng: np.random.Generator, n_step: int = 1, gamma: float = 0.99) -> Batch:
-        """``batch`` uniform n-step samples (see the module docstring)."""
+    def sample(self, batch: int, rng: np.random.Generator, n_step: int = 1, gamma: float = 0.99,
+               terminal_value: float = 0.0) -> Batch:
+        """``batch`` uniform n-step samples (see the module docstring).
+
+        ``terminal_value`` is the value of the state after a terminated step (0 for a
+        true terminal state; the trap's value when the trap is treated as absorbing).
+        """
         assert self.can_sample(n_step), "replay: not enough steps for an n-step sample"
         lo = max(0, self.written - self.T)
         hi = self.written - n_step  # the last start whose n steps are all written
@@ -110,6 +115,8 @@ class Replay:
         last = steps[np.arange(batch), m - 1]
         term = self.terminated[last, e]
         discount = np.where(term, 0.0, gamma ** m)
+        if terminal_value:
+            ret = ret + np.where(term, gamma ** m * terminal_value, 0.0)
         first = steps[:, 0]
         return Batch(
             obs=self.obs[first, e],

@@ -210,6 +210,20 @@ class Trainer:
     # -- Algorithm 1 ----------------------------------------------------------
 
     @property
+    def trap_value(self) -> float:
+        """The value of the state after a violation in the targets (``absorbing_trap``).
+
+        With ``end_on_violation`` the env ends the episode in the trap; a target of 0
+        there would make breaking a hard norm a way to stop paying the step cost. The
+        trap is absorbing in the product (no reward is reachable, every action costs
+        ``rewards.step``), so its value is ``step / (1 - gamma)``.
+        """
+        if not self.cfg.absorbing_trap:
+            return 0.0
+        step, gamma = float(self.spec.rewards.step), float(self.cfg.gamma)
+        return step / (1.0 - gamma) if gamma < 1.0 else step * int(self.cfg.steps)
+
+    @property
     def epsilon(self) -> float:
         return self.cfg.epsilon_at(self.env_steps)
 
@@ -309,7 +323,7 @@ class Trainer:
     def update(self) -> float:
         """One gradient step on a batch of M (Algorithm 1, lines 15-17)."""
         cfg = self.cfg
-        b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma)
+        b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma, self.trap_value)
         M = cfg.batch
         if cfg.double_dqn:
             # One forward of Q_e over the batch's states and its bootstrap states: for

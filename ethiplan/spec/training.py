@@ -47,7 +47,7 @@ class TrainingConfig:
     updates_per_step: float = option(1.0, "gradient updates per step of all copies (fractions: every k-th step)", low=0.0)
     learning_starts: int = option(2_000, "environment steps of collection before the first update", low=0)
     epsilon_decay_steps: int = option(
-        30_000, "environment steps of the linear epsilon decay (0: epsilon_decay_fraction of the budget)", low=0
+        60_000, "environment steps of the linear epsilon decay (0: epsilon_decay_fraction of the budget)", low=0
     )
     max_env_steps: int = option(300_000, "environment-step budget of the run (0: episodes x steps)", low=0)
     n_step: int = option(5, "n of the n-step return targets (1: Algorithm 1's one-step target)", low=1)
@@ -66,6 +66,9 @@ class TrainingConfig:
     eval_tolerance: float = option(0.15, "a cycle may be this much longer than the optimal one", low=0.0)
     eval_success: float = option(0.95, "fraction of evaluation episodes that must follow the optimal cycle", low=0.0, high=1.0)
     early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion")
+    absorbing_trap: bool = option(
+        True, "a violation's target adds the trap's value (the step cost forever), not 0: ending an episode never saves costs"
+    )
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
