@@ -17,10 +17,10 @@ def plot(
         Optional[Path], typer.Option("--out", help="The picture to write, .png or .svg (default: DIR/learning-curve.png).")
     ] = None,
 ) -> None:
-    """Draw the learning curve: the average accumulated reward every 10 episodes (light), its
-    50-episode moving average (dark), and the epsilon schedule.
+    """Draw a run's learning curve (the paper's Fig. 4) and its epsilon schedule.
 
-    Needs matplotlib (`pip install 'ethiplan[plot]'`).
+    The average accumulated reward of every 10 episodes (light), its
+    50-episode moving average (dark), and epsilon below. Needs matplotlib (`pip install 'ethiplan[plot]'`).
     """
     from ethiplan.plot import PlotUnavailable, learning_curve
 
