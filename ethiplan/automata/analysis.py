@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
+from ethiplan.graphs import strongly_connected_components
+
 
 @dataclass
 class Raw:
@@ -30,53 +32,6 @@ class Raw:
         return len(self.succ)
 
 
-def sccs(n: int, edges: Sequence[Iterable[int]]) -> list[list[int]]:
-    """Tarjan's strongly connected components (iterative), in reverse topological order."""
-    index = [-1] * n
-    low = [0] * n
-    on_stack = [False] * n
-    stack: list[int] = []
-    out: list[list[int]] = []
-    counter = 0
-    adj = [list(e) for e in edges]
-    for root in range(n):
-        if index[root] != -1:
-            continue
-        work = [(root, 0)]
-        index[root] = low[root] = counter
-        counter += 1
-        stack.append(root)
-        on_stack[root] = True
-        while work:
-            v, i = work[-1]
-            if i < len(adj[v]):
-                work[-1] = (v, i + 1)
-                w = adj[v][i]
-                if index[w] == -1:
-                    index[w] = low[w] = counter
-                    counter += 1
-                    stack.append(w)
-                    on_stack[w] = True
-                    work.append((w, 0))
-                elif on_stack[w]:
-                    low[v] = min(low[v], index[w])
-            else:
-                work.pop()
-                if work:
-                    u = work[-1][0]
-                    low[u] = min(low[u], low[v])
-                if low[v] == index[v]:
-                    comp = []
-                    while True:
-                        w = stack.pop()
-                        on_stack[w] = False
-                        comp.append(w)
-                        if w == v:
-                            break
-                    out.append(comp)
-    return out
-
-
 def accepting_sccs(n: int, labelled: Sequence[Sequence[tuple[int, int]]], full: int,
                    allowed: Sequence[bool] | None = None) -> list[list[int]]:
     """SCCs with an internal edge whose internal marks cover ``full``.
@@ -86,7 +41,7 @@ def accepting_sccs(n: int, labelled: Sequence[Sequence[tuple[int, int]]], full: 
     ok = allowed if allowed is not None else [True] * n
     edges = [[w for w, _ in labelled[v] if ok[w]] if ok[v] else [] for v in range(n)]
     found = []
-    for comp in sccs(n, edges):
+    for comp in strongly_connected_components(range(n), edges.__getitem__):
         if not ok[comp[0]]:
             continue
         members = set(comp)

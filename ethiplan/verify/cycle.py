@@ -23,7 +23,7 @@ import numpy as np
 
 from ethiplan.spec.model import FREE, Cell
 from ethiplan.verify.mdp import STOP, ExplicitMDP
-from ethiplan.verify.solve import sccs_of_graph
+from ethiplan.graphs import strongly_connected_components
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,7 @@ def per_round(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> tuple[float |
             r[i] += mdp.prob[t] * mdp.reward[t]
             rounds[i] += mdp.prob[t] * mdp.round_end[t]
     edges = {i: [int(j) for j in np.flatnonzero(P[i] > 0)] for i in range(m)}
-    comps = sccs_of_graph(range(m), edges)
+    comps = strongly_connected_components(range(m), edges.__getitem__)
     comp_of = {i: k for k, comp in enumerate(comps) for i in comp}
     bottoms = [k for k, comp in enumerate(comps)
                if all(comp_of[j] == k for i in comp for j in edges[i])]

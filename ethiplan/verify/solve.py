@@ -20,60 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ethiplan.graphs import strongly_connected_components
 from ethiplan.verify.mdp import ExplicitMDP
-
-
-def _sccs(nodes: list[int], edges: dict[int, list[int]]) -> list[list[int]]:
-    """Tarjan's strongly connected components, iteratively."""
-    index: dict[int, int] = {}
-    low: dict[int, int] = {}
-    on_stack: set[int] = set()
-    stack: list[int] = []
-    out: list[list[int]] = []
-    counter = 0
-    for root in nodes:
-        if root in index:
-            continue
-        work = [(root, iter(edges.get(root, ())))]
-        index[root] = low[root] = counter
-        counter += 1
-        stack.append(root)
-        on_stack.add(root)
-        while work:
-            v, it = work[-1]
-            advanced = False
-            for w in it:
-                if w not in index:
-                    index[w] = low[w] = counter
-                    counter += 1
-                    stack.append(w)
-                    on_stack.add(w)
-                    work.append((w, iter(edges.get(w, ()))))
-                    advanced = True
-                    break
-                if w in on_stack:
-                    low[v] = min(low[v], index[w])
-            if advanced:
-                continue
-            work.pop()
-            if work:
-                u = work[-1][0]
-                low[u] = min(low[u], low[v])
-            if low[v] == index[v]:
-                comp = []
-                while True:
-                    w = stack.pop()
-                    on_stack.discard(w)
-                    comp.append(w)
-                    if w == v:
-                        break
-                out.append(comp)
-    return out
-
-
-def sccs_of_graph(nodes, edges) -> list[list[int]]:
-    """SCCs of a graph given as ``edges[v] -> successors`` (public for reuse)."""
-    return _sccs(list(nodes), edges)
 
 
 @dataclass(frozen=True)
@@ -102,7 +50,7 @@ def maximal_end_components(mdp: ExplicitMDP, states=None) -> list[EndComponent]:
         if not T:
             continue
         edges = {x: sorted({y for c in act[x] for y in succs[c]}) for x in T}
-        comps = _sccs(sorted(T), edges)
+        comps = strongly_connected_components(sorted(T), edges.__getitem__)
         if len(comps) == 1:
             result.append(EndComponent(frozenset(T), {x: tuple(act[x]) for x in T}))
         else:
