@@ -20,6 +20,7 @@ shared 2-core machine here), which is why the table quotes medians.
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 from pathlib import Path
@@ -115,8 +116,11 @@ def step_cost(name: str = "scenario1", steps: int = 400, repeats: int = 3) -> di
 
 
 def _median(xs):
-    xs = [x for x in xs if x is not None]
-    return statistics.median(xs) if xs else None
+    """The median over every seed, an unsolved one counting as 'later than any' (None if that is the median)."""
+    if not xs:
+        return None
+    m = statistics.median([math.inf if x is None else x for x in xs])
+    return None if math.isinf(m) else m
 
 
 def _fmt(x, spec="{:,.0f}"):
@@ -144,10 +148,11 @@ def run(quick: bool = False) -> str:
               "cycle, at most 300,000 steps). *Violations* are hard-norm violations summed over every training "
               "episode (`metrics.csv`, column `violations`); *episodes* are the training episodes with at least "
               "one. *To optimal* is when the greedy policy first followed the optimal cycle (the shielded "
-              "seconds include building the shield).", "",
+              "seconds include building the shield); the medians are over every seed, a seed that did not "
+              "get there within the budget counting as later than the others.", "",
               "| scenario | mode | violations (per seed) | episodes with a violation | steps to optimal | "
-              "seconds to optimal | solved | eval violations |",
-              "|---|---|---|---|---:|---:|---|---|"]
+              "seconds to optimal | steps to optimal (per seed) | solved | eval violations |",
+              "|---|---|---|---|---:|---:|---|---|---|"]
     ratios = []
     for name in HARD:
         med = {}
@@ -159,10 +164,12 @@ def run(quick: bool = False) -> str:
             secs = _median([r["solved_seconds"] for r in runs])
             med[mode] = (steps, secs)
             solved = sum(r["solved_steps"] is not None for r in runs)
+            per_seed = ", ".join("not solved" if r["solved_steps"] is None else f"{r['solved_steps']:,d}"
+                                 for r in runs)
             lines.append(
                 f"| {name} | {mode} | {', '.join(str(r['violations']) for r in runs)} | "
                 f"{', '.join(str(r['bad_episodes']) for r in runs)} | {_fmt(steps)} | {_fmt(secs, '{:.1f}')} | "
-                f"{solved}/{len(runs)} | {', '.join(str(r['eval_violations']) for r in runs)} |")
+                f"{per_seed} | {solved}/{len(runs)} | {', '.join(str(r['eval_violations']) for r in runs)} |")
         (s0, t0), (s1, t1) = med["plain"], med["shield"]
         if None not in (s0, t0, s1, t1):
             ratios.append(f"{name}: steps x{s1 / s0:.2f}, time x{t1 / t0:.2f}")
