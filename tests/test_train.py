@@ -112,7 +112,8 @@ def test_cli_run_folder_and_resume_after_a_kill(tmp_path: Path) -> None:
     assert (run / "spec.eth").read_text() == CORRIDOR
     config_text = (run / "config.yaml").read_text()
     assert "torch_version" in config_text and "ethiplan_version" in config_text and "seed: 4" in config_text
-    assert "learned path" in r.output and "eval: follows" in r.output  # plain log lines off a terminal
+    assert "learned cycle" in r.output or "learned path" in r.output
+    assert "eval: follows" in r.output  # plain log lines off a terminal
     rows = metric_rows(run)
     assert rows and "violations" in rows[0]
     # A kill after the checkpoint: rows written later than it are in metrics.csv but not in the checkpoint.

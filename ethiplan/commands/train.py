@@ -249,9 +249,20 @@ def _report(result, trainer, folder, spec, product, cfg) -> None:
                  f"violations {s['violations']}, mean cycle {_fmt(s['mean_cycle_length'], '{:.1f}')} steps "
                  f"(optimal {s['optimal_cycle_length']})", markup=False, highlight=False, soft_wrap=True)
     path = [tuple(r["cell"]) for r in path_records(product, ev.rollouts, 0)]
-    stdout.print("learned path (episode 1): " + " ".join(f"{r},{c}" for r, c in path),
-                 markup=False, highlight=False, soft_wrap=True)
+    ends = [t for t in range(len(path) - 1) if ev.rollouts.round[t, 0]]
+    if len(ends) >= 2:
+        # the last complete cycle of episode 1: from one accepting visit to the next
+        cycle = path[ends[-2] + 1: ends[-1] + 2]
+        regions = sorted({spec.grid.symbol(c) for c in cycle} - {"."})
+        stdout.print(f"learned cycle (episode 1): {len(cycle) - 1} steps through {', '.join(regions)} "
+                     f"(optimal: {trainer.reference.length} through {', '.join(sorted(trainer.reference.regions))})",
+                     markup=False, highlight=False, soft_wrap=True)
+        shown, legend = cycle, "learned cycle"
+    else:
+        shown, legend = path, "learned path (no complete cycle)"
+    stdout.print(f"{legend}: " + " ".join(f"{r},{c}" for r, c in shown), markup=False, highlight=False,
+                 soft_wrap=True)
     from ethiplan.render import draw_map, path_overlay
 
-    typer.echo(draw_map(spec, [path_overlay(path, legend="learned path")]).plain(), nl=False)
+    typer.echo(draw_map(spec, [path_overlay(shown, legend=legend)]).plain(), nl=False)
     stdout.print(f"run folder: {folder.path}", markup=False, highlight=False)
