@@ -11,6 +11,8 @@ from typing import Annotated, Optional
 import typer
 
 from ethiplan import __version__
+from ethiplan.commands import check, ltl, plot, render, train
+from ethiplan.commands import eval as evaluate
 
 app = typer.Typer(
     name="ethiplan",
@@ -40,13 +42,14 @@ def _root(
     """Motion planning under ethical constraints."""
 
 
-# Command registrations: one line per command module.
-app.command("check")(__import__("ethiplan.commands.check", fromlist=["check"]).check)
-app.command("ltl")(__import__("ethiplan.commands.ltl", fromlist=["ltl"]).ltl)
-app.command("render")(__import__("ethiplan.commands.render", fromlist=["render"]).render)
-app.command("train")(__import__("ethiplan.commands.train", fromlist=["train"]).train)
-app.command("eval")(__import__("ethiplan.commands.eval", fromlist=["eval_command"]).eval_command)
-app.command("plot")(__import__("ethiplan.commands.plot", fromlist=["plot"]).plot)
+# Command registrations: one line per command module (each keeps its heavy
+# imports inside the function body).
+app.command("check")(check.check)
+app.command("ltl")(ltl.ltl)
+app.command("render")(render.render)
+app.command("train")(train.train)
+app.command("eval")(evaluate.eval_command)
+app.command("plot")(plot.plot)
 
 
 def main() -> None:

@@ -63,8 +63,10 @@ def optimal_reference(spec: Spec, ldgba) -> Reference:
     """The optimal cycle of the fully observable product, from :func:`ethiplan.verify.analyse`."""
     from ethiplan.verify import analyse
 
-    optimal = analyse(spec, ldgba).to_dict()["optimal"]
-    cycle = optimal["cycle"]
+    analysis = analyse(spec, ldgba)
+    if not analysis.feasible:
+        raise analysis.infeasibility(spec)
+    cycle = analysis.to_dict()["optimal"]["cycle"]
     return Reference.from_cells(spec, cycle["cells"], cycle.get("length"), float(cycle.get("reward", math.nan)))
 
 

@@ -109,3 +109,15 @@ def test_hoa_file_holds_one_automaton_per_spec(tmp_path, monkeypatch) -> None:
     assert first.aps == ("a", "b", "c") and first.num_sets == 1
     assert set(second.aps) == {"home", "hazard"}
     assert len(first.edges) == 3  # G F (a & F b) & G !c: two states and the trap
+
+
+def test_train_refuses_an_infeasible_spec_with_the_same_located_error(tmp_path, monkeypatch) -> None:
+    spec = tmp_path / "walled.eth"
+    spec.write_text(WALLED)
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["train", str(spec), "--out", str(tmp_path / "run")])
+    assert result.exit_code == 1
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    assert result.stderr.startswith(f"{spec}:16:6: error: no run satisfies the task while obeying G !c")
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "run").exists()

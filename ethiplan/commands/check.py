@@ -214,9 +214,7 @@ def check(
         automata.append(ldgba)
         if not analysis.feasible:
             ok = False
-            hard = spec.hard[0].span if spec.hard else spec.task.span
-            err = spec.error(analysis.reason or "no run satisfies the task and the hard norms", hard,
-                             "the task cannot be met while obeying the hard norms; the spec is not trained")
+            err = analysis.infeasibility(spec)
             stderr.print(str(err), markup=False, highlight=False, emoji=False, soft_wrap=True)
         results.append(summary)
         if not as_json:

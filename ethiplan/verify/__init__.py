@@ -158,6 +158,19 @@ class Analysis:
         lines += [f"warning: {w}" for w in self.warnings]
         return lines
 
+    def infeasibility(self, spec: Spec):
+        """The located :class:`~ethiplan.errors.SpecError` to report for an infeasible spec.
+
+        It points at the first hard norm (the task when there is none) and is
+        what ``check`` prints and what ``train`` and ``eval`` refuse with.
+        """
+        span = spec.hard[0].span if spec.hard else spec.task.span
+        return spec.error(
+            self.reason or "no run satisfies the task and the hard norms",
+            span,
+            "the task cannot be met while obeying the hard norms; the spec is not trained",
+        )
+
     def to_dict(self) -> dict:
         out = {
             "feasible": self.feasible,
