@@ -34,6 +34,7 @@ demo: $(STAMP)
 	$(VENV)/bin/ethiplan render specs/scenario1.eth
 	rm -rf runs/demo-scenario1
 	$(VENV)/bin/ethiplan train specs/scenario1.eth --out runs/demo-scenario1 --max-env-steps 150000 --time-limit 180
+	$(VENV)/bin/ethiplan render specs/scenario1.eth --run runs/demo-scenario1
 
 test: $(STAMP) oracles
 	$(PY) -m pytest -q
