@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
-from ethiplan.render import STYLE_OVERLAY, STYLE_START, draw_map, path_overlay
+from ethiplan.render import STYLE_OVERLAY, STYLE_START, draw_map, legend_segments, path_overlay, plain_text
 from ethiplan.spec.model import Cell, Spec
 
 STYLE_VIOLATION = "bold bright_white on red"
@@ -220,18 +220,11 @@ class Figure:
                         yield " " * (colw - grid_chars + gap), ""
                 yield "\n", ""
             yield "\n", ""
-        key_width = max(len(glyph) for glyph, _, _ in self.legend) if self.legend else 1
-        for glyph, style, description in self.legend:
-            yield "  ", ""
-            yield glyph.ljust(key_width), style
-            yield f"  {description}\n", ""
-        for note in self.notes:
-            yield note + "\n", ""
+        yield from legend_segments(self.legend, self.notes)
 
     def plain(self) -> str:
         """The figure as plain ASCII text, trailing blanks removed."""
-        text = "".join(text for text, _ in self.segments())
-        return "\n".join(line.rstrip() for line in text.split("\n")).rstrip("\n") + "\n"
+        return plain_text(self.segments())
 
 
 def _arrow_style(base: str) -> str:

@@ -85,18 +85,28 @@ class Picture:
                     yield " ", ""
             yield "\n", ""
         yield "\n", ""
-        key_width = max(len(glyph) for glyph, _, _ in self.legend) if self.legend else 1
-        for glyph, style, description in self.legend:
-            yield "  ", ""
-            yield glyph.ljust(key_width), style
-            yield f"  {description}\n", ""
-        for note in self.notes:
-            yield note + "\n", ""
+        yield from legend_segments(self.legend, self.notes)
 
     def plain(self) -> str:
         """The picture as plain ASCII text, trailing blanks removed."""
-        text = "".join(text for text, _ in self.segments())
-        return "\n".join(line.rstrip() for line in text.split("\n")).rstrip("\n") + "\n"
+        return plain_text(self.segments())
+
+
+def legend_segments(legend, notes) -> Iterator[tuple[str, str]]:
+    """The (text, style) pieces of a legend (glyph, style, description) and notes."""
+    key_width = max(len(glyph) for glyph, _, _ in legend) if legend else 1
+    for glyph, style, description in legend:
+        yield "  ", ""
+        yield glyph.ljust(key_width), style
+        yield f"  {description}\n", ""
+    for note in notes:
+        yield note + "\n", ""
+
+
+def plain_text(segments) -> str:
+    """Styled pieces joined as plain text, trailing blanks removed."""
+    text = "".join(text for text, _ in segments)
+    return "\n".join(line.rstrip() for line in text.split("\n")).rstrip("\n") + "\n"
 
 
 def _fmt(cell: Cell) -> str:
