@@ -79,6 +79,12 @@ def test_the_paper_routes_come_out_of_check(report, spec, through, avoids) -> No
     assert {"a", "b"} <= regions
 
 
+def test_the_spec_start_is_kept_beside_the_checked_starts(report) -> None:
+    assert report["conditional.eth"]["start"] == "random"
+    assert len(report["conditional.eth"]["checked_starts"]) > 1
+    assert report["scenario1.eth"]["start"] == report["scenario1.eth"]["checked_starts"] == [[5, 9]]
+
+
 def test_the_paper_automaton_has_two_states_plus_the_trap(report) -> None:
     aut = report["scenario1.eth"]["automaton"]
     assert aut["states"] <= 3 and aut["trap_states"] == 1 and aut["epsilon_jumps"] == 0

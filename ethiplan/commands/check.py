@@ -67,7 +67,12 @@ def verify(spec: Spec, summary: dict[str, Any]):
     ldgba = translate(spec.formula_text())
     analysis = analyse(spec, ldgba)
     summary["automaton"] = automaton_summary(ldgba)
-    summary.update({k: v for k, v in analysis.to_dict().items() if k != "automaton"})
+    result = analysis.to_dict()
+    # The spec's own ``start`` (possibly "random") stays; the cells the
+    # probability and value are averaged over are reported beside it.
+    summary["checked_starts"] = result.pop("start")
+    result.pop("automaton")
+    summary.update(result)
     summary["analysis"] = analysis.summary()
     return ldgba, analysis
 
@@ -153,7 +158,7 @@ def _rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     if "analysis" in summary:
         rows.append(("model check", "\n".join(summary["analysis"])))
     shown |= {"automaton", "analysis", "feasible", "max_satisfaction_probability", "product_states", "optimal"}
-    shown |= {"reason", "warnings", "start"}
+    shown |= {"reason", "warnings", "checked_starts"}
     for key, value in summary.items():
         if key not in shown:
             rows.append((key, value if isinstance(value, str) else json.dumps(value)))
