@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ethiplan.envs.testing import PAPER_MAP
 from ethiplan.errors import SpecError
 from ethiplan.spec import dumps, load_spec, parse_spec
 from ethiplan.spec.model import Grid, Spec
@@ -19,19 +20,6 @@ from ethiplan.spec.parse import SECTIONS
 from ethiplan.spec.training import OPTIONS, TrainingConfig, defaults
 
 SPECS = Path(__file__).resolve().parent.parent / "specs"
-
-PAPER_MAP = """\
-. . . . 6 6 . . . .
-. # # # # # # # # .
-. # # # # # # # # .
-a . . 4 4 5 5 . . b
-a # # # # # # # # b
-. # # # # # # # # .
-. . . 3 3 . . . . .
-. # # # # # # # # .
-. # # # # # # # # .
-. . . 2 2 1 1 . . .
-"""
 
 
 def strip_spans(spec: Spec) -> Spec:
