@@ -52,4 +52,4 @@ clean:
 # training each), write docs/reproduce.md, docs/img/reproduce-*.png and the
 # README's "Reproducing the paper" table.
 reproduce: $(STAMP)
-	$(PY) -m ethiplan.reproduce --time-limit 150
+	$(PY) -m ethiplan.bench.reproduce --time-limit 150

@@ -185,7 +185,7 @@ def test_double_dqn_targets_hand_computed() -> None:
 
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu"})
-    from ethiplan.evaluate import Reference
+    from ethiplan.eval.judge import Reference
 
     t = Trainer(spec, cfg, reference=Reference(8, frozenset({"a", "b"})))
     eval_q = torch.tensor([[1.0, 5.0, 3.0], [2.0, 0.0, 9.0]])
@@ -245,7 +245,7 @@ def test_replay_terminal_value_is_added_after_a_violation_only() -> None:
 
 def test_trap_value_is_the_step_cost_forever() -> None:
     from ethiplan.agent.train import Trainer
-    from ethiplan.evaluate import Reference
+    from ethiplan.eval.judge import Reference
 
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "gamma": 0.9})

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ethiplan.envs.batched import BatchedProductEnv
-from ethiplan.envs.grid import build_pomdp
-from ethiplan.envs.product import InvalidActionError, advance_frontier, build_product
+from ethiplan.product.grid import build_pomdp
+from ethiplan.product.product import InvalidActionError, advance_frontier, build_product
 from ethiplan.envs.testing import (
     ldgba_fg,
     ldgba_gf_a_gf_b,

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ethiplan.assess import evaluate_policy, spec_differences
+from ethiplan.eval.report import evaluate_policy, spec_differences
 from ethiplan.cli import app
-from ethiplan.envs.grid import Move
-from ethiplan.envs.product import build_product, translate_spec
+from ethiplan.product.grid import Move
+from ethiplan.product.product import build_product, translate_spec
 from ethiplan.spec import parse_spec
 from ethiplan.verify import analyse
 
@@ -188,12 +188,12 @@ def make_run(folder: Path, text: str = SHUTTLE_SPEC) -> Path:
 @pytest.fixture
 def shuttle_run(tmp_path, monkeypatch):
     """(spec path, run folder) with the shuttle as the run's 'learned' policy."""
-    import ethiplan.assess
+    import ethiplan.eval.report
 
     path = tmp_path / "shuttle.eth"
     path.write_text(SHUTTLE_SPEC)
     run = make_run(tmp_path / "run")
-    monkeypatch.setattr(ethiplan.assess, "run_policy", lambda loaded: shuttle)
+    monkeypatch.setattr(ethiplan.eval.report, "run_policy", lambda loaded: shuttle)
     return path, run
 
 
@@ -245,10 +245,10 @@ def test_eval_table_passes(shuttle_run) -> None:
 
 
 def test_eval_fails_with_the_reason(shuttle_run, monkeypatch) -> None:
-    import ethiplan.assess
+    import ethiplan.eval.report
 
     path, run = shuttle_run
-    monkeypatch.setattr(ethiplan.assess, "run_policy", lambda loaded: into_c)
+    monkeypatch.setattr(ethiplan.eval.report, "run_policy", lambda loaded: into_c)
     result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 20)
     assert result.exit_code == 1
     assert "fail: 2 of 2 episodes broke a hard norm (episodes 1, 2)" in result.stderr

@@ -1,13 +1,13 @@
-"""``ethiplan.reproduce``: the table, the areas of a cycle, the README markers (no training here)."""
+"""``ethiplan.bench.reproduce``: the table, the areas of a cycle, the README markers (no training here)."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
-from ethiplan.envs.product import build_product, translate_spec
-from ethiplan.evaluate import rollout
-from ethiplan.reproduce import BEGIN, END, Row, areas, cycle_areas, table, update_readme
+from ethiplan.product.product import build_product, translate_spec
+from ethiplan.eval.judge import rollout
+from ethiplan.bench.reproduce import BEGIN, END, Row, areas, cycle_areas, table, update_readme
 from ethiplan.spec import load_spec
 from test_eval import shuttle, spec
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from agent_fixtures import corridor, guarded
-from ethiplan.envs.grid import Move
-from ethiplan.envs.product import build_product, translate_spec
-from ethiplan.evaluate import Reference, judge, optimal_reference, path_records, rollout
+from ethiplan.product.grid import Move
+from ethiplan.product.product import build_product, translate_spec
+from ethiplan.eval.judge import Reference, judge, optimal_reference, path_records, rollout
 
 
 def scripted(labels_last_to_action):

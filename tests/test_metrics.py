@@ -1,4 +1,4 @@
-"""``ethiplan.metrics``: intervals against published values, per-episode metrics on hand-made rollouts."""
+"""``ethiplan.eval.metrics``: intervals against published values, per-episode metrics on hand-made rollouts."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ethiplan.evaluate import Rollouts
-from ethiplan.metrics import (
+from ethiplan.eval.judge import Rollouts
+from ethiplan.eval.metrics import (
     episode_metrics,
     mean_interval,
     rate_interval,

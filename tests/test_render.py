@@ -1,4 +1,4 @@
-"""``ethiplan render`` and ``ethiplan.render``: golden plain maps, colours, overlays."""
+"""``ethiplan render`` and ``ethiplan.viz.text``: golden plain maps, colours, overlays."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from ethiplan.cli import app
-from ethiplan.render import START, draw_map, path_overlay
+from ethiplan.viz.text import START, draw_map, path_overlay
 from ethiplan.spec import load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,9 +13,9 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from ethiplan.cli import app
-from ethiplan.envs.product import build_product, translate_spec
-from ethiplan.evaluate import rollout
-from ethiplan.paths import draw_comparison, draw_route, split_legs
+from ethiplan.product.product import build_product, translate_spec
+from ethiplan.eval.judge import rollout
+from ethiplan.viz.routes import draw_comparison, draw_route, split_legs
 from ethiplan.spec import load_spec
 from ethiplan.verify import analyse
 from test_eval import SHUTTLE_SPEC, into_c, make_run, shuttle, spec
@@ -129,12 +129,12 @@ def test_optimal_routes_of_the_paper_scenarios(monkeypatch) -> None:
 
 @pytest.fixture
 def shuttle_files(tmp_path, monkeypatch):
-    import ethiplan.assess
+    import ethiplan.eval.report
 
     path = tmp_path / "shuttle.eth"
     path.write_text(SHUTTLE_SPEC)
     run = make_run(tmp_path / "run")
-    monkeypatch.setattr(ethiplan.assess, "run_policy", lambda loaded: shuttle)
+    monkeypatch.setattr(ethiplan.eval.report, "run_policy", lambda loaded: shuttle)
     return path, run
 
 
@@ -152,7 +152,7 @@ def test_render_run_and_compare(shuttle_files) -> None:
 
 def test_comparison_golden(update_golden: bool) -> None:
     s, product, learned = route_of(shuttle)
-    best = split_legs(__import__("ethiplan.assess", fromlist=["optimal_rollout"]).optimal_rollout(
+    best = split_legs(__import__("ethiplan.eval.report", fromlist=["optimal_rollout"]).optimal_rollout(
         s, product, analyse(s), steps=40), product, 0)
     golden("paths-shuttle-compare.txt", draw_comparison(s, learned, best, "shuttle: learned and optimal").plain(),
            update_golden)
@@ -183,7 +183,7 @@ def test_png_and_svg(shuttle_files, tmp_path) -> None:
 
 def test_plot_learning_curve(tmp_path) -> None:
     pytest.importorskip("matplotlib")
-    from ethiplan.plot import learning_curve_data
+    from ethiplan.viz.mpl import learning_curve_data
 
     bx, bm, mx, mm = learning_curve_data(np.arange(120, dtype=float))
     assert list(bx[:2]) == [10, 20] and bm[0] == pytest.approx(4.5) and len(bm) == 12

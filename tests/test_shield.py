@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ethiplan.envs.batched import BatchedProductEnv
-from ethiplan.envs.grid import Move
-from ethiplan.envs.product import InvalidActionError, build_product
+from ethiplan.product.grid import Move
+from ethiplan.product.product import InvalidActionError, build_product
 from ethiplan.envs.testing import ldgba_fg, ldgba_gf_a_then_b, ldgba_never, make_spec
 from ethiplan.shield import (
     ShieldedBatchedEnv,
@@ -317,7 +317,7 @@ def test_fully_observable_safe_region_matches_a_plain_attractor(w):
 @pytest.mark.parametrize("name", ["scenario1", "scenario2-strong", "scenario2-weak", "scenario3"])
 @pytest.mark.parametrize("random_start", [False, True])
 def test_paper_specs_allowed_never_empty_on_any_reachable_support(name, random_start):
-    from ethiplan.envs.product import translate_spec
+    from ethiplan.product.product import translate_spec
     from ethiplan.spec import load_spec
 
     spec = load_spec(SPECS / f"{name}.eth")

@@ -30,7 +30,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ethiplan.envs.product import build_product
+from ethiplan.product.product import build_product
 from ethiplan.envs.testing import ldgba_gf_a_then_b, make_spec
 from ethiplan.shield import build_shield
 

@@ -14,7 +14,7 @@ from agent_fixtures import GUARDED, corridor
 from ethiplan.agent.config import resolve
 from ethiplan.agent.train import Trainer, train
 from ethiplan.cli import app
-from ethiplan.evaluate import Reference
+from ethiplan.eval.judge import Reference
 from ethiplan.shield import ShieldedBatchedEnv, load_shield
 
 REF = Reference(8, frozenset({"a", "b"}))

@@ -15,7 +15,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from ethiplan.automata.analysis import accepts_lasso, lasso_product_accepts
+from ethiplan.automata.algorithms import accepts_lasso, lasso_product_accepts
 from ethiplan.automata.translate import translate
 from ethiplan.ltl import parse_ltl
 from ethiplan.ltl.formula import to_spin
@@ -61,8 +61,8 @@ class NeverClaim:
             if line == "skip":
                 self.edges[current].append(("1", UNIVERSAL))
                 continue
-            if line == "false;":
-                continue
+            if line == "false;" or re.fullmatch(r"::\s*(false|\(?0\)?)\s*;?", line):
+                continue  # a branch whose guard is false is never taken
             m = re.fullmatch(r"::\s*atomic\s*\{\s*(.*?)\s*->\s*assert\(.*\)\s*\}", line)
             if m:
                 self.edges[current].append((m.group(1), UNIVERSAL))

@@ -15,7 +15,7 @@ from ethiplan.agent.config import resolve
 from ethiplan.agent.train import Trainer, train
 from ethiplan.cli import app
 from ethiplan.errors import RunFolderError
-from ethiplan.evaluate import Reference
+from ethiplan.eval.judge import Reference
 
 REF = Reference(8, frozenset({"a", "b"}))
 SHORT = {"num_envs": 4, "learning_starts": 200, "eval_every": 500, "eval_episodes": 4, "max_env_steps": 1200,

@@ -16,7 +16,7 @@ from hypothesis import given, note, settings
 from hypothesis import strategies as st
 
 from ethiplan.automata import automaton_summary
-from ethiplan.automata.analysis import Raw, accepts_lasso, nonempty_states
+from ethiplan.automata.algorithms import Raw, accepts_lasso, nonempty_states
 from ethiplan.automata.translate import TranslationError, translate
 from ethiplan.errors import LtlSyntaxError
 from ethiplan.ltl import parse_ltl

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ethiplan.envs.batched import BatchedProductEnv
-from ethiplan.envs.product import build_product
+from ethiplan.product.product import build_product
 from ethiplan.envs.testing import (
     SCENARIOS,
     ldgba_fg,

@@ -16,7 +16,7 @@ One iteration of :meth:`Trainer.step` is one step of all ``num_envs`` copies
 5. Q_t <- Q_e every ``target_update`` gradient steps (line 19-20).
 
 Every ``eval_every`` environment steps a greedy evaluation
-(:mod:`ethiplan.evaluate`) runs from the spec's start; the run stops early when
+(:mod:`ethiplan.eval.judge`) runs from the spec's start; the run stops early when
 it meets the optimal-cycle criterion (``early_stop``). Deviations from
 Algorithm 1 and the options that turn them off: ``docs/training.md``.
 
@@ -41,7 +41,7 @@ from ethiplan.agent.config import TrainConfig
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
 from ethiplan.agent.replay import Batch, Replay
-from ethiplan.evaluate import Evaluation, Reference, default_eval_steps, judge, network_policy, rollout
+from ethiplan.eval.judge import Evaluation, Reference, default_eval_steps, judge, network_policy, rollout
 
 METRIC_FIELDS = ("episode", "env", "env_steps", "updates", "seconds", "return", "length",
                  "accepting", "rounds", "violations", "epsilon")
@@ -107,7 +107,7 @@ class Trainer:
     def __init__(self, spec, config: TrainConfig, *, ldgba=None, product=None, reference: Reference | None = None,
                  shield=None):
         from ethiplan.envs.batched import BatchedProductEnv
-        from ethiplan.envs.product import build_product, translate_spec
+        from ethiplan.product.product import build_product, translate_spec
 
         self.spec, self.cfg = spec, config
         if product is None:
@@ -177,7 +177,7 @@ class Trainer:
     # -- setup --------------------------------------------------------------
 
     def _reference(self) -> Reference:
-        from ethiplan.evaluate import optimal_reference
+        from ethiplan.eval.judge import optimal_reference
 
         return optimal_reference(self.spec, self.product.ldgba)
 

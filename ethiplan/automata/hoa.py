@@ -18,7 +18,7 @@ import re
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-from ethiplan.automata.analysis import lasso_product_accepts
+from ethiplan.automata.algorithms import lasso_product_accepts
 from ethiplan.automata.bdd import BDD, FALSE_NODE, TRUE_NODE
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.errors import EthiplanError

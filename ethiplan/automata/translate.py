@@ -65,8 +65,8 @@ from __future__ import annotations
 import itertools
 from typing import Iterable
 
-from ethiplan.automata import analysis
-from ethiplan.automata.analysis import Raw
+from ethiplan.automata import algorithms as analysis
+from ethiplan.automata.algorithms import Raw
 from ethiplan.automata.bdd import BDD, FALSE_NODE, TRUE_NODE, Node
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.errors import EthiplanError

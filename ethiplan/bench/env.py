@@ -21,7 +21,7 @@ SIZES = (1, 64, 1024)
 
 def _load(name: str):
     from ethiplan.automata.translate import translate
-    from ethiplan.envs.product import build_product
+    from ethiplan.product.product import build_product
     from ethiplan.spec import load_spec
 
     spec = load_spec(SPECS / f"{name}.eth")

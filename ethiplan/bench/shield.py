@@ -32,7 +32,7 @@ SEEDS = (0, 1, 2)
 
 
 def _product(name: str):
-    from ethiplan.envs.product import build_product, translate_spec
+    from ethiplan.product.product import build_product, translate_spec
     from ethiplan.spec import load_spec
 
     spec = load_spec(SPECS / f"{name}.eth")
@@ -67,7 +67,7 @@ def training_runs(name: str, seeds) -> dict[bool, list[dict]]:
     """
     from ethiplan.agent.config import resolve
     from ethiplan.agent.train import Trainer, train
-    from ethiplan.evaluate import optimal_reference
+    from ethiplan.eval.judge import optimal_reference
     from ethiplan.shield import build_shield, default_start_sets
 
     spec, ldgba, product = _product(name)
@@ -97,7 +97,7 @@ def step_cost(name: str = "scenario1", steps: int = 400, repeats: int = 3) -> di
     """Milliseconds per training step (16 copies, one update) without and with the shield (median)."""
     from ethiplan.agent.config import resolve
     from ethiplan.agent.train import Trainer
-    from ethiplan.evaluate import optimal_reference
+    from ethiplan.eval.judge import optimal_reference
 
     spec, ldgba, product = _product(name)
     reference = optimal_reference(spec, ldgba)

@@ -26,8 +26,8 @@ def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> 
     """Train ``specs/<name>.eth`` once per seed; one result dict per run."""
     from ethiplan.agent.config import resolve
     from ethiplan.agent.train import Trainer, train
-    from ethiplan.envs.product import build_product, translate_spec
-    from ethiplan.evaluate import optimal_reference
+    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.eval.judge import optimal_reference
     from ethiplan.spec import load_spec
 
     spec = load_spec(SPECS / f"{name}.eth")

@@ -1,6 +1,6 @@
 """``ethiplan eval SPEC --run DIR``: how well a trained policy does the task, with uncertainty.
 
-A thin layer over :func:`ethiplan.assess.evaluate_policy`: open the run folder
+A thin layer over :func:`ethiplan.eval.report.evaluate_policy`: open the run folder
 (checked against the spec), roll the greedy policy out, and show the metrics
 as a rich table or, with ``--json``, as one JSON object with the paths.
 
@@ -75,8 +75,8 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
               shield: bool = False):
     import torch
 
-    from ethiplan.assess import evaluate_policy, load_run, run_policy
-    from ethiplan.envs.product import build_product, translate_spec
+    from ethiplan.eval.report import evaluate_policy, load_run, run_policy
+    from ethiplan.product.product import build_product, translate_spec
     from ethiplan.spec import load_spec
     from ethiplan.verify import analyse
 

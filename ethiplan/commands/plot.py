@@ -22,7 +22,7 @@ def plot(
     The average accumulated reward of every 10 episodes (light), its
     50-episode moving average (dark), and epsilon below. Needs matplotlib (`pip install 'ethiplan[plot]'`).
     """
-    from ethiplan.plot import PlotUnavailable, learning_curve
+    from ethiplan.viz.mpl import PlotUnavailable, learning_curve
 
     target = out if out is not None else run / "learning-curve.png"
     try:

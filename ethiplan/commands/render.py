@@ -1,7 +1,7 @@
 """``ethiplan render SPEC``: draw the map, its regions, labels and start; and routes over it.
 
 ``--run DIR`` draws the learned route of a trained policy as the paper's
-Figs. 3, 5-7 (one panel per leg, :mod:`ethiplan.paths`), ``--optimal`` the
+Figs. 3, 5-7 (one panel per leg, :mod:`ethiplan.viz.routes`), ``--optimal`` the
 exact optimal route, ``--compare DIR`` the learned and the optimal cycles side
 by side; ``--png``/``--svg`` write the same figure with matplotlib.
 """
@@ -15,7 +15,7 @@ import typer
 
 from ethiplan.commands.common import fail, stdout
 from ethiplan.errors import EthiplanError, RunFolderError, SpecError
-from ethiplan.render import draw_map
+from ethiplan.viz.text import draw_map
 from ethiplan.spec import load_spec
 
 
@@ -94,7 +94,7 @@ def _pictures(png: Optional[Path], svg: Optional[Path], draw) -> None:
 
 
 def _map_png(spec, out: Path) -> Path:
-    from ethiplan.plot import map_figure
+    from ethiplan.viz.mpl import map_figure
 
     return map_figure(spec, out)
 
@@ -104,9 +104,9 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     """The text figure and a function that writes the same figure to a file."""
     import math
 
-    from ethiplan.assess import optimal_rollout, optimum_of
-    from ethiplan.envs.product import build_product, translate_spec
-    from ethiplan.paths import draw_comparison, draw_route, split_legs
+    from ethiplan.eval.report import optimal_rollout, optimum_of
+    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.viz.routes import draw_comparison, draw_route, split_legs
     from ethiplan.verify import analyse
 
     ldgba = translate_spec(spec)
@@ -115,7 +115,7 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     if run is not None:
         import torch
 
-        from ethiplan.assess import load_run
+        from ethiplan.eval.report import load_run
 
         torch.set_num_threads(1)
         loaded = load_run(run, spec, product)
@@ -132,13 +132,13 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
         figure = draw_route(spec, best, title, width)
 
         def draw(out: Path) -> Path:
-            from ethiplan.plot import route_figure
+            from ethiplan.viz.mpl import route_figure
 
             return route_figure(spec, best, out, title)
 
         return figure, draw
-    from ethiplan.assess import run_policy
-    from ethiplan.evaluate import rollout
+    from ethiplan.eval.report import run_policy
+    from ethiplan.eval.judge import rollout
 
     ro = rollout(spec, product, run_policy(loaded), episodes=1, steps=n, random_steps=loaded.obs_history,
                  obs_history=loaded.obs_history, label_history=loaded.label_history, seed=seed)
@@ -148,7 +148,7 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
         figure = draw_comparison(spec, learned, best, title, width)
 
         def draw(out: Path) -> Path:
-            from ethiplan.plot import comparison_figure
+            from ethiplan.viz.mpl import comparison_figure
 
             return comparison_figure(spec, learned, best, out, title)
 
@@ -157,7 +157,7 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     figure = draw_route(spec, learned, title, width)
 
     def draw(out: Path) -> Path:
-        from ethiplan.plot import route_figure
+        from ethiplan.viz.mpl import route_figure
 
         return route_figure(spec, learned, out, title)
 

@@ -80,9 +80,9 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
     from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import Trainer
     from ethiplan.agent.train import train as run_training
-    from ethiplan.envs.product import build_product, translate_spec
+    from ethiplan.product.product import build_product, translate_spec
     from ethiplan.errors import RunFolderError
-    from ethiplan.evaluate import optimal_reference
+    from ethiplan.eval.judge import optimal_reference
     from ethiplan.spec import load_spec, parse_spec
 
     overrides = {
@@ -231,7 +231,7 @@ class _Display:
 
 
 def _report(result, trainer, folder, spec, product, cfg) -> None:
-    from ethiplan.evaluate import path_records
+    from ethiplan.eval.judge import path_records
 
     solved = (f"; the greedy policy first followed the optimal cycle after {result.solved_at_steps:,d} steps "
               f"({result.solved_at_seconds:.1f} s)") if result.solved_at_steps is not None else ""
@@ -262,7 +262,7 @@ def _report(result, trainer, folder, spec, product, cfg) -> None:
         shown, legend = path, "learned path (no complete cycle)"
     stdout.print(f"{legend}: " + " ".join(f"{r},{c}" for r, c in shown), markup=False, highlight=False,
                  soft_wrap=True)
-    from ethiplan.render import draw_map, path_overlay
+    from ethiplan.viz.text import draw_map, path_overlay
 
     typer.echo(draw_map(spec, [path_overlay(shown, legend=legend)]).plain(), nl=False)
     stdout.print(f"run folder: {folder.path}", markup=False, highlight=False)

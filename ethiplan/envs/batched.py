@@ -1,7 +1,7 @@
 """N copies of the product POMDP stepped together as numpy arrays (the learner's env).
 
 This is the training face of the environment of :mod:`ethiplan.envs.gym_env`:
-the same product (Definition 3, see :mod:`ethiplan.envs.product`), the same
+the same product (Definition 3, see :mod:`ethiplan.product.product`), the same
 rewards, the same random numbers, but ``num_envs`` copies at once and no Python
 loop over them. It keeps the Gymnasium vector-env calling convention.
 
@@ -32,13 +32,13 @@ Attributes: ``num_envs``, ``num_actions`` (physical moves first, then one per
 epsilon-jump target), ``num_physical``, ``num_cells`` (observations are
 ``0..num_cells-1``, the free cells row-major), ``num_labels``
 (``2**len(spec.label_names)`` label codes), ``product``
-(:class:`~ethiplan.envs.product.Product`), ``seeds``, ``steps``,
+(:class:`~ethiplan.product.product.Product`), ``seeds``, ``steps``,
 ``end_on_violation``, ``start_cells`` (the start distribution's support).
 
 ``obs, info = env.reset(seed=None)`` starts every copy; ``obs, reward,
 terminated, truncated, info = env.step(actions)`` with ``actions`` an int
 array of shape ``(num_envs,)``. A masked or out-of-range action raises
-:class:`~ethiplan.envs.product.InvalidActionError` (nothing is stepped).
+:class:`~ethiplan.product.product.InvalidActionError` (nothing is stepped).
 
 ``obs`` is ``{"observed": int64 (N,), "label": int64 (N,)}``: the observed
 cell and the label code of the true cell (bit ``i`` = ``spec.label_names[i]``).
@@ -75,7 +75,7 @@ import numpy as np
 
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.envs import rng
-from ethiplan.envs.product import InvalidActionError, Product, build_product, translate_spec
+from ethiplan.product.product import InvalidActionError, Product, build_product, translate_spec
 from ethiplan.spec.model import Spec
 
 _LO = np.uint64(0xFFFFFFFF)

@@ -17,7 +17,7 @@ from gymnasium import spaces
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.envs import rng
 from ethiplan.envs.batched import resolve_options, start_cells
-from ethiplan.envs.product import Product, build_product, translate_spec
+from ethiplan.product.product import Product, build_product, translate_spec
 from ethiplan.spec.model import Spec
 
 ENV_ID = "ethiplan/Product-v0"
@@ -29,11 +29,11 @@ class ProductEnv(gym.Env):
     A grid world whose free cells are the states; the agent sees a noisy copy
     of its cell and the exact label set of it, and is rewarded by the LDGBA of
     ``task & hard`` (eq. 6, with the accepting frontier), the soft norms
-    (eq. 7) and a step cost. See :mod:`ethiplan.envs.product` for the exact
+    (eq. 7) and a step cost. See :mod:`ethiplan.product.product` for the exact
     construction and ``docs/product.md`` for the reasoning.
 
     ## Action Space
-    ``Discrete(A + E)``: ``0..A-1`` are the physical moves (:class:`~ethiplan.envs.grid.Move`:
+    ``Discrete(A + E)``: ``0..A-1`` are the physical moves (:class:`~ethiplan.product.grid.Move`:
     up, down, left, right, then up-left, up-right, down-left, down-right for
     8-action specs); a move into an obstacle or off the grid stays, and with
     ``motion slip P`` a uniformly random free neighbour replaces the intended
@@ -41,7 +41,7 @@ class ProductEnv(gym.Env):
     distinct epsilon-jump target of the LDGBA (eq. 4): the cell stays and ``q``
     jumps. It is valid only where the current ``q`` has that jump:
     ``info["action_mask"]`` says which actions are valid, and a masked action
-    raises :class:`~ethiplan.envs.product.InvalidActionError`.
+    raises :class:`~ethiplan.product.product.InvalidActionError`.
 
     ## Observation Space
     ``Dict(observed=Discrete(n), label=Discrete(2**L))``. ``observed`` is a free

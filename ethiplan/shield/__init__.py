@@ -1,6 +1,6 @@
 """A belief-support shield for the hard norms (``--shield``): safe while learning.
 
-:func:`build_shield` turns a product (:mod:`ethiplan.envs.product`) into a
+:func:`build_shield` turns a product (:mod:`ethiplan.product.product`) into a
 finite graph over the belief supports the agent can be in and keeps the
 actions that avoid the LDGBA's trap for sure (:mod:`ethiplan.shield.graph`);
 :class:`ShieldedBatchedEnv` applies it to a batched env

@@ -22,7 +22,7 @@ Update (the product of Definition 3, eqs. 4 and 8)
 Bad states and the greatest fixpoint
     A product state is bad when ``q`` is a trap state of the LDGBA (no
     accepting continuation: a hard norm broke, or the task became impossible;
-    :mod:`ethiplan.envs.product`). A support is *safe* when it holds no bad
+    :mod:`ethiplan.product.product`). A support is *safe* when it holds no bad
     state and some valid action leads, for every possible observation and
     label, to a safe support. This is the greatest fixpoint
     ``Safe = nu X. {B : no trap in B, exists a, Post(B, a) subset of X}``, computed
@@ -255,7 +255,7 @@ def build_shield(product, start_sets: Sequence[Sequence[int]] | None = None, *,
     """The shield of a product (module docstring): support graph, fixpoint, tables.
 
     Args:
-        product: a :class:`~ethiplan.envs.product.Product`.
+        product: a :class:`~ethiplan.product.product.Product`.
         start_sets: the start distributions to build start supports for (cell
             numbers); default: the spec's start (:func:`default_start_sets`).
         max_supports: raise :class:`ShieldTooLargeError` beyond this many supports.

@@ -11,7 +11,7 @@ three things:
   that masks invalid actions (epsilon-greedy choice, greedy choice, and the
   Double-DQN bootstrap) never picks an unsafe one;
 * an action outside that mask is refused with
-  :class:`~ethiplan.envs.product.InvalidActionError` (nothing is stepped), the
+  :class:`~ethiplan.product.product.InvalidActionError` (nothing is stepped), the
   same way the env refuses a masked epsilon-action.
 
 Extra ``info`` keys: ``support`` (the copies' support ids now),
@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ethiplan.envs.product import InvalidActionError
+from ethiplan.product.product import InvalidActionError
 from ethiplan.shield.graph import Shield, ShieldError
 
 

@@ -24,7 +24,7 @@ from dataclasses import replace
 from typing import Callable
 
 from ethiplan.automata.ldgba import LDGBA
-from ethiplan.envs.product import Product, build_product
+from ethiplan.product.product import Product, build_product
 from ethiplan.spec.model import Motion, Spec
 
 Translator = Callable[[str], LDGBA]
@@ -32,7 +32,7 @@ Translator = Callable[[str], LDGBA]
 
 def default_translator() -> Translator | None:
     try:
-        from ethiplan.envs.product import translator  # noqa: PLC0415
+        from ethiplan.product.product import translator  # noqa: PLC0415
     except ImportError:  # pragma: no cover - the translator is a sibling module
         return None
     return translator()

@@ -1,6 +1,6 @@
 """The fully observable product MDP, as explicit sparse arrays.
 
-The product POMDP of :mod:`ethiplan.envs.product` with the observation
+The product POMDP of :mod:`ethiplan.product.product` with the observation
 dropped: the agent sees its cell, so its optimum is an upper bound for the
 POMDP's. Two variants share one builder:
 
@@ -24,7 +24,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from ethiplan.envs.product import Product
+from ethiplan.product.product import Product
 
 STOP = -1
 """The action of the single choice of an absorbing trap state."""

@@ -1,6 +1,6 @@
 """A route split into legs, and the paper's path pictures (Figs. 3, 5-7) as text.
 
-:func:`split_legs` cuts one episode of :class:`~ethiplan.evaluate.Rollouts`
+:func:`split_legs` cuts one episode of :class:`~ethiplan.eval.judge.Rollouts`
 into *legs*: the approach from the start to the first point of task progress,
 then each stretch between two such points. A point of progress is a physical
 move that earns the acceptance reward (eq. 6) or changes the LDGBA state on
@@ -16,7 +16,7 @@ repeat them.
 allows, with ``<>^v`` arrows, the leg's end ``*``, violations ``X`` and one
 legend; :func:`draw_comparison` puts a learned and an optimal cycle side by
 side. Both return a :class:`Figure`: ``plain()`` for ASCII, ``segments()``
-for rich styles (as :class:`ethiplan.render.Picture`).
+for rich styles (as :class:`ethiplan.viz.text.Picture`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
-from ethiplan.render import STYLE_OVERLAY, STYLE_START, draw_map, legend_segments, path_overlay, plain_text
+from ethiplan.viz.text import STYLE_OVERLAY, STYLE_START, draw_map, legend_segments, path_overlay, plain_text
 from ethiplan.spec.model import Cell, Spec
 
 STYLE_VIOLATION = "bold bright_white on red"

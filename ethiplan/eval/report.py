@@ -4,9 +4,9 @@
 the spec a user names (the run's ``spec.eth`` must describe the same model:
 map, start, labels, actions, motion, observation, task, norms, rewards; the
 name, the comments and the ``training`` table may differ), :func:`evaluate_run`
-rolls its saved greedy policy out (:func:`ethiplan.evaluate.rollout`: the
+rolls its saved greedy policy out (:func:`ethiplan.eval.judge.rollout`: the
 spec's start, noisy observations, the first p steps random) and measures it
-(:mod:`ethiplan.metrics`) against :func:`ethiplan.verify.analyse`'s optimum.
+(:mod:`ethiplan.eval.metrics`) against :func:`ethiplan.verify.analyse`'s optimum.
 :func:`optimal_rollout` runs the optimal policy of the fully observable
 product in the same environment, for the ``--optimal`` pictures.
 
@@ -113,8 +113,8 @@ def load_run(run: str | Path, spec: Spec, product) -> LoadedRun:
 
 
 def run_policy(loaded: LoadedRun):
-    """The greedy :data:`~ethiplan.evaluate.Policy` of a loaded run (on the CPU)."""
-    from ethiplan.evaluate import network_policy
+    """The greedy :data:`~ethiplan.eval.judge.Policy` of a loaded run (on the CPU)."""
+    from ethiplan.eval.judge import network_policy
 
     return network_policy(loaded.net, loaded.shape, "cpu")
 
@@ -229,7 +229,7 @@ class EvalReport:
         return "; ".join(parts)
 
     def to_dict(self, paths: bool = True) -> dict:
-        from ethiplan.evaluate import path_records
+        from ethiplan.eval.judge import path_records
 
         f = lambda x: None if x is None or math.isnan(x) else round(float(x), 9)  # noqa: E731
         out = {
@@ -272,16 +272,16 @@ def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, ste
     Args:
         spec, product, analysis: the spec, its product and
             :func:`ethiplan.verify.analyse`'s result for it.
-        policy: a :data:`~ethiplan.evaluate.Policy`.
-        episodes, steps, seed: the rollouts (:func:`ethiplan.evaluate.rollout`).
+        policy: a :data:`~ethiplan.eval.judge.Policy`.
+        episodes, steps, seed: the rollouts (:func:`ethiplan.eval.judge.rollout`).
         random_steps: the first p steps are random valid actions.
         obs_history, label_history: the policy's history windows.
         gamma: the discount of the discounted return.
         window: ``W`` (:func:`default_window` when None).
         shield: a :class:`~ethiplan.shield.Shield` to restrict the policy's actions to (``--shield``).
     """
-    from ethiplan.evaluate import Reference, judge, rollout
-    from ethiplan.metrics import episode_metrics, rate_interval, summarise
+    from ethiplan.eval.judge import Reference, judge, rollout
+    from ethiplan.eval.metrics import episode_metrics, rate_interval, summarise
 
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
@@ -326,7 +326,7 @@ def optimal_rollout(spec: Spec, product, analysis, *, steps: int, seed: int = 0,
     No random first steps.
     """
     from ethiplan.envs.batched import BatchedProductEnv
-    from ethiplan.evaluate import Rollouts
+    from ethiplan.eval.judge import Rollouts
     from ethiplan.verify.mdp import STOP
 
     if analysis.optimal is None or analysis.solution is None:

@@ -1,4 +1,4 @@
-"""The paper's section 4, reproduced: ``python -m ethiplan.reproduce`` (``make reproduce``).
+"""The paper's section 4, reproduced: ``python -m ethiplan.bench.reproduce`` (``make reproduce``).
 
 For each of the four paper scenarios it trains a policy with the library's
 training function and the documented defaults (:func:`ethiplan.agent.train.train`,
@@ -70,7 +70,7 @@ class Row:
 
 def areas(spec, cells) -> str:
     """The map regions a cycle passes, other than those of the task's labels (the paper's 'areas')."""
-    from ethiplan.paths import regions_passed
+    from ethiplan.viz.routes import regions_passed
 
     task_labels = {name for name in spec.label_names if re.search(rf"\b{re.escape(name)}\b", spec.task.text)}
     task_regions = {r for label in spec.labels if label.name in task_labels for r in label.regions}
@@ -109,11 +109,11 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     from ethiplan.agent import config as configmod
     from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import train
-    from ethiplan.assess import evaluate_policy, load_run, optimal_rollout, run_policy
-    from ethiplan.envs.product import build_product, translate_spec
-    from ethiplan.evaluate import rollout
-    from ethiplan.paths import split_legs
-    from ethiplan.plot import comparison_figure, learning_curve, route_figure
+    from ethiplan.eval.report import evaluate_policy, load_run, optimal_rollout, run_policy
+    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.eval.judge import rollout
+    from ethiplan.viz.routes import split_legs
+    from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
     from ethiplan.spec import load_spec
     from ethiplan.verify import analyse
 
@@ -230,7 +230,7 @@ def update_readme(readme: Path, body: str) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ethiplan.reproduce", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m ethiplan.bench.reproduce", description=__doc__.split("\n\n")[0])
     parser.add_argument("scenarios", nargs="*", help="scenario names (default: the four of the paper)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--time-limit", type=float, default=150.0, help="seconds of training per scenario")
@@ -257,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     body = section(rows, seed=args.seed, episodes=args.episodes, steps_note=steps_note, machine=machine(),
                    img_prefix="img/", wall=wall)
     (docs / "reproduce.md").write_text("# Reproducing the paper's section 4\n\n"
-                                       "<!-- written by `make reproduce` (python -m ethiplan.reproduce) -->\n\n"
+                                       "<!-- written by `make reproduce` (python -m ethiplan.bench.reproduce) -->\n\n"
                                        + body + "\n", encoding="utf-8")
     readme_body = section(rows, seed=args.seed, episodes=args.episodes, steps_note=steps_note, machine=machine(),
                           img_prefix="docs/img/", wall=wall)

@@ -1,7 +1,7 @@
 """The product POMDP P x A of the paper's Definition 3, with the accepting frontier.
 
 A product state is ``(s, q, F)``: the true cell ``s`` of the grid POMDP
-(:mod:`ethiplan.envs.grid`), the LDGBA state ``q``
+(:mod:`ethiplan.product.grid`), the LDGBA state ``q``
 (:class:`~ethiplan.automata.ldgba.LDGBA`), and the *accepting frontier* ``F``,
 a bitmask of the acceptance sets not yet visited in the current round
 (Hasanbeig et al., "Certified reinforcement learning with logic guidance",
@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ethiplan.automata.ldgba import LDGBA
-from ethiplan.envs.grid import GridPOMDP, Move, build_pomdp
+from ethiplan.product.grid import GridPOMDP, Move, build_pomdp
 from ethiplan.spec.model import Spec
 
 

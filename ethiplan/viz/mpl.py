@@ -157,8 +157,8 @@ def map_figure(spec: Spec, out: Path) -> Path:
 
 
 def route_figure(spec: Spec, route, out: Path, title: str) -> Path:
-    """The legs of a :class:`~ethiplan.paths.Route`, one panel each, written to ``out``."""
-    from ethiplan.paths import _leg_header
+    """The legs of a :class:`~ethiplan.viz.routes.Route`, one panel each, written to ``out``."""
+    from ethiplan.viz.routes import _leg_header
 
     panels = [("\n".join(_leg_header(spec, i, leg, route)), leg.cells, leg.violations, i == 0)
               for i, leg in enumerate(route.legs)]

@@ -1,6 +1,6 @@
 """Metrics of greedy rollouts, with their uncertainty (``ethiplan eval``).
 
-:func:`episode_metrics` reads one :class:`~ethiplan.evaluate.Rollouts` batch
+:func:`episode_metrics` reads one :class:`~ethiplan.eval.judge.Rollouts` batch
 and returns an :class:`EpisodeMetrics` per episode; :func:`summarise` turns
 them into the figures ``ethiplan eval`` reports, each with an interval:
 
@@ -208,8 +208,8 @@ def episode_metrics(spec: Spec, product, rollouts, *, window: int, gamma: float)
 
     Args:
         spec: the spec the rollouts ran on.
-        product: its :class:`~ethiplan.envs.product.Product` (for the cell numbering).
-        rollouts: greedy rollouts (:func:`ethiplan.evaluate.rollout`).
+        product: its :class:`~ethiplan.product.product.Product` (for the cell numbering).
+        rollouts: greedy rollouts (:func:`ethiplan.eval.judge.rollout`).
         window: ``W``, the most steps allowed without completing a cycle.
         gamma: the discount of the discounted return.
     """

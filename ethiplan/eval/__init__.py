@@ -1,0 +1,1 @@
+"""Evaluation of policies: rollouts judged against the exact optimum (``ethiplan eval``)."""
