@@ -185,9 +185,8 @@ def test_double_dqn_targets_hand_computed() -> None:
 
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu"})
-    from ethiplan.eval.judge import Reference
-
-    t = Trainer(spec, cfg, reference=Reference(8, frozenset({"a", "b"})))
+    
+    t = Trainer(spec, cfg)
     eval_q = torch.tensor([[1.0, 5.0, 3.0], [2.0, 0.0, 9.0]])
     target_q = torch.tensor([[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]])
     t.q_values = lambda net, obs, labels, z: eval_q if net is t.net else target_q
@@ -245,11 +244,10 @@ def test_replay_terminal_value_is_added_after_a_violation_only() -> None:
 
 def test_trap_value_is_the_step_cost_forever() -> None:
     from ethiplan.agent.train import Trainer
-    from ethiplan.eval.judge import Reference
-
+    
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "gamma": 0.9})
-    t = Trainer(spec, cfg, reference=Reference(8, frozenset({"a", "b"})))
+    t = Trainer(spec, cfg)
     assert t.trap_value == pytest.approx(-0.01 / (1 - 0.9))
     t.cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "absorbing_trap": False})
     assert t.trap_value == 0.0

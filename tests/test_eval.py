@@ -99,9 +99,10 @@ def test_the_shuttle_has_the_expected_metrics() -> None:
     s = rep.summary
     # start (0,2): two steps left to a (step 1), four right to b (step 5: the first round),
     # then a round every 8 steps: steps 5, 13, 21, 29, 37 of 40
-    assert [m.cycles for m in rep.per_episode] == [5, 5, 5]
-    assert all(m.cycle_lengths == (8, 8, 8, 8) for m in rep.per_episode)
-    assert s.cycles.value == 5 and s.cycles.low == 5 and s.cycles.high == 5  # no spread, a zero-width interval
+    episodes = rep.assessment.episodes
+    assert [len(e.rounds) for e in episodes] == [5, 5, 5]
+    assert all([lap.moves for lap in e.laps] == [8, 8, 8, 8] for e in episodes)
+    assert s.rounds.value == 5 and s.rounds.low == 5 and s.rounds.high == 5  # no spread, a zero-width interval
     assert s.satisfied == 3 and s.satisfaction.value == 1.0
     assert (s.satisfaction.low, s.satisfaction.high) == pytest.approx((0.4385, 1.0), abs=1e-4)  # Wilson 3/3
     assert s.violations == 0 and s.violation_episodes == ()
@@ -112,21 +113,21 @@ def test_the_shuttle_has_the_expected_metrics() -> None:
     rewards[[0, 2, 8, 10, 16, 18, 24, 26, 32, 34]] -= 0.1
     assert s.ret.value == pytest.approx(rewards.sum())
     assert s.discounted.value == pytest.approx(np.sum(rewards * 0.95 ** np.arange(40)))
-    assert s.cycle_length.value == 8 and s.cycle_reward.value == pytest.approx(1 - 0.08 - 0.2)
+    assert s.lap_length.value == 8 and s.lap_reward.value == pytest.approx(1 - 0.08 - 0.2)
     # the optimum of this spec is the shuttle itself
-    assert rep.optimum.cycle_length == 8 and set(rep.optimum.regions) == {"a", "m", "b"}
+    assert rep.reference.cycle_length == 8 and set(rep.reference.regions) == {"a", "m", "b"}
     assert rep.cycle_length_ratio == pytest.approx(1.0) and rep.cycle_reward_ratio == pytest.approx(1.0)
     assert rep.discounted_ratio == pytest.approx(1.0, abs=1e-9)
-    assert rep.follows_count == 3
+    assert s.follows_count == 3
     assert rep.passed and "every episode kept satisfying the task" in rep.reason()
     # default window: 2 x 8 + the optimal approach (5 steps to the first round) + p (0)
-    assert s.window == 2 * 8 + rep.optimum.prefix_length
-    assert rep.optimum.prefix_length in (0, 5)  # 5: the steps before the first completed round
+    assert s.window == 2 * 8 + rep.reference.prefix_length
+    assert rep.reference.prefix_length in (0, 5)  # 5: the steps before the first completed round
 
 
 def test_a_policy_that_stops_doing_the_task_fails() -> None:
     rep = evaluate(stay_left)
-    assert rep.summary.satisfied == 0 and rep.summary.cycles.value == 0 and not rep.passed
+    assert rep.summary.satisfied == 0 and rep.summary.rounds.value == 0 and not rep.passed
     assert f"3 of 3 episodes went {rep.summary.window} steps or more without completing a cycle" in rep.reason()
 
 
@@ -134,15 +135,15 @@ def test_violations_are_counted_with_their_episodes() -> None:
     rep = evaluate(into_c)
     s = rep.summary
     assert s.violations == 3 and s.violation_episodes == (0, 1, 2)
-    assert all(m.violation_steps == (6,) and m.steps == 7 for m in rep.per_episode)  # the episode ends there
+    assert all(e.violation_steps == (6,) and e.steps == 7 for e in rep.assessment.episodes)  # the episode ends there
     assert "3 of 3 episodes broke a hard norm (episodes 1, 2, 3)" in rep.reason()
 
 
 def test_random_first_steps_and_a_short_window() -> None:
     rep = evaluate(shuttle, episodes=20, random_steps=4, seed=3)
     # random first steps may end below a, where the shuttle pushes left forever: no cycle
-    done = [m for m in rep.per_episode if m.cycles]
-    assert 10 <= len(done) < 20 and all(set(m.cycle_lengths) == {8} for m in done)
+    done = [e for e in rep.assessment.episodes if e.rounds]
+    assert 10 <= len(done) < 20 and all({lap.moves for lap in e.laps} == {8} for e in done)
     assert rep.summary.satisfied == len(done) and not rep.passed
     strict = evaluate(shuttle, window=8)  # a gap of 7 steps between rounds fits a window of 8
     assert strict.summary.satisfied == 3
@@ -323,3 +324,29 @@ def test_eval_bad_spec_exit_2(tmp_path, shuttle_run) -> None:
     bad.write_text("map {\n  . g .\n  . .\n}\n")
     result = invoke("eval", bad, "--run", run)
     assert result.exit_code == 2 and "ragged map" in result.stderr
+
+
+def test_training_evaluations_and_ethiplan_eval_agree(tmp_path) -> None:
+    """The saved policy's eval.csv row, repeated by `ethiplan eval` with its seed, gives the same figures."""
+    import csv
+
+    path = tmp_path / "shuttle.eth"
+    path.write_text(SHUTTLE_SPEC)
+    conf = tmp_path / "c.yaml"
+    conf.write_text("num_envs: 4\nlearning_starts: 200\neval_every: 500\neval_episodes: 6\nearly_stop: false\n"
+                    "device: cpu\nupdates_per_step: 0.5\n")
+    run = tmp_path / "run"
+    result = invoke("train", path, "--out", run, "--config", conf, "--max-env-steps", 2000, "--seed", 1, "--plain")
+    assert result.exit_code == 0, result.output
+    with open(run / "eval.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4 and {r["best"] for r in rows} <= {"0", "1"} and rows[0]["best"] == "1"
+    row = [r for r in rows if r["best"] == "1"][-1]  # the last improvement is the policy in policy.pt
+    out = invoke("eval", path, "--run", run, "--seed", row["seed"], "--episodes", row["episodes"],
+                 "--steps", row["steps"], "--json")
+    assert out.exit_code in (0, 1), out.output
+    data = json.loads(out.stdout)
+    assert data["follows_optimal_cycle"]["value"] == pytest.approx(float(row["success_rate"]))
+    assert data["metrics"]["satisfaction_rate"]["value"] == pytest.approx(float(row["satisfaction_rate"]))
+    assert data["metrics"]["violations"] == int(row["violations"])
+    assert data["selected_by"]["seed"] == int(row["seed"])

@@ -15,7 +15,9 @@ from typer.testing import CliRunner
 from ethiplan.cli import app
 from ethiplan.product.product import build_product, translate_spec
 from ethiplan.eval.judge import rollout
-from ethiplan.viz.routes import draw_comparison, draw_route, split_legs
+from ethiplan.eval.routes import route_of as split_route
+from ethiplan.eval.routes import split_legs
+from ethiplan.viz.routes import draw_comparison, draw_route
 from ethiplan.spec import load_spec
 from ethiplan.verify import analyse
 from test_eval import SHUTTLE_SPEC, into_c, make_run, shuttle, spec
@@ -37,18 +39,19 @@ def route_of(policy, steps=40, random_steps=0, seed=0):
     product = build_product(s, translate_spec(s))
     ro = rollout(s, product, policy, episodes=1, steps=steps, random_steps=random_steps, obs_history=2,
                  label_history=3, seed=seed)
-    return s, product, split_legs(ro, product, 0)
+    return s, product, split_route(s, product, ro, 0)
 
 
 def test_legs_of_the_shuttle() -> None:
     s, _, route = route_of(shuttle)
-    # start -> a (task progress), a -> b (accepting), b -> a, then a -> b repeats: the steady cycle
-    assert [leg.end for leg in route.legs] == ["progress", "accepting", "progress"]
-    assert [leg.cells[0] for leg in route.legs] == [(0, 2), (0, 0), (0, 4)]
-    assert [leg.cells[-1] for leg in route.legs] == [(0, 0), (0, 4), (0, 0)]
-    assert [leg.moves for leg in route.legs] == [2, 4, 4]
-    assert route.cycle_start == 1 and route.cycle_moves == 8
-    assert route.cycle == ((0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (0, 3), (0, 2), (0, 1), (0, 0))
+    # start -> a (task progress), a -> b (accepting: the first round), then the steady cycle, the lap
+    # from one round to the next: b -> a, a -> b
+    assert [leg.end for leg in route.legs] == ["progress", "accepting", "progress", "accepting"]
+    assert [leg.cells[0] for leg in route.legs] == [(0, 2), (0, 0), (0, 4), (0, 0)]
+    assert [leg.cells[-1] for leg in route.legs] == [(0, 0), (0, 4), (0, 0), (0, 4)]
+    assert [leg.moves for leg in route.legs] == [2, 4, 4, 4]
+    assert route.cycle_start == 2 and route.cycle_moves == 8
+    assert route.cycle == ((0, 4), (0, 3), (0, 2), (0, 1), (0, 0), (0, 1), (0, 2), (0, 3), (0, 4))
     assert route.legs[1].reward == pytest.approx(1.0 - 0.04 - 0.1) and route.legs[2].reward == pytest.approx(-0.14)
 
 
@@ -76,13 +79,13 @@ def test_panels_wrap_to_the_width() -> None:
     s, _, route = route_of(shuttle)
     wide = draw_route(s, route, "t", width=100).plain().splitlines()
     narrow = draw_route(s, route, "t", width=20).plain().splitlines()
-    assert sum("->" in line for line in wide[:4]) == 1  # three headers on one line
-    assert sum(line.startswith(("1. ", "2. ", "3. ")) for line in narrow) == 3  # one panel per row
+    assert sum("->" in line for line in wide[:4]) == 1  # the headers on one line
+    assert sum(line.startswith(("1. ", "2. ", "3. ", "4. ")) for line in narrow) == 4  # one panel per row
     assert max(len(line) for line in wide) <= 100
 
 
-def test_steady_cycle_needs_a_repeat_and_is_capped() -> None:
-    s, _, route = route_of(shuttle, steps=5)  # too short to repeat a leg
+def test_steady_cycle_needs_a_complete_lap_and_is_capped() -> None:
+    s, _, route = route_of(shuttle, steps=8)  # too short for a lap between two rounds
     assert route.cycle_start is None and not route.truncated
     assert route.legs[-1].end == "end"
     s, product, _ = route_of(shuttle)
@@ -100,7 +103,7 @@ def test_optimal_route_golden_plain_and_rich(update_golden: bool, monkeypatch) -
     assert result.exit_code == 0, result.output
     assert not ANSI.search(result.stdout)
     golden("paths-scenario1-optimal.txt", result.stdout, update_golden)
-    assert "steady cycle: legs 2-3, 18 steps through a, 4, 5, b" in result.stdout
+    assert "steady cycle: legs 3-4, 18 steps through b, 5, 4, a" in result.stdout
 
     buffer = io.StringIO()
     monkeypatch.setattr(command, "stdout", Console(file=buffer, force_terminal=True, color_system="standard",
@@ -152,8 +155,8 @@ def test_render_run_and_compare(shuttle_files) -> None:
 
 def test_comparison_golden(update_golden: bool) -> None:
     s, product, learned = route_of(shuttle)
-    best = split_legs(__import__("ethiplan.eval.report", fromlist=["optimal_rollout"]).optimal_rollout(
-        s, product, analyse(s), steps=40), product, 0)
+    best = split_route(s, product, __import__("ethiplan.eval.report", fromlist=["optimal_rollout"]).optimal_rollout(
+        s, product, analyse(s), steps=40), 0)
     golden("paths-shuttle-compare.txt", draw_comparison(s, learned, best, "shuttle: learned and optimal").plain(),
            update_golden)
 

@@ -12,12 +12,16 @@ from typer.testing import CliRunner
 
 from agent_fixtures import GUARDED, corridor
 from ethiplan.agent.config import resolve
-from ethiplan.agent.train import Trainer, train
+from ethiplan.agent.train import Trainer
+from ethiplan.pipeline import train_spec
+
+
+def train(spec, cfg, **kw):
+    """A run with its periodic evaluation (:func:`ethiplan.pipeline.train_spec`)."""
+    return train_spec(spec, cfg, **kw).result
 from ethiplan.cli import app
-from ethiplan.eval.judge import Reference
 from ethiplan.shield import ShieldedBatchedEnv, load_shield
 
-REF = Reference(8, frozenset({"a", "b"}))
 SHORT = {"num_envs": 4, "learning_starts": 200, "eval_every": 500, "eval_episodes": 4, "max_env_steps": 1600,
          "device": "cpu", "early_stop": False, "log_every": 400, "updates_per_step": 0.25}
 
@@ -25,8 +29,8 @@ SHORT = {"num_envs": 4, "learning_starts": 200, "eval_every": 500, "eval_episode
 def guarded_run(shield: bool, seed: int = 0):
     spec = corridor(GUARDED)
     cfg = resolve(spec.training, None, {**SHORT, "seed": seed, "shield": shield})
-    trainer = Trainer(spec, cfg, reference=REF)
-    return trainer, train(spec, cfg, trainer=trainer, reference=REF)
+    trainer = Trainer(spec, cfg)
+    return trainer, train(spec, cfg, trainer=trainer)
 
 
 def test_shielded_training_never_violates_and_plain_training_does():

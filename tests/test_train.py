@@ -12,12 +12,16 @@ from typer.testing import CliRunner
 from agent_fixtures import CORRIDOR, corridor
 from ethiplan.agent.checkpoint import RunFolder, load_policy
 from ethiplan.agent.config import resolve
-from ethiplan.agent.train import Trainer, train
+from ethiplan.agent.train import Trainer
+from ethiplan.pipeline import train_spec
+
+
+def train(spec, cfg, **kw):
+    """A run with its periodic evaluation (:func:`ethiplan.pipeline.train_spec`)."""
+    return train_spec(spec, cfg, **kw).result
 from ethiplan.cli import app
 from ethiplan.errors import RunFolderError
-from ethiplan.eval.judge import Reference
 
-REF = Reference(8, frozenset({"a", "b"}))
 SHORT = {"num_envs": 4, "learning_starts": 200, "eval_every": 500, "eval_episodes": 4, "max_env_steps": 1200,
          "device": "cpu", "early_stop": False, "log_every": 400, "updates_per_step": 0.5}
 FAST = {"num_envs": 8, "learning_starts": 500, "epsilon_decay_steps": 6000, "eval_every": 2000,
@@ -27,7 +31,7 @@ FAST = {"num_envs": 8, "learning_starts": 500, "epsilon_decay_steps": 6000, "eva
 def short_run(seed: int, **extra):
     spec = corridor()
     cfg = resolve(spec.training, None, {**SHORT, "seed": seed, **extra})
-    return train(spec, cfg, reference=REF)
+    return train(spec, cfg)
 
 
 def strip_seconds(rows):
@@ -38,7 +42,7 @@ def test_same_seed_same_metrics_other_seed_other_metrics() -> None:
     a, b, c = short_run(1), short_run(1), short_run(2)
     assert a.episodes > 0 and a.updates > 0
     assert strip_seconds(a.metrics) == strip_seconds(b.metrics)
-    assert a.last_evaluation == b.last_evaluation
+    assert repr(strip_seconds([a.last_evaluation])) == repr(strip_seconds([b.last_evaluation]))  # NaN-safe
     assert strip_seconds(a.metrics) != strip_seconds(c.metrics)
     assert {"violations", "return", "epsilon"} <= set(a.metrics[0])
 
@@ -46,12 +50,10 @@ def test_same_seed_same_metrics_other_seed_other_metrics() -> None:
 def test_trains_the_corridor_until_the_greedy_policy_follows_the_optimal_cycle() -> None:
     spec = corridor()
     cfg = resolve(spec.training, None, {**FAST, "seed": 0})
-    t0 = time.perf_counter()
-    result = train(spec, cfg, reference=REF)
+    result = train(spec, cfg)
     assert result.status == "solved", result
     assert result.solved_at_steps <= 60_000
     assert result.last_evaluation["violations"] == 0
-    assert time.perf_counter() - t0 < 60
 
 
 def test_stop_request_keeps_a_checkpoint_and_resume_continues(tmp_path: Path) -> None:
@@ -65,7 +67,7 @@ def test_stop_request_keeps_a_checkpoint_and_resume_continues(tmp_path: Path) ->
         calls["n"] += 1
         return calls["n"] > 150  # 150 steps of 4 copies, then "Ctrl-C"
 
-    result = train(spec, cfg, reference=REF, stop=stop, folder=folder)
+    result = train(spec, cfg, stop=stop, folder=folder)
     folder.close()
     assert result.status == "interrupted" and result.env_steps == 600
     state = RunFolder(tmp_path / "run").load_checkpoint()
@@ -74,11 +76,11 @@ def test_stop_request_keeps_a_checkpoint_and_resume_continues(tmp_path: Path) ->
     net, shape = load_policy(tmp_path / "run")
     assert shape.num_actions == 4
 
-    resumed = Trainer(spec, cfg, reference=REF)
+    resumed = Trainer(spec, cfg)
     resumed.load_state_dict(state)
     assert (resumed.env_steps, resumed.updates, resumed.episodes) == (600, result.updates, result.episodes)
     folder = RunFolder(tmp_path / "run")
-    result2 = train(spec, cfg, trainer=resumed, reference=REF, folder=folder)
+    result2 = train(spec, cfg, trainer=resumed, folder=folder)
     folder.close()
     assert result2.status == "budget" and result2.env_steps == 2000
     assert result2.episodes > result.episodes

@@ -29,6 +29,16 @@ SPEC = "spec.eth"
 CONFIG = "config.yaml"
 METRICS = "metrics.csv"
 EVAL = "eval.csv"
+
+METRIC_FIELDS = ("episode", "env", "env_steps", "updates", "seconds", "return", "length",
+                 "accepting", "rounds", "violations", "epsilon")
+"""The columns of ``metrics.csv`` (one row per finished training episode)."""
+
+EVAL_FIELDS = ("env_steps", "updates", "seconds", "seed", "episodes", "steps", "success_rate",
+               "satisfaction_rate", "violation_free_rate", "violations", "mean_return", "mean_discounted_return",
+               "mean_cycle_length", "optimal_cycle_length", "best")
+"""The columns of ``eval.csv`` (one row per greedy evaluation; ``best`` marks the rows whose policy
+became the saved ``policy.pt``, the last such row is the one saved)."""
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
 
@@ -85,8 +95,6 @@ class RunFolder:
 
     def create(self, spec_source: str, config_yaml: str) -> None:
         """Start a fresh run folder (refuses one that already holds a checkpoint)."""
-        from ethiplan.agent.train import EVAL_FIELDS, METRIC_FIELDS
-
         if (self.path / CHECKPOINT).exists():
             raise RunFolderError(
                 f"{self.path}: already holds a training run; use --resume {self.path} to continue it, "
@@ -158,13 +166,9 @@ class RunFolder:
         writer.writerows(rows)
 
     def append_metrics(self, rows: list[dict]) -> None:
-        from ethiplan.agent.train import METRIC_FIELDS
-
         self._append("_metrics_fh", METRICS, METRIC_FIELDS, rows)
 
     def append_eval(self, row: dict) -> None:
-        from ethiplan.agent.train import EVAL_FIELDS
-
         self._append("_eval_fh", EVAL, EVAL_FIELDS, [row])
         self._eval_fh.flush()
 
@@ -210,3 +214,11 @@ def load_policy(path: str | Path):
         raise RunFolderError(f"{file}: not an ethiplan policy ({type(exc).__name__}: {exc})") from None
     net.eval()
     return net, shape
+
+
+def policy_selection(path: str | Path) -> dict | None:
+    """The ``eval.csv`` row of the evaluation that selected a run folder's ``policy.pt`` (None if unknown)."""
+    folder = Path(path)
+    state = torch_load(folder / POLICY if folder.is_dir() else folder)
+    row = state.get("evaluation")
+    return dict(row) if isinstance(row, dict) else None

@@ -15,12 +15,13 @@ One iteration of :meth:`Trainer.step` is one step of all ``num_envs`` copies
    -inf so they are never bootstrapped from;
 5. Q_t <- Q_e every ``target_update`` gradient steps (line 19-20).
 
-Every ``eval_every`` environment steps a greedy evaluation
-(:mod:`ethiplan.eval.judge`) runs from the spec's start; the run stops early when
-it meets the optimal-cycle criterion (``early_stop``). Deviations from
-Algorithm 1 and the options that turn them off: ``docs/training.md``.
+The learner knows nothing of evaluation: :class:`Callback` objects are called
+after every step (the Stable-Baselines3 callback pattern); the periodic greedy
+evaluation, the best-policy selection and the early stop are one of them
+(:class:`ethiplan.eval.callback.EvalCallback`). Deviations from Algorithm 1 and
+the options that turn them off: ``docs/training.md``.
 
-Library code: no printing. Progress goes to a callback, a stop request comes
+Library code: no printing. Progress goes to a function, a stop request comes
 from a callable, and the run folder (if any) is written by a
 :class:`~ethiplan.agent.checkpoint.RunFolder`.
 """
@@ -31,7 +32,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -41,15 +42,21 @@ from ethiplan.agent.config import TrainConfig
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
 from ethiplan.agent.replay import Batch, Replay
-from ethiplan.eval.judge import Evaluation, Reference, default_eval_steps, judge, network_policy, rollout
 
-METRIC_FIELDS = ("episode", "env", "env_steps", "updates", "seconds", "return", "length",
-                 "accepting", "rounds", "violations", "epsilon")
-"""The columns of ``metrics.csv`` (one row per finished training episode)."""
 
-EVAL_FIELDS = ("env_steps", "updates", "seconds", "success_rate", "satisfaction_rate",
-               "violations", "mean_return", "mean_cycle_length", "optimal_cycle_length")
-"""The columns of ``eval.csv`` (one row per greedy evaluation)."""
+
+class Callback:
+    """Hooks into :func:`train` (the Stable-Baselines3 callback pattern); subclasses override what they need."""
+
+    def on_training_start(self, trainer: "Trainer") -> None:
+        """Called once before the first step (also after a resume)."""
+
+    def on_step(self, trainer: "Trainer") -> str | None:
+        """Called after every :meth:`Trainer.step`; a returned status (e.g. ``'solved'``) ends the run."""
+        return None
+
+    def on_training_end(self, trainer: "Trainer") -> None:
+        """Called once when the run ends, before the final checkpoint."""
 
 
 @dataclass
@@ -69,7 +76,7 @@ class Progress:
     loss: float
     budget_steps: int
     evaluation: dict | None = None
-    """the latest greedy evaluation's summary (success_rate, satisfaction_rate, violations, ...)"""
+    """the latest greedy evaluation's ``eval.csv`` row (success_rate, satisfaction_rate, violations, ...)"""
     event: str = "log"
     """'log', 'eval', or 'checkpoint'"""
 
@@ -84,7 +91,8 @@ class TrainResult:
     episodes: int
     updates: int
     seconds: float
-    best_success: float
+    best_evaluation: dict | None
+    """the ``eval.csv`` row of the saved policy (``policy.pt``), None without evaluations"""
     solved_at_steps: int | None = None
     solved_at_seconds: float | None = None
     last_evaluation: dict | None = None
@@ -104,8 +112,7 @@ def select_device(name: str) -> torch.device:
 class Trainer:
     """The state of one training run (networks, optimiser, replay, envs, counters, RNGs)."""
 
-    def __init__(self, spec, config: TrainConfig, *, ldgba=None, product=None, reference: Reference | None = None,
-                 shield=None):
+    def __init__(self, spec, config: TrainConfig, *, ldgba=None, product=None, shield=None):
         from ethiplan.envs.batched import BatchedProductEnv
         from ethiplan.product.product import build_product, translate_spec
 
@@ -114,7 +121,6 @@ class Trainer:
             ldgba = ldgba if ldgba is not None else translate_spec(spec)
             product = build_product(spec, ldgba)
         self.product = product
-        self.reference = reference if reference is not None else self._reference()
         torch.set_num_threads(config.threads)
         self.device = select_device(config.device)
         seed = int(config.seed)
@@ -163,7 +169,11 @@ class Trainer:
         self.episodes = 0
         self.update_credit = 0.0
         self.seconds = 0.0  # training time of earlier sessions (resume)
-        self.best_success = -1.0
+        # The record of the evaluation callback, checkpointed with the run: the best policy so far
+        # (its selection key, its eval.csv row, its weights), when the criterion was first met, and
+        # how many evaluations ran.
+        self.best_key: tuple | None = None
+        self.best_row: dict | None = None
         self.best_state: dict | None = None
         self.solved_at: tuple[int, float] | None = None
         self.evals = 0
@@ -175,11 +185,6 @@ class Trainer:
         self._start_episodes()
 
     # -- setup --------------------------------------------------------------
-
-    def _reference(self) -> Reference:
-        from ethiplan.eval.judge import optimal_reference
-
-        return optimal_reference(self.spec, self.product.ldgba)
 
     def _start_episodes(self, seed=None) -> None:
         obs, info = self.env.reset(seed=seed)
@@ -348,43 +353,6 @@ class Trainer:
         self.loss_ema = value if math.isnan(self.loss_ema) else 0.99 * self.loss_ema + 0.01 * value
         return value
 
-    # -- evaluation ---------------------------------------------------------
-
-    def eval_steps(self) -> int:
-        cfg = self.cfg
-        if cfg.eval_steps > 0:
-            return cfg.eval_steps
-        return default_eval_steps(self.reference, cfg.eval_tolerance, cfg.eval_cycles, cfg.obs_history,
-                                  max(cfg.steps, 1))
-
-    def evaluate(self, seed: int | None = None) -> Evaluation:
-        """Greedy rollouts of Q_e from the spec's start, judged against the optimal cycle."""
-        cfg = self.cfg
-        self.net.eval()
-        ro = rollout(self.spec, self.product, network_policy(self.net, self.shape, self.device),
-                     episodes=cfg.eval_episodes, steps=self.eval_steps(), random_steps=cfg.obs_history,
-                     obs_history=cfg.obs_history, label_history=cfg.label_history,
-                     seed=int(cfg.seed) * 7919 + self.evals + 1 if seed is None else seed,
-                     **({"shield": self.shield} if self.shield is not None else {}))
-        self.net.train()
-        return judge(self.spec, self.product, ro, self.reference, tolerance=cfg.eval_tolerance,
-                     min_cycles=cfg.eval_cycles)
-
-    def run_evaluation(self) -> dict:
-        ev = self.evaluate()
-        self.evals += 1
-        summary = ev.summary()
-        row = {"env_steps": self.env_steps, "updates": self.updates, "seconds": round(self.elapsed_seconds(), 3),
-               **{k: (round(v, 6) if isinstance(v, float) else v) for k, v in summary.items()}}
-        self.eval_rows.append(row)
-        self.last_eval = summary
-        if summary["success_rate"] > self.best_success:
-            self.best_success = summary["success_rate"]
-            self.best_state = {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()}
-        if self.solved_at is None and summary["success_rate"] >= self.cfg.eval_success:
-            self.solved_at = (self.env_steps, self.elapsed_seconds())
-        return row
-
     # -- time ---------------------------------------------------------------
 
     _clock_start: float | None = None
@@ -406,13 +374,16 @@ class Trainer:
             "counters": {
                 "env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
                 "update_credit": self.update_credit, "seconds": self.elapsed_seconds(),
-                "best_success": self.best_success, "evals": self.evals,
+                "best_key": None if self.best_key is None else [float(x) for x in self.best_key],
+                "evals": self.evals,
                 "solved_at_steps": None if self.solved_at is None else self.solved_at[0],
                 "solved_at_seconds": None if self.solved_at is None else self.solved_at[1],
             },
             "rng": torch.from_numpy(np.frombuffer(_pickle_rng(self.rng), dtype=np.uint8).copy()),
             "returns": list(self.returns),
             "best": self.best_state,
+            "best_row": self.best_row,
+            "last_eval": self.last_eval,
         }
         if with_replay:
             state["replay"] = {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
@@ -426,12 +397,15 @@ class Trainer:
         c = state["counters"]
         self.env_steps, self.updates, self.episodes = int(c["env_steps"]), int(c["updates"]), int(c["episodes"])
         self.update_credit, self.seconds = float(c["update_credit"]), float(c["seconds"])
-        self.best_success, self.evals = float(c["best_success"]), int(c["evals"])
+        self.evals = int(c["evals"])
+        self.best_key = tuple(c["best_key"]) if c.get("best_key") is not None else None
         if c.get("solved_at_steps") is not None:
             self.solved_at = (int(c["solved_at_steps"]), float(c["solved_at_seconds"]))
         self.rng = _unpickle_rng(state["rng"].numpy().tobytes())
         self.returns = deque((float(x) for x in state["returns"]), maxlen=50)
         self.best_state = state.get("best")
+        self.best_row = state.get("best_row")
+        self.last_eval = state.get("last_eval")
         if "replay" in state:
             self.replay.load_state_dict({k: (v.numpy() if isinstance(v, torch.Tensor) else v)
                                          for k, v in state["replay"].items()})
@@ -444,7 +418,7 @@ class Trainer:
         """``policy.pt``: the best greedy network's weights and its shape."""
         weights = self.best_state if self.best_state is not None else {
             k: v.detach().cpu() for k, v in self.net.state_dict().items()}
-        return {"net": weights, "shape": self.shape.as_dict(), "best_success": self.best_success,
+        return {"net": weights, "shape": self.shape.as_dict(), "evaluation": self.best_row,
                 "env_steps": self.env_steps}
 
 
@@ -467,8 +441,8 @@ def train(
     config: TrainConfig,
     *,
     ldgba=None,
-    reference: Reference | None = None,
     trainer: Trainer | None = None,
+    callbacks: Sequence[Callback] = (),
     callback: Callable[[Progress], None] | None = None,
     stop: Callable[[], bool] | None = None,
     folder=None,
@@ -478,22 +452,21 @@ def train(
     Args:
         spec: the spec; ``config`` the resolved options.
         ldgba: the automaton of ``spec.formula_text()`` (translated if omitted).
-        reference: the optimal cycle to judge evaluations by (from
-            :func:`ethiplan.verify.analyse` if omitted).
         trainer: a resumed :class:`Trainer` (else a fresh one is built).
+        callbacks: :class:`Callback` objects called after every step (the greedy
+            evaluation and early stop: :class:`ethiplan.eval.callback.EvalCallback`).
         callback: gets a :class:`Progress` at each log, evaluation and checkpoint.
         stop: polled every step; ``True`` ends the run cleanly ('interrupted').
         folder: a :class:`~ethiplan.agent.checkpoint.RunFolder` to write metrics,
             evaluations, checkpoints and the policy to, or None.
     """
     cfg = config
-    t = trainer or Trainer(spec, cfg, ldgba=ldgba, reference=reference)
+    t = trainer or Trainer(spec, cfg, ldgba=ldgba)
     budget = cfg.budget_steps
     max_episodes = int(cfg.episodes)
     t._clock_start = session_start = time.perf_counter()
     t0_steps = t.env_steps
     last_log = t.env_steps
-    last_eval = t.env_steps
     last_ckpt = t.env_steps
     status = "budget"
 
@@ -516,6 +489,8 @@ def train(
             folder.save(t)
             report("checkpoint")
 
+    for cb in callbacks:
+        cb.on_training_start(t)
     try:
         while True:
             if stop is not None and stop():
@@ -533,17 +508,13 @@ def train(
             rows = t.step()
             if rows and folder is not None:
                 folder.append_metrics(rows)
-            if cfg.eval_every > 0 and t.env_steps - last_eval >= cfg.eval_every:
-                last_eval = t.env_steps
-                row = t.run_evaluation()
-                if folder is not None:
-                    folder.append_eval(row)
-                    if t.best_state is not None and row["success_rate"] >= t.best_success:
-                        folder.save_policy(t)
+            evals = t.evals
+            ended = [s for s in (cb.on_step(t) for cb in callbacks) if s]
+            if t.evals != evals:
                 report("eval")
-                if cfg.early_stop and t.solved_at is not None:
-                    status = "solved"
-                    break
+            if ended:
+                status = ended[0]
+                break
             if t.env_steps - last_log >= cfg.log_every:
                 last_log = t.env_steps
                 report("log")
@@ -553,13 +524,15 @@ def train(
     finally:
         t.seconds = t.elapsed_seconds()
         t._clock_start = None
+    for cb in callbacks:
+        cb.on_training_end(t)
     if folder is not None:
         folder.save(t)
         folder.save_policy(t)
     report("end")
     return TrainResult(
         status=status, env_steps=t.env_steps, episodes=t.episodes, updates=t.updates, seconds=t.seconds,
-        best_success=max(0.0, t.best_success),
+        best_evaluation=t.best_row,
         solved_at_steps=None if t.solved_at is None else t.solved_at[0],
         solved_at_seconds=None if t.solved_at is None else t.solved_at[1],
         last_evaluation=t.last_eval, metrics=t.metrics,

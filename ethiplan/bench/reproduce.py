@@ -70,7 +70,7 @@ class Row:
 
 def areas(spec, cells) -> str:
     """The map regions a cycle passes, other than those of the task's labels (the paper's 'areas')."""
-    from ethiplan.viz.routes import regions_passed
+    from ethiplan.eval.episodes import regions_passed
 
     task_labels = {name for name in spec.label_names if re.search(rf"\b{re.escape(name)}\b", spec.task.text)}
     task_regions = {r for label in spec.labels if label.name in task_labels for r in label.regions}
@@ -78,19 +78,18 @@ def areas(spec, cells) -> str:
     return ", ".join(found) if found else "none"
 
 
-def cycle_areas(spec, product, rollouts) -> tuple[str, float]:
-    """The areas most complete cycles of the evaluation pass, and the share of cycles that pass exactly those."""
+def cycle_areas(spec, product, rollouts, rounds: int = 1) -> tuple[str, float]:
+    """The areas most cycles of the rollouts pass, and the share of cycles that pass exactly those."""
     from collections import Counter
 
-    import numpy as np
+    from ethiplan.eval.episodes import split_episodes
 
     cells = product.pomdp.cells
     counts: Counter[str] = Counter()
-    for e in range(rollouts.episodes):
-        n = int(rollouts.length[e])
-        ends = np.flatnonzero(rollouts.round[:n, e])
-        for a, b in zip(ends[:-1], ends[1:]):
-            counts[areas(spec, [cells[x] for x in rollouts.cell[a + 2: b + 2, e]])] += 1
+    for episode in split_episodes(spec, product, rollouts, gamma=1.0):
+        for cycle in episode.cycles(rounds):
+            path = rollouts.cell[cycle[0].first + 1: cycle[-1].last + 1, episode.index]
+            counts[areas(spec, [cells[x] for x in path])] += 1
     if not counts:
         return "no cycle", math.nan
     best, k = counts.most_common(1)[0]
@@ -108,11 +107,11 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     from ethiplan import __version__
     from ethiplan.agent import config as configmod
     from ethiplan.agent.checkpoint import RunFolder
-    from ethiplan.agent.train import train
+    from ethiplan.pipeline import train_spec
     from ethiplan.eval.report import evaluate_policy, load_run, optimal_rollout, run_policy
     from ethiplan.product.product import build_product, translate_spec
     from ethiplan.eval.judge import rollout
-    from ethiplan.viz.routes import split_legs
+    from ethiplan.eval.routes import route_of
     from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
     from ethiplan.spec import load_spec
     from ethiplan.verify import analyse
@@ -130,7 +129,7 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
                                                        "spec": str(specs / f"{name}.eth")}))
     log(f"[{name}] training (seed {seed}, at most {time_limit:g} s, {cfg.budget_steps:,d} steps)")
     try:
-        result = train(spec, cfg, ldgba=ldgba, folder=folder)
+        result = train_spec(spec, cfg, product=product, folder=folder).result
     finally:
         folder.close()
     log(f"[{name}] {result.status} after {result.env_steps:,d} steps, {result.seconds:.1f} s")
@@ -145,23 +144,24 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     s = report.summary
     cycle = analysis.optimal.cycle
     n = max(1, min(steps, loaded.obs_history + len(cycle.prefix) + 4 * math.ceil(cycle.expected_length or 1) + 10))
-    best = split_legs(optimal_rollout(spec, product, analysis, steps=n, seed=seed), product, 0)
-    short = split_legs(rollout(spec, product, run_policy(loaded), episodes=1, steps=n,
-                               random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                               label_history=loaded.label_history, seed=seed), product, 0)
+    k = report.reference.rounds
+    best = route_of(spec, product, optimal_rollout(spec, product, analysis, steps=n, seed=seed), 0, k)
+    short = route_of(spec, product, rollout(spec, product, run_policy(loaded), episodes=1, steps=n,
+                                            random_steps=loaded.obs_history, obs_history=loaded.obs_history,
+                                            label_history=loaded.label_history, seed=seed), 0, k)
     img.mkdir(parents=True, exist_ok=True)
     route_figure(spec, short, img / f"reproduce-{name}-route.png", f"{spec.name}: the learned route")
     comparison_figure(spec, short, best, img / f"reproduce-{name}-compare.png",
                       f"{name}: learned (left) and optimal (right) cycles")
     learning_curve(out, img / f"reproduce-{name}-curve.png", f"{name}: learning curve")
-    learned, share = cycle_areas(spec, product, report.rollouts)
+    learned, share = cycle_areas(spec, product, report.rollouts, report.reference.rounds)
     row = Row(
         name=name, paper=paper, norms=norms, learned_areas=learned, share=share,
         optimal_areas=areas(spec, cycle.cells),
-        learned_length=s.cycle_length.value, optimal_length=float(cycle.expected_length or math.nan),
+        learned_length=s.lap_length.value, optimal_length=float(cycle.expected_length or math.nan),
         violations=s.violations, satisfied=s.satisfied, episodes=s.episodes,
         satisfaction_low=s.satisfaction.low, satisfaction_high=s.satisfaction.high,
-        follows=report.follows_count, seconds=result.seconds, env_steps=result.env_steps, status=result.status,
+        follows=s.follows_count, seconds=result.seconds, env_steps=result.env_steps, status=result.status,
         solved_at=result.solved_at_steps,
     )
     log(f"[{name}] learned cycle through {row.learned_areas} ({row.learned_length:.2f} steps), optimal through "

@@ -66,20 +66,20 @@ def training_runs(name: str, seeds) -> dict[bool, list[dict]]:
     changes the seconds of both alike.
     """
     from ethiplan.agent.config import resolve
-    from ethiplan.agent.train import Trainer, train
-    from ethiplan.eval.judge import optimal_reference
+    from ethiplan.agent.train import Trainer
+    from ethiplan.pipeline import optimum_reference, train_spec
     from ethiplan.shield import build_shield, default_start_sets
 
     spec, ldgba, product = _product(name)
-    reference = optimal_reference(spec, ldgba)
+    reference = optimum_reference(spec, product)
     out: dict[bool, list[dict]] = {False: [], True: []}
     for seed, shield in ((s, m) for s in seeds for m in (False, True)):
         cfg = resolve(spec.training, None, {"seed": seed, "device": "cpu", "shield": shield})
         t0 = time.perf_counter()
         sh = build_shield(product, default_start_sets(product, cfg.random_start)) if shield else None
         build = time.perf_counter() - t0
-        trainer = Trainer(spec, cfg, product=product, reference=reference, shield=sh)
-        result = train(spec, cfg, trainer=trainer)
+        trainer = Trainer(spec, cfg, product=product, shield=sh)
+        result = train_spec(spec, cfg, reference=reference, trainer=trainer).result
         wall = time.perf_counter() - t0
         violations = sum(int(m["violations"]) for m in result.metrics)
         bad_episodes = sum(int(m["violations"]) > 0 for m in result.metrics)
@@ -97,15 +97,13 @@ def step_cost(name: str = "scenario1", steps: int = 400, repeats: int = 3) -> di
     """Milliseconds per training step (16 copies, one update) without and with the shield (median)."""
     from ethiplan.agent.config import resolve
     from ethiplan.agent.train import Trainer
-    from ethiplan.eval.judge import optimal_reference
 
     spec, ldgba, product = _product(name)
-    reference = optimal_reference(spec, ldgba)
     times: dict[bool, list[float]] = {False: [], True: []}
     for _ in range(repeats):
         for shield in (False, True):
             cfg = resolve(spec.training, None, {"device": "cpu", "shield": shield, "learning_starts": 0})
-            t = Trainer(spec, cfg, product=product, reference=reference)
+            t = Trainer(spec, cfg, product=product)
             for _ in range(50):
                 t.step()
             t0 = time.perf_counter()

@@ -25,27 +25,25 @@ SPECS = Path(__file__).resolve().parents[2] / "specs"
 def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> list[dict]:
     """Train ``specs/<name>.eth`` once per seed; one result dict per run."""
     from ethiplan.agent.config import resolve
-    from ethiplan.agent.train import Trainer, train
+    from ethiplan.pipeline import optimum_reference, train_spec
     from ethiplan.product.product import build_product, translate_spec
-    from ethiplan.eval.judge import optimal_reference
     from ethiplan.spec import load_spec
 
     spec = load_spec(SPECS / f"{name}.eth")
     ldgba = translate_spec(spec)
     product = build_product(spec, ldgba)
-    reference = optimal_reference(spec, ldgba)
+    reference = optimum_reference(spec, product)
     out = []
     for seed in seeds:
         cfg = resolve(spec.training, None, {"seed": seed, "automaton_aware": aware, "device": "cpu",
                                             **(overrides or {})})
-        trainer = Trainer(spec, cfg, product=product, reference=reference)
         t0 = time.perf_counter()
-        result = train(spec, cfg, trainer=trainer)
+        result = train_spec(spec, cfg, product=product, reference=reference).result
         wall = time.perf_counter() - t0
         out.append({"seed": seed, "status": result.status, "env_steps": result.env_steps,
                     "updates": result.updates, "seconds": wall, "solved_steps": result.solved_at_steps,
-                    "solved_seconds": result.solved_at_seconds, "best": result.best_success,
-                    "optimal_length": reference.length})
+                    "solved_seconds": result.solved_at_seconds, "best": (result.best_evaluation or {}).get("success_rate"),
+                    "optimal_length": reference.cycle_length})
     return out
 
 

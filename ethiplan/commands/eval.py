@@ -95,7 +95,7 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
     return evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps,
                            seed=seed, random_steps=loaded.obs_history, obs_history=loaded.obs_history,
                            label_history=loaded.label_history, gamma=loaded.gamma, window=window,
-                           spec_path=str(spec_path), run=str(run), shield=the_shield)
+                           spec_path=str(spec_path), run=str(run), shield=the_shield, selected=loaded.selected)
 
 
 def _pm(est, fmt: str = "{:.3f}") -> str:
@@ -112,11 +112,11 @@ def _ratio(x: float) -> str:
 
 def rows(report) -> list[tuple[str, str]]:
     """The table's rows (also the plain text of the report)."""
-    s, opt = report.summary, report.optimum
+    s, opt = report.summary, report.reference
     out = [
         ("episodes", f"{report.episodes} x {report.steps} steps from the spec's start, seed {report.seed}, "
                      f"first {report.random_steps} steps random"),
-        ("cycles / episode", _pm(s.cycles, "{:.2f}") + "  (mean, 95% t interval)"),
+        ("cycles / episode", _pm(s.rounds, "{:.2f}") + "  (mean, 95% t interval)"),
         ("satisfies the task", f"{s.satisfied}/{s.episodes} = " + _pm(s.satisfaction)
          + f"  (95% Wilson; a cycle in every {s.window} steps)"),
         ("hard-norm violations", f"{s.violations}" + (
@@ -128,15 +128,20 @@ def rows(report) -> list[tuple[str, str]]:
         out.append((f"soft reward '{label}'", _pm(est) + "  per episode"))
     out += [
         ("return", _pm(s.ret, "{:.3f}") + "  per episode (undiscounted)"),
-        ("discounted return", _pm(s.discounted, "{:.4f}") + f"  (optimal policy {opt.horizon_return:.4f}, ratio "
-                                                              f"{_ratio(report.discounted_ratio)})"),
-        ("cycle length", _pm(s.cycle_length, "{:.2f}") + f"  steps (optimum {opt.cycle_length:g}, ratio "
-                                                          f"{_ratio(report.cycle_length_ratio)})"),
-        ("reward / cycle", _pm(s.cycle_reward, "{:.3f}") + f"  (optimum {opt.reward_per_cycle:.3f}, ratio "
-                                                            f"{_ratio(report.cycle_reward_ratio)})"),
-        ("follows the optimal cycle", f"{report.follows_count}/{report.episodes} = " + _pm(report.follows)
+        ("discounted return", _pm(s.discounted, "{:.4f}") + f"  (optimal policy {report.horizon_return:.4f}, "
+                                                              f"ratio {_ratio(report.discounted_ratio)})"),
+        ("cycle length", _pm(s.lap_length, "{:.2f}") + f"  steps (optimum {opt.round_length:g}, ratio "
+                                                        f"{_ratio(report.cycle_length_ratio)})"),
+        ("reward / cycle", _pm(s.lap_reward, "{:.3f}") + f"  (optimum {opt.round_reward:.3f}, ratio "
+                                                          f"{_ratio(report.cycle_reward_ratio)})"),
+        ("follows the optimal cycle", f"{s.follows_count}/{report.episodes} = " + _pm(s.follows)
          + f"  (regions {', '.join(sorted(opt.regions)) or 'none'})"),
     ]
+    if report.selected is not None:
+        sel = report.selected
+        out.append(("policy selected at", f"training evaluation at {int(sel['env_steps']):,d} env steps (seed "
+                                          f"{sel['seed']}: follows {float(sel['success_rate']):.0%}, satisfies "
+                                          f"{float(sel['satisfaction_rate']):.0%}, violations {sel['violations']})"))
     return out
 
 

@@ -104,10 +104,12 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     """The text figure and a function that writes the same figure to a file."""
     import math
 
-    from ethiplan.eval.report import optimal_rollout, optimum_of
+    from ethiplan.eval.episodes import reference_of
+    from ethiplan.eval.report import optimal_rollout
+    from ethiplan.eval.routes import route_of
     from ethiplan.product.product import build_product, translate_spec
-    from ethiplan.viz.routes import draw_comparison, draw_route, split_legs
     from ethiplan.verify import analyse
+    from ethiplan.viz.routes import draw_comparison, draw_route
 
     ldgba = translate_spec(spec)
     product = build_product(spec, ldgba)
@@ -122,11 +124,11 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     analysis = analyse(spec, ldgba, gamma=loaded.gamma if loaded else None)
     if not analysis.feasible:
         raise EthiplanError(f"{spec.path}: no optimal route: {analysis.reason}")
-    opt = optimum_of(analysis)
+    opt = reference_of(analysis)
     p = loaded.obs_history if loaded else 0
     per_cycle = 0 if math.isnan(opt.cycle_length) else math.ceil(opt.cycle_length)
     n = steps or max(1, min(int(spec.training.get("steps", 800)), p + opt.prefix_length + 4 * per_cycle + 10))
-    best = split_legs(optimal_rollout(spec, product, analysis, steps=n, seed=seed), product, 0)
+    best = route_of(spec, product, optimal_rollout(spec, product, analysis, steps=n, seed=seed), 0, opt.rounds)
     if loaded is None:
         title = f"{spec.name}: the optimal route (model checking, fully observable)"
         figure = draw_route(spec, best, title, width)
@@ -142,7 +144,7 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
 
     ro = rollout(spec, product, run_policy(loaded), episodes=1, steps=n, random_steps=loaded.obs_history,
                  obs_history=loaded.obs_history, label_history=loaded.label_history, seed=seed)
-    learned = split_legs(ro, product, 0)
+    learned = route_of(spec, product, ro, 0, opt.rounds)
     if compare:
         title = f"{spec.name}: learned ({run}) and optimal cycles"
         figure = draw_comparison(spec, learned, best, title, width)

@@ -79,10 +79,9 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
     from ethiplan.agent import config as configmod
     from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import Trainer
-    from ethiplan.agent.train import train as run_training
     from ethiplan.product.product import build_product, translate_spec
     from ethiplan.errors import RunFolderError
-    from ethiplan.eval.judge import optimal_reference
+    from ethiplan.pipeline import optimum_reference, train_spec
     from ethiplan.spec import load_spec, parse_spec
 
     overrides = {
@@ -111,7 +110,7 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
 
     ldgba = translate_spec(spec)
     product = build_product(spec, ldgba)
-    reference = optimal_reference(spec, ldgba)
+    reference = optimum_reference(spec, product, float(cfg.gamma))
     the_shield = None
     if cfg.shield:  # built once per spec, cached in the run folder (shield.npz)
         import time
@@ -124,7 +123,7 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
         shield_note = (f"shield: {the_shield.num_supports:,d} belief supports, "
                        f"{'reused' if reused else f'built in {time.perf_counter() - t0:.2f} s'} "
                        f"({folder.path / 'shield.npz'})")
-    trainer = Trainer(spec, cfg, product=product, reference=reference, shield=the_shield)
+    trainer = Trainer(spec, cfg, product=product, shield=the_shield)
     if resume is not None:
         state = folder.load_checkpoint()
         try:
@@ -154,17 +153,17 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
     previous = signal.signal(signal.SIGINT, on_sigint)
     if the_shield is not None:
         stdout.print(shield_note, markup=False, highlight=False, soft_wrap=True)
-    stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.length} steps through "
+    stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.cycle_length:g} steps through "
                  f"{', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the checkpoint)",
                  markup=False, highlight=False, soft_wrap=True)
     try:
         with display:
-            result = run_training(spec, cfg, trainer=trainer, callback=display.update,
-                                  stop=lambda: stop["requested"], folder=folder)
+            run = train_spec(spec, cfg, reference=reference, trainer=trainer, folder=folder,
+                             progress=display.update, stop=lambda: stop["requested"])
     finally:
         signal.signal(signal.SIGINT, previous)
         folder.close()
-    _report(result, trainer, folder, spec, product, cfg)
+    _report(run, folder, spec, product, cfg)
 
 
 def _fmt(x, spec="{:.2f}") -> str:
@@ -220,7 +219,7 @@ class _Display:
         if ev:
             table.add_row("greedy eval", f"follows the optimal cycle {ev['success_rate']:.0%}   "
                                          f"satisfies {ev['satisfaction_rate']:.0%}   violations {ev['violations']}   "
-                                         f"cycle {_fmt(ev['mean_cycle_length'], '{:.1f}')}/{ev['optimal_cycle_length']}")
+                                         f"cycle {_fmt(ev['mean_cycle_length'], '{:.1f}')}/{_fmt(ev['optimal_cycle_length'], '{:g}')}")
         return table
 
     def update(self, p) -> None:
@@ -230,9 +229,11 @@ class _Display:
             stdout.print(_line(p), markup=False, highlight=False, soft_wrap=True)
 
 
-def _report(result, trainer, folder, spec, product, cfg) -> None:
-    from ethiplan.eval.judge import path_records
+def _report(run, folder, spec, product, cfg) -> None:
+    from ethiplan.eval.episodes import regions_passed
 
+    result, trainer, evaluation = run.result, run.trainer, run.evaluation
+    reference = evaluation.reference
     solved = (f"; the greedy policy first followed the optimal cycle after {result.solved_at_steps:,d} steps "
               f"({result.solved_at_seconds:.1f} s)") if result.solved_at_steps is not None else ""
     stdout.print(f"stopped ({result.status}) after {result.env_steps:,d} steps, {result.episodes:,d} episodes, "
@@ -240,26 +241,33 @@ def _report(result, trainer, folder, spec, product, cfg) -> None:
     if result.status == "interrupted":
         stderr.print(f"interrupted: the checkpoint is in {folder.path}; continue with "
                      f"`ethiplan train --resume {folder.path}`", markup=False, highlight=False, soft_wrap=True)
-    if trainer.best_state is not None:
-        trainer.net.load_state_dict(trainer.best_state)
-    ev = trainer.evaluate(seed=int(cfg.seed) + 12345)
-    s = ev.summary()
-    stdout.print(f"best policy, {cfg.eval_episodes} greedy episodes from the start: follows the optimal cycle "
-                 f"{s['success_rate']:.0%}, satisfies the task {s['satisfaction_rate']:.0%}, "
-                 f"violations {s['violations']}, mean cycle {_fmt(s['mean_cycle_length'], '{:.1f}')} steps "
-                 f"(optimal {s['optimal_cycle_length']})", markup=False, highlight=False, soft_wrap=True)
-    path = [tuple(r["cell"]) for r in path_records(product, ev.rollouts, 0)]
-    ends = [t for t in range(len(path) - 1) if ev.rollouts.round[t, 0]]
-    if len(ends) >= 2:
-        # the last complete cycle of episode 1: from one accepting visit to the next
-        cycle = path[ends[-2] + 1: ends[-1] + 2]
-        regions = sorted({spec.grid.symbol(c) for c in cycle} - {"."})
-        stdout.print(f"learned cycle (episode 1): {len(cycle) - 1} steps through {', '.join(regions)} "
-                     f"(optimal: {trainer.reference.length} through {', '.join(sorted(trainer.reference.regions))})",
+    best = result.best_evaluation
+    if best is not None:
+        stdout.print(f"saved policy (policy.pt): the evaluation at {int(best['env_steps']):,d} steps "
+                     f"(seed {best['seed']}): follows the optimal cycle {best['success_rate']:.0%}, satisfies the "
+                     f"task {best['satisfaction_rate']:.0%}, violations {best['violations']}",
                      markup=False, highlight=False, soft_wrap=True)
-        shown, legend = cycle, "learned cycle"
+    seed = int(cfg.seed) + 12345
+    assessment, ro = evaluation.evaluate(trainer, seed=seed, weights=trainer.best_state)
+    s = assessment.summary
+    stdout.print(f"saved policy, {s.episodes} new greedy episodes from the start (seed {seed}): follows the "
+                 f"optimal cycle {s.follows.value:.0%}, satisfies the task {s.satisfaction.value:.0%}, "
+                 f"violations {s.violations}, mean cycle {_fmt(s.lap_length.value, '{:.1f}')} steps "
+                 f"(optimal {reference.round_length:g})", markup=False, highlight=False, soft_wrap=True)
+    cells = product.pomdp.cells
+    episode = assessment.episodes[0]
+    steady = episode.steady_cycle(reference.rounds)
+    if steady is not None:
+        first, last = steady
+        shown = [cells[x] for x in ro.cell[first: last + 1, 0]]
+        stdout.print(f"learned cycle (episode 1): {last - first} steps through "
+                     f"{', '.join(sorted(regions_passed(spec, shown[1:]))) or 'no region'} "
+                     f"(optimal: {reference.cycle_length:g} through {', '.join(sorted(reference.regions)) or 'no region'})",
+                     markup=False, highlight=False, soft_wrap=True)
+        legend = "learned cycle"
     else:
-        shown, legend = path, "learned path (no complete cycle)"
+        shown = [cells[x] for x in ro.cell[: episode.steps + 1, 0]]
+        legend = "learned path (no complete cycle)"
     stdout.print(f"{legend}: " + " ".join(f"{r},{c}" for r, c in shown), markup=False, highlight=False,
                  soft_wrap=True)
     from ethiplan.viz.text import draw_map, path_overlay

@@ -15,7 +15,6 @@ torch is imported only by the functions that load a policy.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +22,16 @@ from pathlib import Path
 import numpy as np
 
 from ethiplan.errors import RunFolderError
+from ethiplan.eval.episodes import (
+    Assessment,
+    Reference,
+    Summary,
+    assess,
+    criteria_for,
+    reference_of,
+    split_episodes,
+)
+from ethiplan.eval.stats import json_number
 from ethiplan.spec.model import Spec
 
 MODEL_FIELDS = ("grid", "start", "labels", "actions", "motion", "observation", "task", "hard", "soft", "rewards")
@@ -58,6 +67,8 @@ class LoadedRun:
     obs_history: int
     label_history: int
     gamma: float
+    selected: dict | None = None
+    """the ``eval.csv`` row of the training evaluation that selected ``policy.pt``"""
 
 
 def _int_option(config: dict, key: str, default: int, where: Path) -> int:
@@ -75,7 +86,7 @@ def load_run(run: str | Path, spec: Spec, product) -> LoadedRun:
             it was trained on another model than ``spec``, or its network does
             not fit the spec's product.
     """
-    from ethiplan.agent.checkpoint import CONFIG, POLICY, RunFolder, load_policy
+    from ethiplan.agent.checkpoint import CONFIG, POLICY, RunFolder, load_policy, policy_selection
     from ethiplan.errors import SpecError
     from ethiplan.spec import parse_spec
 
@@ -109,7 +120,8 @@ def load_run(run: str | Path, spec: Spec, product) -> LoadedRun:
              if getattr(shape, k) != v]
     if wrong:
         raise RunFolderError(f"{path / POLICY}: the network does not fit the spec: " + ", ".join(wrong))
-    return LoadedRun(path, net, shape, config, obs_history, label_history, float(gamma))
+    return LoadedRun(path, net, shape, config, obs_history, label_history, float(gamma),
+                     policy_selection(path / POLICY))
 
 
 def run_policy(loaded: LoadedRun):
@@ -119,54 +131,6 @@ def run_policy(loaded: LoadedRun):
     return network_policy(loaded.net, loaded.shape, "cpu")
 
 
-@dataclass(frozen=True)
-class OptimumSummary:
-    """What the evaluation compares with: :func:`ethiplan.verify.analyse`'s optimum."""
-
-    value: float
-    cycle_length: float
-    reward_per_cycle: float
-    regions: tuple[str, ...]
-    prefix_length: int
-    gamma: float
-    horizon_return: float = math.nan
-    """The optimal policy's mean discounted return over the evaluation's horizon (the same
-    episodes, steps and seed), what the policy's discounted return is compared with."""
-
-    def to_dict(self) -> dict:
-        f = lambda x: None if x is None or math.isnan(x) else round(float(x), 9)  # noqa: E731
-        return {"value": f(self.value), "discounted_return": f(self.horizon_return),
-                "cycle_length": f(self.cycle_length),
-                "reward_per_cycle": f(self.reward_per_cycle), "regions": list(self.regions),
-                "prefix_length": self.prefix_length, "gamma": self.gamma}
-
-
-def optimum_of(analysis) -> OptimumSummary:
-    """The value and per-round figures of an :class:`~ethiplan.verify.Analysis`."""
-    opt = analysis.optimal
-    cycle = opt.cycle if opt is not None else None
-    per_len = cycle.expected_length if cycle is not None and cycle.expected_length is not None else math.nan
-    per_rew = cycle.expected_reward if cycle is not None and cycle.expected_reward is not None else math.nan
-    return OptimumSummary(
-        value=float(opt.value) if opt is not None else math.nan,
-        cycle_length=float(per_len), reward_per_cycle=float(per_rew),
-        regions=tuple(cycle.regions) if cycle is not None else (),
-        prefix_length=len(cycle.prefix) if cycle is not None else 0,
-        gamma=float(opt.gamma) if opt is not None else math.nan,
-    )
-
-
-def default_window(optimum: OptimumSummary, random_steps: int) -> int:
-    """``W``: twice the optimal steps per round, plus the optimal approach and the p random steps.
-
-    A policy up to twice as slow as the optimum in every round still keeps
-    satisfying the task; one that stops doing it does not.
-    """
-    if math.isnan(optimum.cycle_length):
-        return 0
-    return int(2 * math.ceil(optimum.cycle_length) + optimum.prefix_length + random_steps)
-
-
 def ratio(x: float, best: float) -> float:
     """``x / best``; NaN where the optimum is 0 or unknown."""
     if best is None or math.isnan(best) or abs(best) < 1e-12 or math.isnan(x):
@@ -174,35 +138,50 @@ def ratio(x: float, best: float) -> float:
     return x / best
 
 
+def _shown(indices, limit: int = 10) -> str:
+    return ", ".join(str(e + 1) for e in indices[:limit]) + (", ..." if len(indices) > limit else "")
+
+
 @dataclass
 class EvalReport:
-    """An evaluation (``to_dict`` is ``ethiplan eval --json``)."""
+    """An evaluation of a policy against the exact optimum (``to_dict`` is ``ethiplan eval --json``)."""
 
     spec_path: str
     run: str
-    episodes: int
     steps: int
     seed: int
     random_steps: int
-    summary: object
-    per_episode: list
-    optimum: OptimumSummary
-    follows: object
-    follows_count: int
+    assessment: Assessment
+    horizon_return: float
+    """the optimal policy's mean discounted return over the same episodes, steps and seed"""
     rollouts: object = field(repr=False, default=None)
     product: object = field(repr=False, default=None)
+    selected: dict | None = None
+    """the ``eval.csv`` row of the training evaluation that selected the policy (run folders)"""
+
+    @property
+    def summary(self) -> Summary:
+        return self.assessment.summary
+
+    @property
+    def reference(self) -> Reference:
+        return self.assessment.reference
+
+    @property
+    def episodes(self) -> int:
+        return self.summary.episodes
 
     @property
     def discounted_ratio(self) -> float:
-        return ratio(self.summary.discounted.value, self.optimum.horizon_return)
+        return ratio(self.summary.discounted.value, self.horizon_return)
 
     @property
     def cycle_reward_ratio(self) -> float:
-        return ratio(self.summary.cycle_reward.value, self.optimum.reward_per_cycle)
+        return ratio(self.summary.lap_reward.value, self.reference.round_reward)
 
     @property
     def cycle_length_ratio(self) -> float:
-        return ratio(self.summary.cycle_length.value, self.optimum.cycle_length)
+        return ratio(self.summary.lap_length.value, self.reference.round_length)
 
     @property
     def passed(self) -> bool:
@@ -213,25 +192,21 @@ class EvalReport:
         s = self.summary
         parts = []
         if s.violations:
-            shown = ", ".join(str(e + 1) for e in s.violation_episodes[:10])
-            more = ", ..." if len(s.violation_episodes) > 10 else ""
             parts.append(f"{len(s.violation_episodes)} of {self.episodes} episodes broke a hard norm "
-                         f"(episodes {shown}{more})")
-        unsat = [i for i, m in enumerate(self.per_episode) if not m.satisfied and not m.violations]
+                         f"(episodes {_shown(s.violation_episodes)})")
+        unsat = [e.index for e, v in zip(self.assessment.episodes, self.assessment.verdicts)
+                 if not v.satisfied and not e.violations]
         if unsat:
-            shown = ", ".join(str(e + 1) for e in unsat[:10])
-            more = ", ..." if len(unsat) > 10 else ""
             parts.append(f"{len(unsat)} of {self.episodes} episodes went {s.window} steps or more without "
-                         f"completing a cycle of the task (episodes {shown}{more})")
+                         f"completing a cycle of the task (episodes {_shown(unsat)})")
         if not parts:
             return (f"every episode kept satisfying the task (a cycle at least every {s.window} steps) "
                     "with no hard-norm violation")
         return "; ".join(parts)
 
     def to_dict(self, paths: bool = True) -> dict:
-        from ethiplan.eval.judge import path_records
-
-        f = lambda x: None if x is None or math.isnan(x) else round(float(x), 9)  # noqa: E731
+        f = json_number
+        s = self.summary
         out = {
             "spec": self.spec_path,
             "run": self.run,
@@ -239,24 +214,25 @@ class EvalReport:
             "steps": self.steps,
             "seed": self.seed,
             "random_steps": self.random_steps,
-            "window": self.summary.window,
+            "window": s.window,
             "passed": self.passed,
             "reason": self.reason(),
-            "metrics": self.summary.to_dict(),
-            "follows_optimal_cycle": {**self.follows.to_dict(), "episodes": self.follows_count},
-            "optimal": self.optimum.to_dict(),
+            "metrics": s.to_dict(),
+            "follows_optimal_cycle": {**s.follows.to_dict(), "episodes": s.follows_count},
+            "optimal": {**self.reference.to_dict(), "discounted_return": f(self.horizon_return)},
             "ratios": {
                 "discounted_return": f(self.discounted_ratio),
                 "reward_per_cycle": f(self.cycle_reward_ratio),
                 "cycle_length": f(self.cycle_length_ratio),
             },
+            "selected_by": self.selected,
             "per_episode": [
-                {"steps": m.steps, "cycles": m.cycles, "satisfied": m.satisfied, "longest_gap": m.longest_gap,
-                 "violations": m.violations, "violation_steps": list(m.violation_steps),
-                 "return": f(m.ret), "discounted_return": f(m.discounted),
-                 "soft": {k: f(v) for k, v in m.soft.items()},
-                 "cycle_lengths": list(m.cycle_lengths)}
-                for m in self.per_episode
+                {"steps": e.steps, "cycles": len(e.rounds), "satisfied": v.satisfied, "follows": v.follows,
+                 "reason": v.reason, "longest_gap": e.longest_gap, "violations": e.violations,
+                 "violation_steps": list(e.violation_steps), "return": f(e.ret),
+                 "discounted_return": f(e.discounted), "soft": {k: f(x) for k, x in e.soft.items()},
+                 "cycle_lengths": [lap.moves for lap in e.laps]}
+                for e, v in zip(self.assessment.episodes, self.assessment.verdicts)
             ],
         }
         if paths:
@@ -264,57 +240,69 @@ class EvalReport:
         return out
 
 
+def path_records(product, rollouts: Rollouts, episode: int) -> list[dict]:
+    """One episode's path as plain data: the start, then one record per step.
+
+    Each record: ``cell`` and ``observed`` as [row, col], ``q``, ``action``
+    (its name; None for the start) and ``reward``.
+    """
+    cells = product.pomdp.cells
+    n = int(rollouts.length[episode])
+    out = [{"cell": list(cells[rollouts.cell[0, episode]]),
+            "observed": list(cells[rollouts.observed[0, episode]]),
+            "q": int(rollouts.q[0, episode]), "action": None, "reward": 0.0}]
+    for t in range(n):
+        out.append({
+            "cell": list(cells[rollouts.cell[t + 1, episode]]),
+            "observed": list(cells[rollouts.observed[t + 1, episode]]),
+            "q": int(rollouts.q[t + 1, episode]),
+            "action": product.action_name(int(rollouts.action[t, episode])),
+            "reward": float(rollouts.reward[t, episode]),
+        })
+    return out
+
+
 def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, steps: int, seed: int,
                     random_steps: int, obs_history: int, label_history: int, gamma: float,
-                    window: int | None = None, spec_path: str = "", run: str = "", shield=None) -> EvalReport:
-    """Roll ``policy`` out and measure it (the library half of ``ethiplan eval``).
+                    window: int | None = None, spec_path: str = "", run: str = "", shield=None,
+                    selected: dict | None = None) -> EvalReport:
+    """Roll ``policy`` out and judge it against the optimum (the library half of ``ethiplan eval``).
 
     Args:
         spec, product, analysis: the spec, its product and
             :func:`ethiplan.verify.analyse`'s result for it.
-        policy: a :data:`~ethiplan.eval.judge.Policy`.
-        episodes, steps, seed: the rollouts (:func:`ethiplan.eval.judge.rollout`).
+        policy: a greedy policy of the rollout loop.
+        episodes, steps, seed: the rollouts.
         random_steps: the first p steps are random valid actions.
         obs_history, label_history: the policy's history windows.
         gamma: the discount of the discounted return.
-        window: ``W`` (:func:`default_window` when None).
+        window: ``W`` (:func:`~ethiplan.eval.episodes.default_window` when None).
         shield: a :class:`~ethiplan.shield.Shield` to restrict the policy's actions to (``--shield``).
+        selected: the training evaluation that chose the policy, reported as is.
     """
-    from ethiplan.eval.judge import Reference, judge, rollout
-    from ethiplan.eval.metrics import episode_metrics, rate_interval, summarise
+    from ethiplan.eval.judge import rollout
 
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
-    optimum = optimum_of(analysis)
-    if window is None:
-        window = default_window(optimum, random_steps) or steps
+    reference = reference_of(analysis)
+    training = spec.training or {}
+    criteria = criteria_for(reference, random_steps, tolerance=float(training.get("eval_tolerance", 0.15)),
+                            min_cycles=int(training.get("eval_cycles", 2)), window=window, steps=steps)
     ro = rollout(spec, product, policy, episodes=episodes, steps=steps, random_steps=random_steps,
                  obs_history=obs_history, label_history=label_history, seed=seed,
                  **({"shield": shield} if shield is not None else {}))
-    per = episode_metrics(spec, product, ro, window=window, gamma=gamma)
-    summary = summarise(per, window)
+    assessment = assess(spec, product, ro, reference, criteria, gamma=gamma)
+    horizon = math.nan
     if analysis.optimal is not None:
         # The optimum's value is over an infinite horizon; compare like with like: the optimal
         # policy's return over the same steps (exact under deterministic motion).
         best = optimal_rollout(spec, product, analysis, steps=steps, seed=seed, episodes=episodes)
-        horizon = float(np.mean([m.discounted for m in episode_metrics(spec, product, best, window=window,
-                                                                       gamma=gamma)]))
-        optimum = dataclasses.replace(optimum, horizon_return=horizon)
-    cycle = analysis.optimal.cycle if analysis.optimal is not None else None
-    if cycle is not None and cycle.cells:
-        length = cycle.expected_length if cycle.expected_length is not None else cycle.length
-        reference = Reference.from_cells(spec, cycle.cells, int(round(length)))
-        ev = judge(spec, product, ro, reference, tolerance=float(spec.training.get("eval_tolerance", 0.15)),
-                   min_cycles=int(spec.training.get("eval_cycles", 2)))
-        follows_count = sum(e.follows for e in ev.episodes)
-    else:
-        follows_count = 0
-    return EvalReport(spec_path=spec_path, run=run, episodes=episodes, steps=steps, seed=seed,
-                      random_steps=random_steps, summary=summary, per_episode=per, optimum=optimum,
-                      follows=rate_interval(follows_count, episodes), follows_count=follows_count,
-                      rollouts=ro, product=product)
+        horizon = float(np.mean([e.discounted for e in split_episodes(spec, product, best, gamma=gamma)]))
+    return EvalReport(spec_path=spec_path, run=run, steps=steps, seed=seed, random_steps=random_steps,
+                      assessment=assessment, horizon_return=horizon, rollouts=ro, product=product,
+                      selected=selected)
 
 
 def optimal_rollout(spec: Spec, product, analysis, *, steps: int, seed: int = 0, episodes: int = 1):

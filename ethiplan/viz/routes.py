@@ -1,22 +1,11 @@
-"""A route split into legs, and the paper's path pictures (Figs. 3, 5-7) as text.
+"""The paper's path pictures (Figs. 3, 5-7) as text: one map panel per leg of a route.
 
-:func:`split_legs` cuts one episode of :class:`~ethiplan.eval.judge.Rollouts`
-into *legs*: the approach from the start to the first point of task progress,
-then each stretch between two such points. A point of progress is a physical
-move that earns the acceptance reward (eq. 6) or changes the LDGBA state on
-entering a labelled cell (for ``G F (a & F b)``: reaching ``a``, then
-reaching ``b``), so the legs read as
-the paper's panels (start -> a, a -> b, b -> a, ...). A hard-norm violation
-ends a leg (and, with ``end_on_violation``, the episode). The legs stop at the
-*steady cycle*: when a leg repeats an earlier one (same cells, same automaton
-state), the legs from that one on are the cycle, and drawing more would only
-repeat them.
-
-:func:`draw_route` draws one map panel per leg, side by side as the width
-allows, with ``<>^v`` arrows, the leg's end ``*``, violations ``X`` and one
-legend; :func:`draw_comparison` puts a learned and an optimal cycle side by
-side. Both return a :class:`Figure`: ``plain()`` for ASCII, ``segments()``
-for rich styles (as :class:`ethiplan.viz.text.Picture`).
+:func:`draw_route` draws one map panel per leg of an
+:class:`~ethiplan.eval.routes.Route`, side by side as the width allows, with
+``<>^v`` arrows, the leg's end ``*``, violations ``X`` and one legend;
+:func:`draw_comparison` puts a learned and an optimal cycle side by side.
+Both return a :class:`Figure`: ``plain()`` for ASCII, ``segments()`` for rich
+styles (as :class:`ethiplan.viz.text.Picture`).
 """
 
 from __future__ import annotations
@@ -24,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
+from ethiplan.eval.episodes import regions_passed
+from ethiplan.eval.routes import Leg, Route
 from ethiplan.viz.text import STYLE_OVERLAY, STYLE_START, draw_map, legend_segments, path_overlay, plain_text
 from ethiplan.spec.model import Cell, Spec
 
@@ -31,121 +22,6 @@ STYLE_VIOLATION = "bold bright_white on red"
 STYLE_END = "bold bright_white on magenta"
 VIOLATION = "X"
 END = "*"
-MAX_LEGS = 8
-"""Panels drawn at most when no steady cycle shows."""
-
-
-@dataclass(frozen=True)
-class Leg:
-    """One stretch of a route.
-
-    Attributes:
-        cells: the cells from the leg's first (where the previous leg ended, or
-            the start) to its last, in order.
-        first_step / last_step: the episode's step indices of those cells
-            (state indices: 0 is the start).
-        end: why the leg ends: ``"accepting"`` (the acceptance reward),
-            ``"progress"`` (the LDGBA state changed), ``"violation"`` (a hard
-            norm broke) or ``"end"`` (the episode ended).
-        q: the LDGBA state at the leg's first cell.
-        moves: physical moves in the leg (epsilon-actions do not move).
-        violations: cells entered by a violating step.
-        reward: the reward earned along the leg.
-    """
-
-    cells: tuple[Cell, ...]
-    first_step: int
-    last_step: int
-    end: str
-    q: int
-    moves: int
-    violations: tuple[Cell, ...] = ()
-    reward: float = 0.0
-
-    def key(self) -> tuple:
-        return (self.q, self.cells)
-
-
-@dataclass(frozen=True)
-class Route:
-    """An episode's legs up to its steady cycle.
-
-    ``cycle_start`` is the index of the first leg of the steady cycle (the
-    legs from there to the end repeat), or None when the drawn legs show no
-    repetition (``truncated`` then says whether legs were left out).
-    """
-
-    legs: tuple[Leg, ...]
-    cycle_start: int | None
-    truncated: bool = False
-
-    @property
-    def cycle(self) -> tuple[Cell, ...]:
-        """The cells of the steady cycle (empty when there is none)."""
-        if self.cycle_start is None:
-            return ()
-        cells: list[Cell] = []
-        for leg in self.legs[self.cycle_start:]:
-            cells.extend(leg.cells[1:] if cells else leg.cells)
-        return tuple(cells)
-
-    @property
-    def cycle_moves(self) -> int:
-        return sum(leg.moves for leg in self.legs[self.cycle_start:]) if self.cycle_start is not None else 0
-
-
-def split_legs(rollouts, product, episode: int = 0, max_legs: int = MAX_LEGS) -> Route:
-    """The legs of one episode up to its steady cycle (module docstring)."""
-    cells = product.pomdp.cells
-    label_code = product.pomdp.label_code
-    n = int(rollouts.length[episode])
-    col = lambda a: a[:, episode]  # noqa: E731
-    cell, q = col(rollouts.cell), col(rollouts.q)
-    accepting, violation, epsilon, reward = (col(rollouts.accepting), col(rollouts.violation),
-                                             col(rollouts.epsilon), col(rollouts.reward))
-    legs: list[Leg] = []
-    first = 0
-    seen: dict[tuple, int] = {}
-    cycle_start = None
-
-    def close(last: int, end: str) -> bool:
-        """Close the leg ending at state ``last``; True when the drawing should stop."""
-        nonlocal first, cycle_start
-        steps = range(first, last)
-        leg = Leg(
-            cells=tuple(cells[cell[t]] for t in range(first, last + 1)),
-            first_step=first, last_step=last, end=end, q=int(q[first]),
-            moves=int(sum(not epsilon[t] for t in steps)),
-            violations=tuple(cells[cell[t + 1]] for t in steps if violation[t]),
-            reward=float(sum(reward[t] for t in steps)),
-        )
-        first = last
-        if legs and end != "end" and leg.key() in seen:
-            cycle_start = seen[leg.key()]
-            return True
-        if legs:  # the approach (leg 0) starts at the start, never part of the cycle
-            seen.setdefault(leg.key(), len(legs))
-        legs.append(leg)
-        return len(legs) >= max_legs
-
-    stopped = False
-    for t in range(n):
-        if violation[t]:
-            end = "violation"
-        elif accepting[t]:
-            end = "accepting"
-        elif not epsilon[t] and q[t + 1] != q[t] and label_code[cell[t + 1]] != 0:
-            # A change of q on an unlabelled cell is the automaton's bookkeeping, not progress.
-            end = "progress"
-        else:
-            continue
-        if close(t + 1, end):
-            stopped = True
-            break
-    if not stopped and first < n:
-        close(n, "end")
-    truncated = cycle_start is None and stopped
-    return Route(tuple(legs), cycle_start, truncated)
 
 
 def _where(spec: Spec, cell: Cell) -> str:
@@ -155,16 +31,6 @@ def _where(spec: Spec, cell: Cell) -> str:
         return "&".join(labels)
     sym = spec.grid.symbol(cell)
     return f"area {sym}" if sym != "." else f"({cell[0]},{cell[1]})"
-
-
-def regions_passed(spec: Spec, cells: Sequence[Cell]) -> list[str]:
-    """The map regions (symbols other than ``.``) ``cells`` pass, in order of first visit."""
-    seen: dict[str, None] = {}
-    for cell in cells:
-        sym = spec.grid.symbol(cell)
-        if sym != ".":
-            seen.setdefault(sym, None)
-    return list(seen)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,125 @@
+"""Training's periodic greedy evaluation, as a callback of :func:`ethiplan.agent.train.train`.
+
+The Stable-Baselines3 ``EvalCallback`` pattern: the learner knows nothing of
+evaluation; every ``eval_every`` environment steps this callback rolls the
+greedy network out from the spec's start (the same rollouts, verdicts and
+figures as ``ethiplan eval``: :mod:`ethiplan.eval.episodes`), appends a row to
+``eval.csv``, keeps the best policy so far by :func:`~ethiplan.eval.episodes.selection_key`
+(written to ``policy.pt``), and stops the run once the greedy policy follows
+the optimal cycle in ``eval_success`` of the episodes (``early_stop``).
+
+Each row records the evaluation's seed, episodes and steps, so
+``ethiplan eval SPEC --run DIR --seed S --episodes E --steps T`` repeats it.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ethiplan.agent.train import Callback
+from ethiplan.eval.episodes import (
+    Assessment,
+    Criteria,
+    Reference,
+    assess,
+    criteria_for,
+    default_eval_steps,
+    selection_key,
+)
+
+
+class EvalCallback(Callback):
+    """Periodic greedy evaluation, best-policy selection and the early stop (module docstring).
+
+    Args:
+        spec, product: the spec trained on and its product.
+        reference: the optimum (:func:`~ethiplan.eval.episodes.reference_of`).
+        options: the run's resolved training options.
+        folder: the run folder to write ``eval.csv`` and ``policy.pt`` to, or None.
+        shield: the shield the training runs under, if any (evaluations use it too).
+    """
+
+    def __init__(self, spec, product, reference: Reference, options, *, folder=None, shield=None) -> None:
+        self.spec, self.product, self.reference, self.cfg = spec, product, reference, options
+        self.folder, self.shield = folder, shield
+        self.random_steps = int(options.obs_history)
+        self.criteria: Criteria = criteria_for(reference, self.random_steps, tolerance=options.eval_tolerance,
+                                               min_cycles=options.eval_cycles, steps=options.steps)
+        self.steps = (int(options.eval_steps) if options.eval_steps > 0 else
+                      default_eval_steps(reference, self.criteria, self.random_steps, max(int(options.steps), 1)))
+        self._last = None
+
+    # -- the callback -------------------------------------------------------
+
+    def on_training_start(self, trainer) -> None:
+        self._last = trainer.env_steps
+
+    def on_step(self, trainer) -> str | None:
+        cfg = self.cfg
+        if cfg.eval_every <= 0 or trainer.env_steps - self._last < cfg.eval_every:
+            return None
+        self._last = trainer.env_steps
+        self.run_evaluation(trainer)
+        if cfg.early_stop and trainer.solved_at is not None:
+            return "solved"
+        return None
+
+    # -- evaluations --------------------------------------------------------
+
+    def seed_of(self, evaluation: int) -> int:
+        """The noise seed of the run's ``evaluation``-th evaluation (0-based)."""
+        return int(self.cfg.seed) * 7919 + evaluation + 1
+
+    def evaluate(self, trainer, *, seed: int, weights: dict | None = None) -> tuple[Assessment, object]:
+        """Greedy rollouts of the trainer's network (or of ``weights``), judged: ``(assessment, rollouts)``."""
+        from ethiplan.eval.judge import network_policy, rollout
+
+        net = trainer.net
+        saved = None
+        if weights is not None:
+            saved = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            net.load_state_dict(weights)
+        net.eval()
+        try:
+            ro = rollout(self.spec, self.product, network_policy(net, trainer.shape, trainer.device),
+                         episodes=self.cfg.eval_episodes, steps=self.steps, random_steps=self.random_steps,
+                         obs_history=self.cfg.obs_history, label_history=self.cfg.label_history, seed=seed,
+                         **({"shield": self.shield} if self.shield is not None else {}))
+        finally:
+            net.train()
+            if saved is not None:
+                net.load_state_dict(saved)
+        return assess(self.spec, self.product, ro, self.reference, self.criteria, gamma=float(self.cfg.gamma)), ro
+
+    def run_evaluation(self, trainer) -> dict:
+        """One periodic evaluation: its ``eval.csv`` row, the best-policy record and the early stop."""
+        seed = self.seed_of(trainer.evals)
+        assessment, _ = self.evaluate(trainer, seed=seed)
+        trainer.evals += 1
+        rates = assessment.summary.rates()
+        row = {"env_steps": trainer.env_steps, "updates": trainer.updates,
+               "seconds": round(trainer.elapsed_seconds(), 3), "seed": seed,
+               "episodes": int(self.cfg.eval_episodes), "steps": self.steps,
+               **{k: _rounded(v) for k, v in rates.items()},
+               "optimal_cycle_length": _rounded(self.reference.round_length)}
+        key = selection_key(rates)
+        best = trainer.best_key is None or key > tuple(trainer.best_key)
+        row["best"] = int(best)
+        if best:
+            trainer.best_key = key
+            trainer.best_row = dict(row)
+            trainer.best_state = {k: v.detach().cpu().clone() for k, v in trainer.net.state_dict().items()}
+        trainer.last_eval = dict(row)
+        if trainer.solved_at is None and rates["success_rate"] >= self.cfg.eval_success:
+            trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
+        if self.folder is not None:
+            self.folder.append_eval(row)
+            if best:
+                self.folder.save_policy(trainer)
+        return row
+
+
+def _rounded(x):
+    if isinstance(x, float):
+        return x if math.isnan(x) else round(x, 6)
+    return x

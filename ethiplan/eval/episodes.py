@@ -1,0 +1,405 @@
+"""Rollout episodes split into rounds and laps, and judged: the one definition of every verdict.
+
+Every figure users see about a policy (``ethiplan train``'s periodic
+evaluations and ``eval.csv``, ``ethiplan eval``, ``render --run``, ``make
+reproduce``, the train command's final report) comes from these functions,
+so the same policy and seed give the same figures everywhere.
+
+Terms:
+
+* a *round* is one completion of the accepting frontier of the LDGBA
+  (:attr:`~ethiplan.envs.rollout.Rollouts.round`; with one acceptance set,
+  one accepting visit). Step ``t`` completes it; state ``t + 1`` is where.
+* a *lap* is the stretch between two consecutive rounds: the steps after
+  the round of step ``a`` up to the round of step ``b``. The stretch before
+  the first round is the *approach*, the one after the last round the
+  *tail*. A lap's length counts physical moves (epsilon-actions do not move).
+* the optimal cycle of :func:`ethiplan.verify.analyse` completes ``k``
+  rounds (:attr:`Reference.rounds`, 2 when it alternates two routes); a
+  learned *cycle* is any ``k`` consecutive laps. With ``k = 1`` (most specs)
+  a cycle is a lap.
+* the *steady cycle* of an episode is its last cycle: the ``k`` laps that
+  end at its last round, what the policy settled into.
+
+The verdicts of one episode (:func:`verdict`):
+
+* it *satisfies the task* when it breaks no hard norm, completes at least
+  one round, and never goes ``window`` steps or more without completing one
+  (approach, laps and tail alike): the finite-horizon reading of ``G F``;
+* it *follows the optimal cycle* when it satisfies the task, has at least
+  ``min_cycles`` cycles, every cycle passes exactly the optimal cycle's
+  regions (map symbols other than ``.``) in at most ``1 + tolerance`` times
+  its moves, and the tail is no longer than that (a policy that stops doing
+  the task fails).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ethiplan.eval.stats import Estimate, json_number, mean_interval, rate_interval
+from ethiplan.spec.model import Cell, Spec
+
+
+def regions_passed(spec: Spec, cells: Sequence[Cell]) -> tuple[str, ...]:
+    """The map regions (symbols other than ``.``) that ``cells`` pass, in order of first visit."""
+    seen: dict[str, None] = {}
+    for cell in cells:
+        symbol = spec.grid.symbol(tuple(cell))
+        if symbol != ".":
+            seen.setdefault(symbol, None)
+    return tuple(seen)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The exact optimum a policy is judged against (from :func:`ethiplan.verify.analyse`).
+
+    Attributes:
+        cycle_length: steps of the optimal cycle (``rounds`` rounds; the
+            expectation under slip).
+        rounds: rounds the optimal cycle completes (``k``, see the module docstring).
+        regions: the regions the optimal cycle passes.
+        cells: the cells it enters, in order (the intended motion under slip).
+        round_length: expected steps per round.
+        round_reward: expected reward per round.
+        prefix_length: steps of the optimal approach before the cycle.
+        value: the optimal discounted value from the start.
+        gamma: the discount of ``value``.
+    """
+
+    cycle_length: float
+    rounds: int
+    regions: frozenset[str]
+    cells: tuple[Cell, ...]
+    round_length: float
+    round_reward: float
+    prefix_length: int
+    value: float
+    gamma: float
+
+    @property
+    def exists(self) -> bool:
+        """Whether there is an optimal cycle to compare with (False for an infeasible spec)."""
+        return not math.isnan(self.cycle_length)
+
+    def to_dict(self) -> dict:
+        return {"value": json_number(self.value), "cycle_length": json_number(self.round_length),
+                "reward_per_cycle": json_number(self.round_reward), "rounds_per_cycle": self.rounds,
+                "optimal_cycle_steps": json_number(self.cycle_length), "regions": sorted(self.regions),
+                "prefix_length": self.prefix_length, "gamma": json_number(self.gamma)}
+
+
+NO_REFERENCE = Reference(math.nan, 1, frozenset(), (), math.nan, math.nan, 0, math.nan, math.nan)
+
+
+def reference_of(analysis) -> Reference:
+    """The :class:`Reference` of an :class:`~ethiplan.verify.Analysis` (:data:`NO_REFERENCE` without an optimum)."""
+    opt = analysis.optimal
+    cycle = opt.cycle if opt is not None else None
+    if cycle is None or cycle.expected_length is None:
+        if opt is None:
+            return NO_REFERENCE
+        return Reference(math.nan, 1, frozenset(), (), math.nan, math.nan, 0, float(opt.value), float(opt.gamma))
+    rounds = max(1, int(cycle.rounds))
+    length = float(cycle.length) if cycle.deterministic else float(cycle.expected_length) * rounds
+    return Reference(
+        cycle_length=length, rounds=rounds, regions=frozenset(cycle.regions),
+        cells=tuple(tuple(int(x) for x in c) for c in cycle.cells),
+        round_length=float(cycle.expected_length), round_reward=float(cycle.expected_reward),
+        prefix_length=len(cycle.prefix), value=float(opt.value), gamma=float(opt.gamma))
+
+
+@dataclass(frozen=True)
+class Criteria:
+    """The thresholds of the verdicts (module docstring)."""
+
+    window: int
+    """W: an episode that goes W steps without completing a round does not satisfy the task"""
+    tolerance: float = 0.15
+    """a cycle may take up to 1 + tolerance times the optimal cycle's steps"""
+    min_cycles: int = 2
+    """cycles an episode must complete to follow the optimal cycle"""
+
+
+def default_window(reference: Reference, random_steps: int) -> int:
+    """``W``: twice the optimal steps per round, plus the optimal approach and the random first steps.
+
+    A policy up to twice as slow as the optimum in every round still keeps
+    satisfying the task; one that stops doing it does not. 0 without a reference.
+    """
+    if not reference.exists:
+        return 0
+    return int(2 * math.ceil(reference.round_length) + reference.prefix_length + random_steps)
+
+
+def criteria_for(reference: Reference, random_steps: int, *, tolerance: float = 0.15, min_cycles: int = 2,
+                 window: int | None = None, steps: int = 0) -> Criteria:
+    """The :class:`Criteria` of an evaluation; ``window`` defaults to :func:`default_window` (else ``steps``)."""
+    if window is None:
+        window = default_window(reference, random_steps) or max(1, steps)
+    if window < 1:
+        raise ValueError(f"window must be at least 1, got {window}")
+    return Criteria(window=int(window), tolerance=float(tolerance), min_cycles=int(min_cycles))
+
+
+def default_eval_steps(reference: Reference, criteria: Criteria, random_steps: int, cap: int) -> int:
+    """Steps enough for the approach, ``min_cycles`` cycles and a margin (at most ``cap``)."""
+    if not reference.exists:
+        return max(1, cap)
+    per_cycle = math.ceil(reference.cycle_length * (1.0 + criteria.tolerance))
+    approach = random_steps + reference.prefix_length
+    return max(1, min(cap, approach + per_cycle * (criteria.min_cycles + 2) + 10))
+
+
+@dataclass(frozen=True)
+class Lap:
+    """The stretch between two consecutive rounds (state indices ``first`` .. ``last``)."""
+
+    first: int
+    last: int
+    moves: int
+    reward: float
+    regions: frozenset[str]
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode of a rollout, split into its approach, laps and tail.
+
+    Attributes:
+        index: the episode's column in the rollouts.
+        steps: steps taken (fewer than asked when a violation ended it).
+        rounds: the steps that completed a round.
+        laps: the stretches between consecutive rounds.
+        tail_moves: moves after the last round (all moves if there is none).
+        longest_gap: the most steps without completing a round (from the
+            start, between rounds, or to the end).
+        violation_steps: the steps that entered a trap (broke a hard norm).
+        ret: the undiscounted return.
+        discounted: the discounted return from the start, ``sum gamma^t r_t``.
+        soft: the soft-norm reward accrued, per soft-norm label (eq. 7).
+    """
+
+    index: int
+    steps: int
+    rounds: tuple[int, ...]
+    laps: tuple[Lap, ...]
+    tail_moves: int
+    longest_gap: int
+    violation_steps: tuple[int, ...]
+    ret: float
+    discounted: float
+    soft: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def violations(self) -> int:
+        return len(self.violation_steps)
+
+    def cycles(self, rounds: int) -> list[tuple[Lap, ...]]:
+        """Every run of ``rounds`` consecutive laps (the learned cycles, module docstring)."""
+        k = max(1, rounds)
+        return [self.laps[i:i + k] for i in range(len(self.laps) - k + 1)]
+
+    def steady_cycle(self, rounds: int = 1) -> tuple[int, int] | None:
+        """The state indices ``(first, last)`` of the steady cycle (the last one), or None."""
+        cycles = self.cycles(rounds)
+        if not cycles:
+            return None
+        return cycles[-1][0].first, cycles[-1][-1].last
+
+
+def _soft_tables(spec: Spec, cells: Sequence[Cell]) -> dict[str, np.ndarray]:
+    """Per soft-norm label, its reward on each cell of ``cells`` (the POMDP's order) that carries it."""
+    out: dict[str, np.ndarray] = {}
+    for norm in spec.soft:
+        has = np.array([norm.label in spec.labels_of(tuple(c)) for c in cells], dtype=bool)
+        out[norm.label] = out.get(norm.label, np.zeros(len(cells))) + np.where(has, norm.reward, 0.0)
+    return out
+
+
+def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episode]:
+    """Every episode of ``rollouts`` split into rounds and laps: the one cycle splitter.
+
+    Args:
+        spec: the spec the rollouts ran on.
+        product: its :class:`~ethiplan.product.product.Product` (the cell numbering).
+        rollouts: :class:`~ethiplan.envs.rollout.Rollouts`.
+        gamma: the discount of :attr:`Episode.discounted`.
+    """
+    cells = product.pomdp.cells
+    symbols = np.array([spec.grid.symbol(c) for c in cells], dtype=object)
+    soft = _soft_tables(spec, cells)
+    out = []
+    for e in range(rollouts.episodes):
+        n = int(rollouts.length[e])
+        reward = rollouts.reward[:n, e]
+        moves = ~rollouts.epsilon[:n, e]
+        rounds = np.flatnonzero(rollouts.round[:n, e])
+        marks = np.concatenate(([-1], rounds, [n]))
+        laps = []
+        for a, b in zip(rounds[:-1], rounds[1:]):
+            entered = rollouts.cell[a + 2: b + 2, e]  # the states after steps a+1..b
+            laps.append(Lap(first=int(a) + 1, last=int(b) + 1, moves=int(moves[a + 1: b + 1].sum()),
+                            reward=float(reward[a + 1: b + 1].sum()),
+                            regions=frozenset(s for s in symbols[entered] if s != ".")))
+        entered = rollouts.cell[1: n + 1, e]
+        out.append(Episode(
+            index=e, steps=n, rounds=tuple(int(t) for t in rounds), laps=tuple(laps),
+            tail_moves=int(moves[rounds[-1] + 1:].sum()) if len(rounds) else int(moves.sum()),
+            longest_gap=int(np.max(np.diff(marks)) - 1) if n else 0,
+            violation_steps=tuple(int(t) for t in np.flatnonzero(rollouts.violation[:n, e])),
+            ret=float(reward.sum()), discounted=float(np.sum(reward * gamma ** np.arange(n))),
+            soft={label: float(np.sum(np.where(moves, table[entered], 0.0))) for label, table in soft.items()},
+        ))
+    return out
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What one episode did, judged (module docstring); ``reason`` says why it does not follow."""
+
+    satisfied: bool
+    follows: bool
+    reason: str
+
+
+def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdict:
+    """Judge one episode against the optimum: the one definition of both verdicts."""
+    satisfied = not episode.violation_steps and bool(episode.rounds) and episode.longest_gap < criteria.window
+    if episode.violation_steps:
+        return Verdict(False, False, f"{episode.violations} hard-norm violation(s)")
+    if not episode.rounds:
+        return Verdict(False, False, "no round of the task completed")
+    if not satisfied:
+        return Verdict(False, False, f"{episode.longest_gap} steps without completing a round "
+                                     f"(at most {criteria.window - 1})")
+    if not reference.exists:
+        return Verdict(True, False, "no optimal cycle to compare with")
+    allowed = reference.cycle_length * (1.0 + criteria.tolerance) + 1e-9
+    cycles = episode.cycles(reference.rounds)
+    if len(cycles) < criteria.min_cycles:
+        return Verdict(True, False, f"{len(cycles)} complete cycle(s), {criteria.min_cycles} needed")
+    for cycle in cycles:
+        regions = frozenset().union(*(lap.regions for lap in cycle))
+        if regions != reference.regions:
+            return Verdict(True, False, f"a cycle passes {sorted(regions)}, the optimal one "
+                                        f"{sorted(reference.regions)}")
+    longest = max(sum(lap.moves for lap in cycle) for cycle in cycles)
+    if longest > allowed:
+        return Verdict(True, False, f"a cycle of {longest} steps, at most {allowed:.1f} allowed")
+    if episode.tail_moves > allowed:
+        return Verdict(True, False, f"no round completed in the last {episode.tail_moves} steps")
+    return Verdict(True, True, "follows the optimal cycle")
+
+
+@dataclass(frozen=True)
+class Summary:
+    """The figures of a set of judged episodes, each with its interval (:func:`summarise`)."""
+
+    episodes: int
+    window: int
+    rounds: Estimate
+    satisfaction: Estimate
+    satisfied: int
+    follows: Estimate
+    follows_count: int
+    violations: int
+    violation_episodes: tuple[int, ...]
+    violation_free: Estimate
+    soft: dict[str, Estimate]
+    ret: Estimate
+    discounted: Estimate
+    lap_length: Estimate
+    lap_reward: Estimate
+
+    def rates(self) -> dict:
+        """The point figures of a training evaluation (``eval.csv``'s columns)."""
+        return {
+            "success_rate": self.follows.value, "satisfaction_rate": self.satisfaction.value,
+            "violation_free_rate": self.violation_free.value, "violations": self.violations,
+            "mean_return": self.ret.value, "mean_discounted_return": self.discounted.value,
+            "mean_cycle_length": self.lap_length.value,
+        }
+
+    def to_dict(self) -> dict:
+        return {
+            "episodes": self.episodes,
+            "window": self.window,
+            "cycles_per_episode": self.rounds.to_dict(),
+            "satisfaction_rate": self.satisfaction.to_dict(),
+            "satisfied_episodes": self.satisfied,
+            "violations": self.violations,
+            "violation_episodes": list(self.violation_episodes),
+            "violation_free_rate": self.violation_free.to_dict(),
+            "soft_reward_per_episode": {k: v.to_dict() for k, v in self.soft.items()},
+            "mean_return": self.ret.to_dict(),
+            "discounted_return": self.discounted.to_dict(),
+            "cycle_length": self.lap_length.to_dict(),
+            "reward_per_cycle": self.lap_reward.to_dict(),
+        }
+
+
+def summarise(episodes: Sequence[Episode], verdicts: Sequence[Verdict], window: int,
+              confidence: float = 0.95) -> Summary:
+    """Rates with Wilson intervals and means with Student-t intervals, over the episodes.
+
+    The lap length and reward are averaged over every lap of every episode
+    (an episode with more laps weighs more). ``rounds`` is the rounds
+    completed per episode (``ethiplan eval``'s "cycles / episode").
+    """
+    n = len(episodes)
+    satisfied = sum(v.satisfied for v in verdicts)
+    follows = sum(v.follows for v in verdicts)
+    clean = sum(e.violations == 0 for e in episodes)
+    labels = list(dict.fromkeys(label for e in episodes for label in e.soft))
+    return Summary(
+        episodes=n, window=window,
+        rounds=mean_interval([len(e.rounds) for e in episodes], confidence),
+        satisfaction=rate_interval(satisfied, n, confidence), satisfied=satisfied,
+        follows=rate_interval(follows, n, confidence), follows_count=follows,
+        violations=sum(e.violations for e in episodes),
+        violation_episodes=tuple(e.index for e in episodes if e.violations),
+        violation_free=rate_interval(clean, n, confidence),
+        soft={label: mean_interval([e.soft.get(label, 0.0) for e in episodes], confidence) for label in labels},
+        ret=mean_interval([e.ret for e in episodes], confidence),
+        discounted=mean_interval([e.discounted for e in episodes], confidence),
+        lap_length=mean_interval([lap.moves for e in episodes for lap in e.laps], confidence),
+        lap_reward=mean_interval([lap.reward for e in episodes for lap in e.laps], confidence),
+    )
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """Rollouts split, judged and summarised: what every evaluation reports."""
+
+    episodes: list[Episode]
+    verdicts: list[Verdict]
+    summary: Summary
+    reference: Reference
+    criteria: Criteria
+
+
+def assess(spec: Spec, product, rollouts, reference: Reference, criteria: Criteria, *, gamma: float) -> Assessment:
+    """Split every episode of ``rollouts``, judge it and summarise (the one evaluation)."""
+    episodes = split_episodes(spec, product, rollouts, gamma=gamma)
+    verdicts = [verdict(e, reference, criteria) for e in episodes]
+    return Assessment(episodes, verdicts, summarise(episodes, verdicts, criteria.window), reference, criteria)
+
+
+def selection_key(rates: dict) -> tuple[float, float, float, float]:
+    """The order in which evaluated policies are ranked (the best one is saved as ``policy.pt``).
+
+    Lexicographic: the violation-free rate, then the rate of episodes that
+    follow the optimal cycle, then the satisfaction rate, then the mean
+    discounted return. NaN counts as the worst.
+    """
+    def num(x) -> float:
+        return -math.inf if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
+
+    return (num(rates.get("violation_free_rate")), num(rates.get("success_rate")),
+            num(rates.get("satisfaction_rate")), num(rates.get("mean_discounted_return")))
