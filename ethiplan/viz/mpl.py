@@ -17,11 +17,10 @@ import numpy as np
 
 from ethiplan.errors import EthiplanError, RunFolderError
 from ethiplan.spec.model import FREE, OBSTACLE, Spec
+from ethiplan.viz.palette import label_colours
 
 INSTALL_HINT = "pip install 'ethiplan[plot]'"
 
-LABEL_COLOURS = ("#4caf50", "#2196f3", "#e53935", "#fbc02d", "#ab47bc", "#26c6da", "#9ccc65", "#5c6bc0", "#ff7043")
-"""Label colours, in the order labels are declared (the terminal's palette, as hex)."""
 OBSTACLE_COLOUR = "#424242"
 FREE_COLOUR = "#ffffff"
 UNLABELLED_COLOUR = "#e0e0e0"
@@ -58,7 +57,7 @@ def _save(fig, out: Path) -> Path:
 
 
 def label_colours(spec: Spec) -> dict[str, str]:
-    return {label.name: LABEL_COLOURS[i % len(LABEL_COLOURS)] for i, label in enumerate(spec.labels)}
+    return label_colours(spec, hex_colours=True)
 
 
 def _draw_map(ax, spec: Spec) -> None:

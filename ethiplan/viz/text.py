@@ -14,10 +14,9 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from ethiplan.spec.model import FREE, OBSTACLE, Cell, Spec
+from ethiplan.viz.palette import label_colours
 
 START = "@"
-PALETTE = ("green", "blue", "red", "yellow", "magenta", "cyan", "bright_green", "bright_blue", "bright_red")
-"""Label colours, in the order labels are declared."""
 
 STYLE_OBSTACLE = "bold white on grey30"
 STYLE_FREE = "grey50"
@@ -116,7 +115,7 @@ def _fmt(cell: Cell) -> str:
 def draw_map(spec: Spec, overlays: Sequence[Overlay] = ()) -> Picture:
     """Draw the spec's map with its start cells and any overlays (later ones on top)."""
     grid = spec.grid
-    label_style = {label.name: PALETTE[i % len(PALETTE)] for i, label in enumerate(spec.labels)}
+    label_style = label_colours(spec)
     region_labels: dict[str, list[str]] = {region: [] for region in grid.regions}
     for label in spec.labels:
         for region in label.regions:
