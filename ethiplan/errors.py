@@ -101,3 +101,7 @@ class InfeasibleSpecError(EthiplanError):
 
 class RunFolderError(EthiplanError):
     """A run folder is missing, corrupt, or does not match the spec."""
+
+
+class ConfigError(EthiplanError):
+    """A training option (from a YAML file or the command line) is unknown or invalid."""

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from agent_fixtures import corridor
-from ethiplan.agent.config import ConfigError, TrainConfig, load_yaml, resolve
+from ethiplan.errors import ConfigError
+from ethiplan.spec.options import TrainingOptions, load_yaml, resolve
 from ethiplan.agent.history import Histories, push_labels, push_observations
 from ethiplan.agent.network import NetworkShape, aware_features, build_network, greedy, masked
 from ethiplan.agent.replay import Batch, Replay
@@ -215,7 +216,7 @@ def test_config_resolution_order_and_errors(tmp_path) -> None:
     with pytest.raises(ConfigError, match="unknown training option 'bach'.*batch"):
         load_yaml(f)
     f.write_text("gamma: 2\n")
-    with pytest.raises(ConfigError, match="gamma.*at most 1"):
+    with pytest.raises(ConfigError, match=r"gamma.*in \[0, 1\]"):
         load_yaml(f)
     f.write_text("- 1\n")
     with pytest.raises(ConfigError, match="mapping"):
@@ -225,9 +226,9 @@ def test_config_resolution_order_and_errors(tmp_path) -> None:
 
 
 def test_epsilon_schedule() -> None:
-    cfg = TrainConfig(epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_steps=100)
+    cfg = TrainingOptions(epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_steps=100)
     assert [round(cfg.epsilon_at(s), 6) for s in (0, 50, 100, 1000)] == [1.0, 0.55, 0.1, 0.1]
-    cfg = TrainConfig(episodes=10, steps=100, max_env_steps=0, epsilon_decay_steps=0, epsilon_decay_fraction=0.5)
+    cfg = TrainingOptions(episodes=10, steps=100, max_env_steps=0, epsilon_decay_steps=0)
     assert cfg.epsilon_steps == 500
 
 

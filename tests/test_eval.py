@@ -166,7 +166,7 @@ def make_run(folder: Path, text: str = SHUTTLE_SPEC) -> Path:
     """A run folder as `ethiplan train` writes it, with an untrained network (tests replace the policy)."""
     import torch
 
-    from ethiplan.agent import config as configmod
+    from ethiplan.spec import options as configmod
     from ethiplan.agent.network import NetworkShape, build_network
 
     s = parse_spec(text, str(folder / "spec.eth"))

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from agent_fixtures import GUARDED, corridor
-from ethiplan.agent.config import resolve
+from ethiplan.spec.options import resolve
 from ethiplan.agent.train import Trainer, train
 from ethiplan.cli import app
 from ethiplan.eval.judge import Reference

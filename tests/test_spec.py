@@ -17,7 +17,7 @@ from ethiplan.errors import SpecError
 from ethiplan.spec import dumps, load_spec, parse_spec
 from ethiplan.spec.model import Grid, Spec
 from ethiplan.spec.parse import SECTIONS
-from ethiplan.spec.training import OPTIONS, TrainingConfig, defaults
+from ethiplan.spec.options import SPEC_OPTIONS, defaults
 
 SPECS = Path(__file__).resolve().parent.parent / "specs"
 
@@ -102,11 +102,10 @@ def test_extra_specs_exercise_the_language() -> None:
 
 def test_training_table_defaults_are_the_papers() -> None:
     d = defaults()
-    assert d == dataclasses.asdict(TrainingConfig())
     paper = dict(episodes=25000, steps=800, obs_history=5, label_history=3, batch=32, target_update=50, gamma=0.95)
     assert {k: d[k] for k in paper} == paper
     assert d["learning_rate"] == 1e-3 and d["seed"] == 0 and d["random_start"] is True
-    for f in OPTIONS.values():
+    for f in SPEC_OPTIONS.values():
         assert f.metadata["doc"] and "\n" not in f.metadata["doc"], f.name
     spec = parse_spec(_tiny("training {\n  seed 3\n  random_start false\n  gamma 1\n}\n"))
     assert spec.training == {**d, "seed": 3, "random_start": False, "gamma": 1.0}
@@ -269,7 +268,7 @@ def test_load_spec_errors_are_spec_errors(tmp_path) -> None:
 
 
 def test_readme_documents_the_language(update_golden: bool) -> None:
-    from ethiplan.spec.training import options_markdown
+    from ethiplan.spec.options import options_markdown
 
     path = Path(__file__).resolve().parent.parent / "README.md"
     readme = path.read_text()

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from agent_fixtures import CORRIDOR, corridor
 from ethiplan.agent.checkpoint import RunFolder, load_policy
-from ethiplan.agent.config import resolve
+from ethiplan.spec.options import resolve
 from ethiplan.agent.train import Trainer, train
 from ethiplan.cli import app
 from ethiplan.errors import RunFolderError

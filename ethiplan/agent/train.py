@@ -37,7 +37,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ethiplan.agent.config import TrainConfig
+from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
 from ethiplan.agent.replay import Batch, Replay
@@ -95,7 +95,7 @@ def select_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
-        from ethiplan.agent.config import ConfigError
+        from ethiplan.errors import ConfigError
 
         raise ConfigError("device 'cuda' requested but torch sees no CUDA device (use --device cpu)")
     return torch.device(name)
@@ -104,7 +104,7 @@ def select_device(name: str) -> torch.device:
 class Trainer:
     """The state of one training run (networks, optimiser, replay, envs, counters, RNGs)."""
 
-    def __init__(self, spec, config: TrainConfig, *, ldgba=None, product=None, reference: Reference | None = None,
+    def __init__(self, spec, config: TrainingOptions, *, ldgba=None, product=None, reference: Reference | None = None,
                  shield=None):
         from ethiplan.envs.batched import BatchedProductEnv
         from ethiplan.product.product import build_product, translate_spec
@@ -464,7 +464,7 @@ def _unpickle_rng(data: bytes) -> np.random.Generator:
 
 def train(
     spec,
-    config: TrainConfig,
+    config: TrainingOptions,
     *,
     ldgba=None,
     reference: Reference | None = None,

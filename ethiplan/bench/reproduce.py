@@ -106,7 +106,7 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     import torch
 
     from ethiplan import __version__
-    from ethiplan.agent import config as configmod
+    from ethiplan.spec import options as configmod
     from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import train
     from ethiplan.eval.report import evaluate_policy, load_run, optimal_rollout, run_policy

@@ -65,7 +65,7 @@ def training_runs(name: str, seeds) -> dict[bool, list[dict]]:
     The two modes of a seed run back to back, so that the machine's load
     changes the seconds of both alike.
     """
-    from ethiplan.agent.config import resolve
+    from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer, train
     from ethiplan.eval.judge import optimal_reference
     from ethiplan.shield import build_shield, default_start_sets
@@ -95,7 +95,7 @@ def training_runs(name: str, seeds) -> dict[bool, list[dict]]:
 
 def step_cost(name: str = "scenario1", steps: int = 400, repeats: int = 3) -> dict[bool, float]:
     """Milliseconds per training step (16 copies, one update) without and with the shield (median)."""
-    from ethiplan.agent.config import resolve
+    from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer
     from ethiplan.eval.judge import optimal_reference
 

@@ -24,7 +24,7 @@ SPECS = Path(__file__).resolve().parents[2] / "specs"
 
 def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> list[dict]:
     """Train ``specs/<name>.eth`` once per seed; one result dict per run."""
-    from ethiplan.agent.config import resolve
+    from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer, train
     from ethiplan.product.product import build_product, translate_spec
     from ethiplan.eval.judge import optimal_reference
@@ -51,7 +51,7 @@ def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> 
 
 def throughput(name: str = "scenario1", steps: int = 40_000) -> dict:
     """Env steps/s of collection alone, updates/s alone, and both together (default options)."""
-    from ethiplan.agent.config import resolve
+    from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer
     from ethiplan.spec import load_spec
 

@@ -130,7 +130,7 @@ def _rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     rows.append(("formula", summary["formula"]))
     rw = summary["rewards"]
     rows.append(("rewards", f"accept {rw['accept']:g}, step {rw['step']:g}"))
-    from ethiplan.spec.training import defaults
+    from ethiplan.spec.options import defaults
 
     base = defaults()
     changed = {k: v for k, v in summary["training"].items() if base.get(k, object()) != v}

@@ -76,7 +76,7 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
     import torch
 
     import ethiplan
-    from ethiplan.agent import config as configmod
+    from ethiplan.spec import options as configmod
     from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import Trainer
     from ethiplan.agent.train import train as run_training
@@ -100,8 +100,8 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
             raise RunFolderError(f"{resume}: the run was trained on another spec than {spec_path}")
         saved = folder.read_config()
         saved = {k: v for k, v in saved.items() if k in configmod.FIELDS}
-        cfg = configmod.resolve(None, {k: configmod.check_value(k, v, str(resume / "config.yaml"))
-                                       for k, v in saved.items()} | yaml_options, overrides)
+        cfg = configmod.resolve(None, configmod.check_values(saved, str(resume / "config.yaml")) | yaml_options,
+                                overrides)
     else:
         if spec_path is None:
             raise RunFolderError("give a SPEC to train on, or --resume DIR to continue a run")

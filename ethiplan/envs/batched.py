@@ -19,14 +19,14 @@ random_start=None, end_on_violation=None, steps=None, product=None)``
   ``reset(seed=env.seeds[i])`` (and plain ``reset()`` at every later episode).
 * ``random_start``: start episodes uniformly over the free cells from which
   ``task & hard`` can still be met (the verifier's states of positive
-  probability; all free cells if there are none); default:
-  ``spec.training.get("random_start", False)``. Otherwise (and at evaluation)
+  probability; all free cells if there are none); default: the spec's
+  ``training`` value, else the options table's (``ethiplan.spec.options``). Otherwise (and at evaluation)
   the start is uniform over the spec's ``start`` cells (one cell: that cell);
   a spec with ``start random`` always starts randomly.
 * ``end_on_violation``: terminate an episode when the product enters a trap
-  state of the LDGBA; default ``spec.training.get("end_on_violation", True)``.
+  state of the LDGBA; default as ``random_start``.
 * ``steps``: the episode length (``truncated`` after that many steps);
-  default ``spec.training.get("steps", 800)``.
+  default as ``random_start``.
 
 Attributes: ``num_envs``, ``num_actions`` (physical moves first, then one per
 epsilon-jump target), ``num_physical``, ``num_cells`` (observations are
@@ -105,13 +105,16 @@ def start_cells(product: Product, random_start: bool) -> tuple[int, ...]:
 
 
 def resolve_options(spec: Spec, random_start, end_on_violation, steps) -> tuple[bool, bool, int]:
+    """The env's options: the arguments given, else the spec's ``training`` values, else the options table's."""
+    from ethiplan.spec.options import DEFAULTS
+
     training = spec.training or {}
     if random_start is None:
-        random_start = bool(training.get("random_start", False))
+        random_start = bool(training.get("random_start", DEFAULTS.random_start))
     if end_on_violation is None:
-        end_on_violation = bool(training.get("end_on_violation", True))
+        end_on_violation = bool(training.get("end_on_violation", DEFAULTS.end_on_violation))
     if steps is None:
-        steps = int(training.get("steps", 800))
+        steps = int(training.get("steps", DEFAULTS.steps))
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
     return bool(random_start), bool(end_on_violation), int(steps)

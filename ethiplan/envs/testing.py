@@ -56,7 +56,11 @@ def make_spec(
     training: dict | None = None,
     name: str = "test",
 ) -> Spec:
-    """A :class:`Spec` built in code (the parser's job, done by hand)."""
+    """A :class:`Spec` built in code (the parser's job, done by hand).
+
+    Episodes start at ``start`` unless ``training`` sets ``random_start``
+    (the options table's default is a random start; tests pin the start).
+    """
     labels = labels if labels is not None else {"a": ("a",), "b": ("b",), "c": ("1", "2")}
     return Spec(
         name=name,
@@ -70,7 +74,7 @@ def make_spec(
         hard=tuple(LtlText(h) for h in hard),
         soft=tuple(SoftNorm(label, reward) for label, reward in soft),
         rewards=Rewards(accept, step),
-        training=dict(training or {"gamma": 0.95, "steps": 800}),
+        training={"random_start": False, **(training or {"gamma": 0.95, "steps": 800})},
     )
 
 

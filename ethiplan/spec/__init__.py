@@ -2,7 +2,7 @@
 
 ``parse.py`` holds the Lark grammar's front end (text -> located raw sections,
 syntax errors), ``validate.py`` every semantic check (raw sections -> a
-:class:`Spec`), ``training.py`` the table of training options, ``dump.py``
+:class:`Spec`), ``options.py`` the table of training options, ``dump.py``
 the inverse (:func:`dumps`), and ``model.py`` the frozen dataclasses the rest
 of ethiplan reads.
 """

@@ -8,7 +8,7 @@ differ from their defaults.
 from __future__ import annotations
 
 from ethiplan.spec.model import Spec
-from ethiplan.spec.training import defaults
+from ethiplan.spec.options import defaults
 
 
 def _quote(text: str) -> str:

@@ -159,7 +159,7 @@ class Spec:
 
     ``start`` is a tuple of cells, or the string ``"random"`` (uniform over the
     free cells). ``training`` holds the resolved ``training`` section: every
-    known option with its default filled in (see ``ethiplan.spec.training``).
+    known option with its default filled in (see ``ethiplan.spec.options``).
     """
 
     name: str

@@ -16,7 +16,7 @@ from pathlib import PurePath
 from typing import Any
 
 from ethiplan.errors import LtlSyntaxError, SourceLocation, SpecError
-from ethiplan.spec import training as training_options
+from ethiplan.spec import options as training_options
 from ethiplan.spec.model import (
     Cell,
     Grid,
@@ -338,9 +338,9 @@ def _training(ck: _Checker, section: RawSection | None) -> dict[str, Any]:
         if key.value in given:
             raise ck.error(f"training option '{key.value}' given twice", key, f"first given at line {given[key.value].span.line}")
         try:
-            values[key.value] = training_options.coerce(key.value, value.value, value.kind)
+            values[key.value] = training_options.spec_value(key.value, value.value, value.kind)
         except training_options.OptionError as exc:
-            where = key if key.value not in training_options.OPTIONS else value
+            where = key if key.value not in training_options.SPEC_OPTIONS else value
             raise ck.error(exc.message, where, exc.hint) from None
         given[key.value] = key
     problem = training_options.cross_check(values)

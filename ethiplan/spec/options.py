@@ -1,0 +1,345 @@
+"""Every option of a training run, in one typed table (CleanRL style).
+
+:class:`TrainingOptions` is the table. Each field is one option, with its
+type, its default (the paper's value where the paper gives one), its allowed
+range and a one-line doc; the spec's ``training`` section, ``--config
+FILE.yaml``, the ``ethiplan train`` flags, ``ethiplan check`` and the README
+all read it from here. A field's ``scope`` says where it may be set:
+
+* ``"spec"``: the hyper-parameters of Algorithm 1 and of the learner; a
+  ``.eth`` file's ``training`` section, a YAML file or the command line;
+* ``"run"``: how one run executes (device, threads, time limit, checkpoint
+  period, ``--shield``); a YAML file or the command line only, so a spec
+  describes the same learning problem on any machine.
+
+A field with a ``flag`` is also an ``ethiplan train`` option
+(:func:`cli_options`).
+
+Resolution order (later wins, :func:`resolve`): the defaults, the spec's
+``training`` section, the ``--config`` YAML file, the command line. Every
+value goes through one validator, :func:`check_option`, so a bad value reads
+the same wherever it was written; only the location differs (a line and
+column in a spec, the file name of a YAML file, ``command line``).
+
+This module imports neither torch nor gymnasium (``ethiplan --help`` reads it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from ethiplan.errors import ConfigError
+
+Scope = Literal["spec", "run"]
+
+DEVICES = ("auto", "cpu", "cuda")
+
+# ``epsilon_decay_steps: 0`` decays over this fraction of the step budget.
+EPSILON_BUDGET_FRACTION = 0.5
+
+
+def option(default: Any, doc: str, *, low: float | None = None, high: float | None = None, scope: Scope = "spec",
+           flag: str | None = None, flag_value: Any = None, flag_help: str | None = None) -> Any:
+    """A table field: its default, one-line doc and allowed range.
+
+    Args:
+        default: the value when nothing sets the option.
+        doc: one line, lower case; the help text of the README, ``check`` and the flag.
+        low, high: the closed range of a number (None: unbounded).
+        scope: ``"spec"`` (any source) or ``"run"`` (YAML and command line only).
+        flag: the ``ethiplan train`` flag, e.g. ``"--envs"``, or
+            ``"--automaton-aware/--task-unaware"`` for a pair of switches.
+        flag_value: for a one-way switch (``--shield``, ``--no-early-stop``):
+            the value it sets when given.
+        flag_help: the flag's help when ``doc`` does not read right for it
+            (a one-way switch that turns an option off).
+    """
+    return field(default=default, metadata={"doc": doc, "low": low, "high": high, "scope": scope, "flag": flag,
+                                            "flag_value": flag_value, "flag_help": flag_help})
+
+
+@dataclass(frozen=True)
+class TrainingOptions:
+    """Hyper-parameters of Algorithm 1 (deep recurrent Q-learning on the product) and the options of a run."""
+
+    episodes: int = option(25000, "number of training episodes E", low=1, flag="--episodes")
+    steps: int = option(800, "steps per episode N", low=1, flag="--steps")
+    obs_history: int = option(5, "length p of the observation sequence fed to the network", low=1)
+    label_history: int = option(3, "length k of the label sequence fed to the network", low=1)
+    batch: int = option(32, "mini-batch size M of each training update", low=1)
+    target_update: int = option(50, "steps K between copies of Q_e into the target network Q_t", low=1)
+    gamma: float = option(0.95, "discount factor gamma", low=0.0, high=1.0)
+    learning_rate: float = option(1e-3, "learning rate alpha of the optimiser", low=0.0)
+    epsilon_start: float = option(1.0, "exploration rate epsilon at the first step", low=0.0, high=1.0)
+    epsilon_end: float = option(0.05, "exploration rate epsilon after the decay", low=0.0, high=1.0)
+    replay_size: int = option(100_000, "capacity of the replay memory D, in transitions", low=1)
+    seed: int = option(0, "seed of the run's random generators", low=0, flag="--seed")
+    random_start: bool = option(True, "start each episode in a random cell (Algorithm 1, line 7)")
+    end_on_violation: bool = option(True, "end an episode when the automaton reaches its trap")
+    # Options the paper leaves open (the learner of ethiplan.agent; see docs/training.md).
+    num_envs: int = option(16, "parallel environment copies collected together (one batched forward)", low=1,
+                           flag="--envs")
+    updates_per_step: float = option(1.0, "gradient updates per step of all copies (fractions: every k-th step)",
+                                     low=0.0)
+    learning_starts: int = option(2_000, "environment steps of collection before the first update", low=0)
+    epsilon_decay_steps: int = option(
+        60_000, "environment steps of the linear epsilon decay (0: half the step budget)", low=0)
+    max_env_steps: int = option(300_000, "environment-step budget of the run (0: episodes x steps)", low=0,
+                                flag="--max-env-steps")
+    n_step: int = option(5, "n of the n-step return targets (1: Algorithm 1's one-step target)", low=1)
+    double_dqn: bool = option(True, "Double DQN targets: the evaluation net picks, the target net values")
+    huber: bool = option(True, "Huber (smooth L1) loss instead of the squared TD error")
+    grad_clip: float = option(10.0, "clip the gradient norm to this (0: no clipping)", low=0.0)
+    obs_hidden: int = option(64, "LSTM units of the observation sequence", low=1)
+    label_hidden: int = option(16, "LSTM units of the label sequence", low=1)
+    fc_hidden: int = option(64, "units of each fully connected hidden layer", low=1)
+    fc_layers: int = option(2, "fully connected hidden layers after the concatenation", low=0)
+    automaton_aware: bool = option(False, "feed the automaton state q and the frontier to the Q-head too",
+                                   flag="--automaton-aware/--task-unaware")
+    eval_every: int = option(5_000, "environment steps between greedy evaluations (0: none)", low=0)
+    eval_episodes: int = option(20, "episodes of each greedy evaluation (from the spec's start)", low=1)
+    eval_steps: int = option(0, "steps of an evaluation episode (0: enough for eval_cycles optimal cycles)", low=0)
+    eval_cycles: int = option(2, "complete task cycles an evaluation episode must show", low=1)
+    eval_tolerance: float = option(0.15, "a cycle may be this much longer than the optimal one", low=0.0)
+    eval_success: float = option(0.95, "fraction of evaluation episodes that must follow the optimal cycle",
+                                 low=0.0, high=1.0)
+    early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
+                              flag="--no-early-stop", flag_value=False,
+                              flag_help="Train for the whole budget, even once the policy is optimal.")
+    absorbing_trap: bool = option(
+        True, "a violation's target adds the trap's value (the step cost forever), not 0: ending an episode never "
+              "saves costs")
+    # -- Options of a run (YAML file or command line only) --
+    device: str = option("auto", "torch device: auto (cuda if available), cpu or cuda", scope="run", flag="--device")
+    threads: int = option(1, "torch CPU threads (small networks run fastest on one)", low=1, scope="run")
+    time_limit: float = option(0.0, "stop after this many seconds of training (0: no limit)", low=0.0, scope="run",
+                               flag="--time-limit")
+    checkpoint_every: int = option(20_000, "environment steps between checkpoints (0: only at the end)", low=0,
+                                   scope="run")
+    log_every: int = option(2_000, "environment steps between progress reports", low=1, scope="run")
+    shield: bool = option(False, "restrict every action to the belief-support shield of the hard norms "
+                                 "(docs/shield.md)", scope="run", flag="--shield", flag_value=True)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @property
+    def budget_steps(self) -> int:
+        """The run's environment-step budget: ``episodes * steps``, capped by ``max_env_steps``."""
+        total = int(self.episodes) * int(self.steps)
+        cap = int(self.max_env_steps)
+        return min(total, cap) if cap > 0 else total
+
+    @property
+    def epsilon_steps(self) -> int:
+        """The length of the linear epsilon decay, in environment steps."""
+        if self.epsilon_decay_steps > 0:
+            return int(self.epsilon_decay_steps)
+        return max(1, int(EPSILON_BUDGET_FRACTION * self.budget_steps))
+
+    def epsilon_at(self, env_steps: int) -> float:
+        """The exploration rate after ``env_steps`` environment steps (linear decay)."""
+        frac = min(1.0, env_steps / self.epsilon_steps)
+        return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+
+FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(TrainingOptions)}
+"""Option name -> its field (``.type`` as a string, ``.default``, ``.metadata``)."""
+
+SPEC_OPTIONS: dict[str, dataclasses.Field] = {k: f for k, f in FIELDS.items() if f.metadata["scope"] == "spec"}
+"""The options a spec's ``training`` section may set."""
+
+DEFAULTS = TrainingOptions()
+"""Every option at its default (the one place a default is written)."""
+
+
+def defaults(scope: Scope | None = "spec") -> dict[str, Any]:
+    """The options of ``scope`` (None: all) at their defaults; ``Spec.training`` starts from ``defaults()``."""
+    return {k: getattr(DEFAULTS, k) for k, f in FIELDS.items() if scope is None or f.metadata["scope"] == scope}
+
+
+class OptionError(ValueError):
+    """A training option's key or value is wrong; ``hint`` says what would do.
+
+    The caller adds where the value was written (:class:`~ethiplan.errors.SpecError`
+    for a spec, :class:`~ethiplan.errors.ConfigError` otherwise).
+    """
+
+    def __init__(self, message: str, hint: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.hint = hint
+
+
+def type_name(f: dataclasses.Field) -> str:
+    """``int``, ``float``, ``bool`` or ``str``: the type of an option."""
+    return f.type if isinstance(f.type, str) else f.type.__name__
+
+
+def _range_text(low: float | None, high: float | None) -> str:
+    if low is not None and high is not None:
+        return f"in [{low:g}, {high:g}]"
+    return f"at least {low:g}" if low is not None else f"at most {high:g}"
+
+
+def check_option(key: str, value: Any, scope: Scope | None = None) -> Any:
+    """``value`` as the type of option ``key``, range-checked: the one validator of every source.
+
+    ``scope="spec"`` refuses the run options (a spec's ``training`` section);
+    None accepts every option (YAML and the command line). Booleans may be
+    written ``true``/``false`` (any case); an integer option takes an
+    integral number (``1e3``, ``1000.0``).
+
+    Raises:
+        OptionError: unknown key, wrong type, out of range, or a run option in a spec.
+    """
+    known = SPEC_OPTIONS if scope == "spec" else FIELDS
+    if key not in known:
+        if key in FIELDS:
+            flag = FIELDS[key].metadata["flag"]
+            raise OptionError(f"training option '{key}' cannot be set in a spec (it belongs to a run)",
+                              f"set it with {flag + ' or ' if flag else ''}--config FILE.yaml")
+        close = difflib.get_close_matches(key, known, n=1)
+        hint = f"did you mean '{close[0]}'?" if close else "known options: " + ", ".join(known)
+        raise OptionError(f"unknown training option '{key}'", hint)
+    f = FIELDS[key]
+    typ = type_name(f)
+    doc_hint = f"{key}: {f.metadata['doc']}"
+    if typ == "bool":
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        if not isinstance(value, bool):
+            raise OptionError(f"training option '{key}' must be true or false, got {value!r}")
+        return value
+    if typ == "str":
+        if not isinstance(value, str):
+            raise OptionError(f"training option '{key}' must be a string, got {value!r}", doc_hint)
+        if key == "device" and value not in DEVICES and not value.startswith("cuda:"):
+            raise OptionError(f"training option 'device' must be auto, cpu, cuda or cuda:N, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise OptionError(f"training option '{key}' must be a number, got {value!r}", doc_hint)
+    if not math.isfinite(value):
+        raise OptionError(f"training option '{key}' must be a finite number, got {value!r}")
+    if typ == "int":
+        if isinstance(value, float) and not value.is_integer():
+            raise OptionError(f"training option '{key}' must be an integer, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+    low, high = f.metadata["low"], f.metadata["high"]
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise OptionError(f"training option '{key}' must be {_range_text(low, high)}, got {value!r}", doc_hint)
+    return value
+
+
+def spec_value(key: str, text: str, kind: str) -> Any:
+    """The value of option ``key`` written in a spec as ``text`` (a NUMBER, NAME or STRING token).
+
+    Raises:
+        OptionError: as :func:`check_option` with ``scope="spec"``.
+    """
+    value: Any = text
+    if kind == "NUMBER":
+        body = text.lstrip("+-")
+        value = int(text) if body.isdigit() else float(text)
+    return check_option(key, value, "spec")
+
+
+def cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
+    """Constraints between options: ``(key to blame, message)`` or ``None``."""
+    if values["epsilon_end"] > values["epsilon_start"]:
+        return "epsilon_end", "epsilon_end must not exceed epsilon_start"
+    if values["replay_size"] < values["batch"]:
+        return "replay_size", "replay_size must be at least the batch size"
+    return None
+
+
+def _config_error(source: str, exc: OptionError) -> ConfigError:
+    hint = f" ({exc.hint})" if exc.hint else ""
+    return ConfigError(f"{source}: {exc.message}{hint}")
+
+
+def check_values(values: dict[str, Any], source: str) -> dict[str, Any]:
+    """Every entry of ``values`` through :func:`check_option` (any scope).
+
+    Raises:
+        ConfigError: the first bad entry, its message prefixed with ``source``.
+    """
+    out = {}
+    for key, value in values.items():
+        try:
+            out[str(key)] = check_option(str(key), value)
+        except OptionError as exc:
+            raise _config_error(source, exc) from None
+    return out
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    """The options of a YAML file (a mapping of option names to values), checked.
+
+    Raises:
+        ConfigError: the file cannot be read, is not YAML or not a mapping, or holds a bad option.
+    """
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config file: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of option names to values")
+    return check_values(data, str(path))
+
+
+def resolve(spec_training: dict | None, yaml_options: dict | None = None,
+            overrides: dict | None = None) -> TrainingOptions:
+    """The run's options: defaults < spec ``training`` < YAML < command line.
+
+    ``spec_training`` is a spec's (validated) ``training`` dict; keys the
+    table does not know are ignored. ``yaml_options`` and ``overrides`` are
+    checked (:func:`check_option`); ``overrides`` entries that are ``None``
+    are ignored (an option not given).
+
+    Raises:
+        ConfigError: an unknown or invalid option, or inconsistent options.
+    """
+    values = DEFAULTS.as_dict()
+    values.update({k: v for k, v in (spec_training or {}).items() if k in FIELDS})
+    values.update(check_values(yaml_options or {}, "config"))
+    values.update(check_values({k: v for k, v in (overrides or {}).items() if v is not None}, "command line"))
+    problem = cross_check(values)
+    if problem is not None:
+        raise ConfigError(problem[1])
+    return TrainingOptions(**values)
+
+
+def to_yaml(options: TrainingOptions, extra: dict[str, Any] | None = None) -> str:
+    """``config.yaml`` of a run folder: every resolved option, then ``extra`` (versions, ...)."""
+    import yaml
+
+    data = dict(options.as_dict())
+    if extra:
+        data.update(extra)
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+def options_markdown() -> str:
+    """The spec's options as a Markdown table (the README's copy is checked against it)."""
+
+    def shown(value: Any) -> str:
+        return ("true" if value else "false") if isinstance(value, bool) else repr(value)
+
+    lines = ["| option | type | default | meaning |", "|---|---|---|---|"]
+    for name, f in SPEC_OPTIONS.items():
+        lines.append(f"| `{name}` | {type_name(f)} | {shown(f.default)} | {f.metadata['doc']} |")
+    return "\n".join(lines) + "\n"
