@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ethiplan.eval.report import evaluate_policy, spec_differences
+from ethiplan.eval.report import evaluate_policy
+from ethiplan.spec.compare import spec_differences
 from ethiplan.cli import app
 from ethiplan.product.grid import Move
 from ethiplan.product.product import build_product, translate_spec

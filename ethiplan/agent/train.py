@@ -107,12 +107,17 @@ class Trainer:
     def __init__(self, spec, config: TrainingOptions, *, ldgba=None, product=None, reference: Reference | None = None,
                  shield=None):
         from ethiplan.envs.batched import BatchedProductEnv
-        from ethiplan.product.product import build_product, translate_spec
 
         self.spec, self.cfg = spec, config
         if product is None:
-            ldgba = ldgba if ldgba is not None else translate_spec(spec)
-            product = build_product(spec, ldgba)
+            if ldgba is not None:
+                from ethiplan.product.product import build_product
+
+                product = build_product(spec, ldgba)
+            else:
+                from ethiplan.compile import compile_spec
+
+                product = compile_spec(spec).product
         self.product = product
         self.reference = reference if reference is not None else self._reference()
         torch.set_num_threads(config.threads)

@@ -20,12 +20,11 @@ SIZES = (1, 64, 1024)
 
 
 def _load(name: str):
-    from ethiplan.automata.translate import translate
-    from ethiplan.product.product import build_product
+    from ethiplan.compile import compile_spec
     from ethiplan.spec import load_spec
 
-    spec = load_spec(SPECS / f"{name}.eth")
-    return spec, build_product(spec, translate(spec.formula_text()))
+    compiled = compile_spec(load_spec(SPECS / f"{name}.eth"))
+    return compiled.spec, compiled.product
 
 
 def batched_rate(spec, product, num_envs: int, seconds: float) -> float:

@@ -106,37 +106,34 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     import torch
 
     from ethiplan import __version__
-    from ethiplan.spec import options as configmod
-    from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import train
-    from ethiplan.eval.report import evaluate_policy, load_run, optimal_rollout, run_policy
-    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.compile import compile_spec
+    from ethiplan.eval.report import evaluate_policy, optimal_rollout, run_policy
+    from ethiplan.runs import create_run, open_run
+    from ethiplan.spec.options import resolve
     from ethiplan.eval.judge import rollout
     from ethiplan.viz.routes import split_legs
     from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
     from ethiplan.spec import load_spec
-    from ethiplan.verify import analyse
 
-    spec = load_spec(specs / f"{name}.eth")
-    ldgba = translate_spec(spec)
-    product = build_product(spec, ldgba)
-    cfg = configmod.resolve(spec.training, {}, {"seed": seed, "time_limit": time_limit, "device": "cpu"})
+    compiled = compile_spec(load_spec(specs / f"{name}.eth"))
+    spec, product = compiled.spec, compiled.product
+    cfg = resolve(spec.training, {}, {"seed": seed, "time_limit": time_limit, "device": "cpu"})
     out = runs / name
     if out.exists():
         shutil.rmtree(out)
-    folder = RunFolder(out)
-    folder.create(spec.source, configmod.to_yaml(cfg, {"ethiplan_version": __version__,
-                                                       "torch_version": str(torch.__version__),
-                                                       "spec": str(specs / f"{name}.eth")}))
+    folder = create_run(out, compiled, cfg, extra={"ethiplan_version": __version__,
+                                                   "torch_version": str(torch.__version__),
+                                                   "spec": str(specs / f"{name}.eth")})
     log(f"[{name}] training (seed {seed}, at most {time_limit:g} s, {cfg.budget_steps:,d} steps)")
     try:
-        result = train(spec, cfg, ldgba=ldgba, folder=folder)
+        result = train(spec, cfg, folder=folder)  # the Trainer reuses the compiled product
     finally:
         folder.close()
     log(f"[{name}] {result.status} after {result.env_steps:,d} steps, {result.seconds:.1f} s")
     torch.set_num_threads(1)
-    loaded = load_run(out, spec, product)
-    analysis = analyse(spec, ldgba, gamma=loaded.gamma)
+    loaded = open_run(out, spec)
+    analysis = compiled.analysis_at(loaded.gamma)
     steps = int(spec.training.get("steps", 800))
     report = evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps, seed=seed,
                              random_steps=loaded.obs_history, obs_history=loaded.obs_history,

@@ -32,12 +32,11 @@ SEEDS = (0, 1, 2)
 
 
 def _product(name: str):
-    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.compile import compile_spec
     from ethiplan.spec import load_spec
 
-    spec = load_spec(SPECS / f"{name}.eth")
-    ldgba = translate_spec(spec)
-    return spec, ldgba, build_product(spec, ldgba)
+    compiled = compile_spec(load_spec(SPECS / f"{name}.eth"))
+    return compiled.spec, compiled.ldgba, compiled.product
 
 
 def construction(name: str, repeats: int = 5) -> list[dict]:

@@ -26,14 +26,13 @@ def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> 
     """Train ``specs/<name>.eth`` once per seed; one result dict per run."""
     from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer, train
-    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.compile import compile_spec
     from ethiplan.eval.judge import optimal_reference
     from ethiplan.spec import load_spec
 
-    spec = load_spec(SPECS / f"{name}.eth")
-    ldgba = translate_spec(spec)
-    product = build_product(spec, ldgba)
-    reference = optimal_reference(spec, ldgba)
+    compiled = compile_spec(load_spec(SPECS / f"{name}.eth"))
+    spec, product = compiled.spec, compiled.product
+    reference = optimal_reference(spec, compiled.ldgba)
     out = []
     for seed in seeds:
         cfg = resolve(spec.training, None, {"seed": seed, "automaton_aware": aware, "device": "cpu",

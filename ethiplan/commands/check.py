@@ -61,11 +61,11 @@ def verify(spec: Spec, summary: dict[str, Any]):
 
     Returns the LDGBA (for ``--hoa``) and the :class:`~ethiplan.verify.Analysis`.
     """
-    from ethiplan.automata import automaton_summary, translate
-    from ethiplan.verify import analyse
+    from ethiplan.automata import automaton_summary
+    from ethiplan.compile import compile_spec
 
-    ldgba = translate(spec.formula_text())
-    analysis = analyse(spec, ldgba)
+    compiled = compile_spec(spec)
+    ldgba, analysis = compiled.ldgba, compiled.analysis
     summary["automaton"] = automaton_summary(ldgba)
     result = analysis.to_dict()
     # The spec's own ``start`` (possibly "random") stays; the cells the

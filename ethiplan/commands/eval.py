@@ -75,23 +75,18 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
               shield: bool = False):
     import torch
 
-    from ethiplan.eval.report import evaluate_policy, load_run, run_policy
-    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.compile import compile_spec
+    from ethiplan.eval.report import evaluate_policy, run_policy
+    from ethiplan.runs import open_run, setup_shield
     from ethiplan.spec import load_spec
-    from ethiplan.verify import analyse
 
     torch.set_num_threads(1)  # small networks: one thread is fastest, and leaves the others free
-    spec = load_spec(spec_path)
-    ldgba = translate_spec(spec)
-    product = build_product(spec, ldgba)
-    loaded = load_run(run, spec, product)
-    analysis = analyse(spec, ldgba, gamma=loaded.gamma)
+    compiled = compile_spec(load_spec(spec_path))
+    loaded = open_run(run, compiled.spec)
+    spec, product, analysis = compiled.spec, compiled.product, compiled.analysis_at(loaded.gamma)
     steps = steps if steps is not None else int(spec.training.get("steps", 800))
-    the_shield = None
-    if shield:  # the run folder's shield.npz when it fits (training wrote it), else built now
-        from ethiplan.shield import default_start_sets, load_or_build
-
-        the_shield, _ = load_or_build(product, default_start_sets(product), run)
+    # the run folder's shield.npz when it fits (training wrote it), else built now
+    the_shield = setup_shield(compiled, None, run).shield if shield else None
     return evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps,
                            seed=seed, random_steps=loaded.obs_history, obs_history=loaded.obs_history,
                            label_history=loaded.label_history, gamma=loaded.gamma, window=window,

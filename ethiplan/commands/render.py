@@ -104,22 +104,21 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     """The text figure and a function that writes the same figure to a file."""
     import math
 
+    from ethiplan.compile import compile_spec
     from ethiplan.eval.report import optimal_rollout, optimum_of
-    from ethiplan.product.product import build_product, translate_spec
     from ethiplan.viz.routes import draw_comparison, draw_route, split_legs
-    from ethiplan.verify import analyse
 
-    ldgba = translate_spec(spec)
-    product = build_product(spec, ldgba)
+    compiled = compile_spec(spec)
+    product = compiled.product
     loaded = None
     if run is not None:
         import torch
 
-        from ethiplan.eval.report import load_run
+        from ethiplan.runs import open_run
 
         torch.set_num_threads(1)
-        loaded = load_run(run, spec, product)
-    analysis = analyse(spec, ldgba, gamma=loaded.gamma if loaded else None)
+        loaded = open_run(run, spec)
+    analysis = compiled.analysis_at(loaded.gamma if loaded else None)
     if not analysis.feasible:
         raise EthiplanError(f"{spec.path}: no optimal route: {analysis.reason}")
     opt = optimum_of(analysis)

@@ -1,21 +1,33 @@
 """``ethiplan train SPEC``: deep recurrent Q-learning on the spec's product POMDP (Algorithm 1).
 
-A thin layer over :func:`ethiplan.agent.train.train`: resolve the options,
-set up or reopen the run folder, show progress (rich on a terminal, plain log
-lines otherwise), turn Ctrl-C into a clean stop, and print the learned route.
-torch is imported inside the function body only, so ``ethiplan --help`` stays fast.
+A thin layer over the library: resolve the options
+(:func:`ethiplan.spec.options.resolve`), compile the spec
+(:func:`ethiplan.compile.compile_spec`), create or resume the run folder and
+set up the shield (:mod:`ethiplan.runs`), train
+(:func:`ethiplan.agent.train.train`), and show progress (rich on a terminal,
+plain log lines otherwise); Ctrl-C becomes a clean stop.
+
+The training flags are not declared here: every option of
+:class:`~ethiplan.spec.options.TrainingOptions` with a ``flag`` becomes one
+(:func:`option_parameters`), its help text taken from the table. torch is
+imported inside the function body only, so ``ethiplan --help`` stays fast.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import signal
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
 from ethiplan.commands.common import fail, stderr, stdout
 from ethiplan.errors import EthiplanError
+from ethiplan.spec.options import FIELDS, type_name
+
+_PYTHON_TYPES = {"int": int, "float": float, "str": str, "bool": bool}
 
 
 def _default_out(spec_path: Path) -> Path:
@@ -27,120 +39,128 @@ def _default_out(spec_path: Path) -> Path:
     return out
 
 
+def _flag_help(name: str) -> str:
+    f = FIELDS[name]
+    if f.metadata["flag_help"]:
+        return f.metadata["flag_help"]
+    doc, default = f.metadata["doc"], f.default
+    text = f"{doc[0].upper()}{doc[1:]}"
+    if f.metadata["flag_value"] is not None:  # a switch: off unless given
+        return f"{text}."
+    shown = ("true" if default else "false") if isinstance(default, bool) else f"{default}"
+    return f"{text} (default: {'the spec' + chr(39) + 's, else ' if f.metadata['scope'] == 'spec' else ''}{shown})."
+
+
+def option_parameters() -> list[inspect.Parameter]:
+    """The typer parameters of the options table's flags, in the table's order.
+
+    A value flag (``--seed N``) or a pair of switches
+    (``--automaton-aware/--task-unaware``) defaults to None: not given, so
+    the spec's or the YAML file's value stands. A one-way switch
+    (``--shield``, ``--no-early-stop``) is a plain boolean flag that sets its
+    ``flag_value`` when given.
+    """
+    params = []
+    for name, f in FIELDS.items():
+        flag = f.metadata["flag"]
+        if flag is None:
+            continue
+        option = typer.Option(flag, help=_flag_help(name), show_default=False)
+        if f.metadata["flag_value"] is not None:
+            annotation, default = Annotated[bool, option], False
+        else:
+            annotation, default = Annotated[Optional[_PYTHON_TYPES[type_name(f)]], option], None
+        params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation))
+    return params
+
+
+def overrides_of(values: dict[str, Any]) -> dict[str, Any]:
+    """The command-line options given: option name -> value (None: not given)."""
+    out = {}
+    for name, value in values.items():
+        set_to = FIELDS[name].metadata["flag_value"]
+        out[name] = (set_to if value else None) if set_to is not None else value
+    return out
+
+
+def with_option_flags(command):
+    """``command(..., overrides=dict)`` as a typer command that also takes the options table's flags."""
+    own = inspect.signature(command, eval_str=True)
+    flags = option_parameters()
+    names = {p.name for p in flags}
+    params = [p for p in own.parameters.values() if p.name != "overrides"]
+    signature = own.replace(parameters=params + flags)
+
+    @functools.wraps(command)
+    def wrapper(**kwargs):
+        options = {k: kwargs.pop(k) for k in list(kwargs) if k in names}
+        return command(**kwargs, overrides=overrides_of(options))
+
+    wrapper.__signature__ = signature
+    wrapper.__annotations__ = {p.name: p.annotation for p in signature.parameters.values()}
+    del wrapper.__wrapped__  # typer must read the signature above, not the wrapped function's
+    return wrapper
+
+
+@with_option_flags
 def train(
     spec: Annotated[
         Optional[Path], typer.Argument(help="The spec file (.eth) to train on (optional with --resume).",
                                        show_default=False, metavar="SPEC")
     ] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder (default: runs/<spec name>).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of every random generator of the run.")] = None,
-    episodes: Annotated[Optional[int], typer.Option("--episodes", help="Training episodes E (cap).")] = None,
-    steps: Annotated[Optional[int], typer.Option("--steps", help="Steps per episode N.")] = None,
-    envs: Annotated[Optional[int], typer.Option("--envs", help="Parallel environment copies.")] = None,
-    max_env_steps: Annotated[
-        Optional[int], typer.Option("--max-env-steps", help="Environment-step budget (0: episodes x steps).")
-    ] = None,
-    time_limit: Annotated[
-        Optional[float], typer.Option("--time-limit", help="Stop after this many seconds of training.")
-    ] = None,
     config: Annotated[
         Optional[Path], typer.Option("--config", help="A YAML file of training options (any option).")
     ] = None,
     resume: Annotated[
         Optional[Path], typer.Option("--resume", help="Continue the run in this folder from its checkpoint.")
     ] = None,
-    automaton_aware: Annotated[
-        Optional[bool], typer.Option("--automaton-aware/--task-unaware",
-                                     help="Feed the automaton state to the network (default: unaware, as the paper).")
-    ] = None,
-    device: Annotated[Optional[str], typer.Option("--device", help="auto, cpu or cuda.")] = None,
-    no_early_stop: Annotated[
-        bool, typer.Option("--no-early-stop", help="Train for the whole budget, even once the policy is optimal.")
-    ] = False,
     plain: Annotated[bool, typer.Option("--plain", help="Plain log lines instead of the live display.")] = False,
-    shield: Annotated[
-        bool, typer.Option("--shield", help="Safe learning: only actions that keep the hard norms for sure, "
-                                            "given the belief support (docs/shield.md).")
-    ] = False,
+    *,
+    overrides: dict,
 ) -> None:
     """Learn a policy that completes the task, never breaks a hard norm and weighs the soft ones."""
     try:
-        _train(spec, out, seed, episodes, steps, envs, max_env_steps, time_limit, config, resume,
-               automaton_aware, device, no_early_stop, plain, shield)
+        _train(spec, out, config, resume, plain, overrides)
     except EthiplanError as err:
         fail(err)
 
 
-def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limit, config_path, resume,
-           automaton_aware, device, no_early_stop, plain, shield=False) -> None:
+def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional[Path], resume: Optional[Path],
+           plain: bool, overrides: dict) -> None:
     import torch
 
     import ethiplan
-    from ethiplan.spec import options as configmod
-    from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import Trainer
     from ethiplan.agent.train import train as run_training
-    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.compile import compile_spec
     from ethiplan.errors import RunFolderError
-    from ethiplan.eval.judge import optimal_reference
-    from ethiplan.spec import load_spec, parse_spec
+    from ethiplan.runs import create_run, resume_run, setup_shield
+    from ethiplan.spec import load_spec
+    from ethiplan.spec.options import load_yaml, resolve
 
-    overrides = {
-        "seed": seed, "episodes": episodes, "steps": steps, "num_envs": envs, "max_env_steps": max_env_steps,
-        "time_limit": time_limit, "automaton_aware": automaton_aware, "device": device,
-        "early_stop": False if no_early_stop else None,
-        "shield": True if shield else None,
-    }
-    yaml_options = configmod.load_yaml(config_path) if config_path is not None else {}
+    yaml_options = load_yaml(config_path) if config_path is not None else {}
+    given = load_spec(spec_path) if spec_path is not None else None
     if resume is not None:
-        folder = RunFolder(resume)
-        source = folder.read_spec_source()
-        spec = parse_spec(source, str(resume / "spec.eth"))
-        if spec_path is not None and Path(spec_path).read_text(encoding="utf-8") != source:
-            raise RunFolderError(f"{resume}: the run was trained on another spec than {spec_path}")
-        saved = folder.read_config()
-        saved = {k: v for k, v in saved.items() if k in configmod.FIELDS}
-        cfg = configmod.resolve(None, configmod.check_values(saved, str(resume / "config.yaml")) | yaml_options,
-                                overrides)
+        resumed = resume_run(resume, given, yaml_options, overrides)
+        compiled, cfg, folder_path = resumed.compiled, resumed.options, resume
     else:
-        if spec_path is None:
+        if given is None:
             raise RunFolderError("give a SPEC to train on, or --resume DIR to continue a run")
-        spec = load_spec(spec_path)
-        cfg = configmod.resolve(spec.training, yaml_options, overrides)
-        folder = RunFolder(out if out is not None else _default_out(Path(spec_path)))
-
-    ldgba = translate_spec(spec)
-    product = build_product(spec, ldgba)
-    reference = optimal_reference(spec, ldgba)
-    the_shield = None
-    if cfg.shield:  # built once per spec, cached in the run folder (shield.npz)
-        import time
-
-        from ethiplan.shield import default_start_sets, load_or_build
-
-        t0 = time.perf_counter()
-        the_shield, reused = load_or_build(product, default_start_sets(product, cfg.random_start),
-                                           folder.path if resume is not None else None)
-        shield_note = (f"shield: {the_shield.num_supports:,d} belief supports, "
-                       f"{'reused' if reused else f'built in {time.perf_counter() - t0:.2f} s'} "
-                       f"({folder.path / 'shield.npz'})")
-    trainer = Trainer(spec, cfg, product=product, reference=reference, shield=the_shield)
+        compiled = compile_spec(given)
+        cfg = resolve(given.training, yaml_options, overrides)
+        folder_path = out if out is not None else _default_out(Path(spec_path))
+    spec = compiled.spec
+    # Built once per spec, cached in the run folder (shield.npz); a fresh folder gets it when it is created.
+    shielded = setup_shield(compiled, cfg, folder_path if resume is not None else None) if cfg.shield else None
+    trainer = Trainer(spec, cfg, product=compiled.product, shield=shielded.shield if shielded else None)
     if resume is not None:
-        state = folder.load_checkpoint()
-        try:
-            trainer.load_state_dict(state)
-        except (KeyError, RuntimeError, ValueError, TypeError) as exc:
-            raise RunFolderError(f"{resume}/checkpoint.pt: does not match this run ({type(exc).__name__}: "
-                                 f"{str(exc).splitlines()[0][:200]})") from None
-        folder.truncate_metrics(trainer.episodes, trainer.env_steps)
+        folder = resumed.folder
+        resumed.restore(trainer)
     else:
         extra = {"ethiplan_version": ethiplan.__version__, "torch_version": str(torch.__version__),
                  "spec": str(spec_path)}
-        folder.create(spec.source, configmod.to_yaml(cfg, extra))
-        if the_shield is not None:
-            from ethiplan.shield import save_shield
-
-            save_shield(the_shield, folder.path / "shield.npz")
+        folder = create_run(folder_path, compiled, cfg, extra=extra, shield=shielded.shield if shielded else None)
 
     live = not plain and stdout.is_terminal
     display = _Display(cfg, live)
@@ -152,8 +172,11 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
         stop["requested"] = True
 
     previous = signal.signal(signal.SIGINT, on_sigint)
-    if the_shield is not None:
-        stdout.print(shield_note, markup=False, highlight=False, soft_wrap=True)
+    if shielded is not None:
+        stdout.print(f"shield: {shielded.shield.num_supports:,d} belief supports, "
+                     f"{'reused' if shielded.reused else f'built in {shielded.seconds:.2f} s'} "
+                     f"({folder.path / 'shield.npz'})", markup=False, highlight=False, soft_wrap=True)
+    reference = trainer.reference
     stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.length} steps through "
                  f"{', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the checkpoint)",
                  markup=False, highlight=False, soft_wrap=True)
@@ -164,7 +187,7 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
     finally:
         signal.signal(signal.SIGINT, previous)
         folder.close()
-    _report(result, trainer, folder, spec, product, cfg)
+    _report(result, trainer, folder, spec, compiled.product, cfg)
 
 
 def _fmt(x, spec="{:.2f}") -> str:

@@ -1,10 +1,8 @@
 """Evaluating a trained run folder against the exact optimum (``ethiplan eval``).
 
-:func:`load_run` opens an ``ethiplan train`` run folder and checks it against
-the spec a user names (the run's ``spec.eth`` must describe the same model:
-map, start, labels, actions, motion, observation, task, norms, rewards; the
-name, the comments and the ``training`` table may differ), :func:`evaluate_run`
-rolls its saved greedy policy out (:func:`ethiplan.eval.judge.rollout`: the
+:func:`ethiplan.runs.open_run` opens an ``ethiplan train`` run folder and
+checks it against the spec a user names; :func:`evaluate_run` rolls its saved
+greedy policy out (:func:`ethiplan.eval.judge.rollout`: the
 spec's start, noisy observations, the first p steps random) and measures it
 (:mod:`ethiplan.eval.metrics`) against :func:`ethiplan.verify.analyse`'s optimum.
 :func:`optimal_rollout` runs the optimal policy of the fully observable
@@ -18,102 +16,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from ethiplan.errors import RunFolderError
 from ethiplan.spec.model import Spec
 
-MODEL_FIELDS = ("grid", "start", "labels", "actions", "motion", "observation", "task", "hard", "soft", "rewards")
-"""The parts of a spec a trained policy depends on (compared by :func:`spec_differences`)."""
 
-
-def _model_view(spec: Spec, name: str):
-    value = getattr(spec, name)
-    if name == "labels":
-        return tuple((label.name, label.regions) for label in value)
-    if name == "task":
-        return value.text
-    if name == "hard":
-        return tuple(h.text for h in value)
-    if name == "soft":
-        return tuple((s.label, s.reward) for s in value)
-    return value
-
-
-def spec_differences(a: Spec, b: Spec) -> list[str]:
-    """The :data:`MODEL_FIELDS` in which two specs differ (empty: the same model)."""
-    return [name for name in MODEL_FIELDS if _model_view(a, name) != _model_view(b, name)]
-
-
-@dataclass
-class LoadedRun:
-    """A run folder opened for evaluation."""
-
-    path: Path
-    net: object
-    shape: object
-    config: dict
-    obs_history: int
-    label_history: int
-    gamma: float
-
-
-def _int_option(config: dict, key: str, default: int, where: Path) -> int:
-    value = config.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise RunFolderError(f"{where}: corrupt ({key} must be a positive integer, got {value!r})")
-    return value
-
-
-def load_run(run: str | Path, spec: Spec, product) -> LoadedRun:
-    """Open the run folder ``run`` trained on ``spec`` (see the module docstring).
-
-    Raises:
-        RunFolderError: the folder or one of its files is missing or corrupt,
-            it was trained on another model than ``spec``, or its network does
-            not fit the spec's product.
-    """
-    from ethiplan.agent.checkpoint import CONFIG, POLICY, RunFolder, load_policy
-    from ethiplan.errors import SpecError
-    from ethiplan.spec import parse_spec
-
-    path = Path(run)
-    if not path.is_dir():
-        raise RunFolderError(f"{path}: no such run folder (train one with `ethiplan train SPEC --out {path}`)")
-    folder = RunFolder(path)
-    source = folder.read_spec_source()
-    try:
-        trained = parse_spec(source, str(path / "spec.eth"))
-    except SpecError as err:
-        raise RunFolderError(f"{path}/spec.eth: corrupt, it does not parse:\n{err}") from None
-    differ = spec_differences(trained, spec)
-    if differ:
-        raise RunFolderError(
-            f"{path}: the run was trained on another spec than {spec.path} "
-            f"(its spec.eth differs in: {', '.join(differ)}); evaluate it with {path}/spec.eth, "
-            "or train on this spec")
-    config = folder.read_config()
-    where = path / CONFIG
-    obs_history = _int_option(config, "obs_history", 5, where)
-    label_history = _int_option(config, "label_history", 3, where)
-    gamma = config.get("gamma", spec.training.get("gamma", 0.95))
-    if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 < gamma <= 1:
-        raise RunFolderError(f"{where}: corrupt (gamma must lie in (0, 1], got {gamma!r})")
-    net, shape = load_policy(path / POLICY)
-    expected = {"num_cells": product.num_cells, "num_actions": product.num_actions,
-                "num_label_bits": len(spec.label_names), "obs_history": obs_history,
-                "label_history": label_history}
-    wrong = [f"{k} {getattr(shape, k)} (the spec needs {v})" for k, v in expected.items()
-             if getattr(shape, k) != v]
-    if wrong:
-        raise RunFolderError(f"{path / POLICY}: the network does not fit the spec: " + ", ".join(wrong))
-    return LoadedRun(path, net, shape, config, obs_history, label_history, float(gamma))
-
-
-def run_policy(loaded: LoadedRun):
-    """The greedy :data:`~ethiplan.eval.judge.Policy` of a loaded run (on the CPU)."""
+def run_policy(loaded):
+    """The greedy :data:`~ethiplan.eval.judge.Policy` of a :class:`~ethiplan.runs.RunHandle` (on the CPU)."""
     from ethiplan.eval.judge import network_policy
 
     return network_policy(loaded.net, loaded.shape, "cpu")

@@ -195,6 +195,7 @@ def analyse(
     end_on_violation: bool | None = None,
     tol: float = 1e-9,
     translate=None,
+    product: Product | None = None,
 ) -> Analysis:
     """Model-check ``spec`` (see the module docstring).
 
@@ -206,13 +207,14 @@ def analyse(
             (default the spec's training option, else True), as in the env.
         tol: the value-iteration tolerance (sup-norm error of the value).
         translate: the LTL translator for the infeasibility diagnosis.
+        product: ``build_product(spec, ldgba)`` when the caller has it (built when None).
     """
     training = spec.training or {}
     gamma = float(training.get("gamma", 0.95) if gamma is None else gamma)
     if end_on_violation is None:
         end_on_violation = bool(training.get("end_on_violation", True))
     ldgba = ldgba if ldgba is not None else translate_spec(spec)
-    product = build_product(spec, ldgba)
+    product = product if product is not None else build_product(spec, ldgba)
     sat = satisfaction(product)
     starts = product.start_cells or satisfiable_cells(product, sat) or tuple(range(product.num_cells))
     probability = float(np.mean([sat.at_start(s) for s in starts]))

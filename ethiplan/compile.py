@@ -1,0 +1,85 @@
+"""A spec compiled once: spec -> LDGBA -> product -> analysis (:func:`compile_spec`).
+
+Every command, benchmark and the learner start from the same chain: translate
+``task & hard`` into an LDGBA (:func:`ethiplan.automata.translate`), build the
+product with the grid POMDP (Definition 3, :func:`ethiplan.product.build_product`),
+and, when an optimum is needed, model-check the fully observable product
+(:func:`ethiplan.verify.analyse`). :func:`compile_spec` runs the chain once
+per spec object and keeps the result; the analysis is computed on first use
+(per discount), so a command that never needs the optimum never pays for it.
+
+The module sits beside the packages it ties together (product, verify) rather
+than inside one of them, so neither package imports the other back.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+from ethiplan.automata.ldgba import LDGBA
+from ethiplan.product.product import Product, build_product, translate_spec
+from ethiplan.spec.model import Spec
+
+_CACHE_SIZE = 16
+"""Compiled specs kept (a command holds one or two; the benchmarks a handful)."""
+
+_cache: OrderedDict[int, Compiled] = OrderedDict()
+_lock = threading.Lock()
+
+
+@dataclass(frozen=True, eq=False)
+class Compiled:
+    """A spec with its automaton and product, and its analyses computed on demand.
+
+    Attributes:
+        spec: the spec.
+        ldgba: the LDGBA of ``spec.formula_text()`` (``task & hard``).
+        product: the product POMDP of the spec's grid and ``ldgba``.
+    """
+
+    spec: Spec
+    ldgba: LDGBA
+    product: Product
+    _analyses: dict = field(default_factory=dict, init=False, repr=False)
+
+    @property
+    def analysis(self):
+        """:func:`ethiplan.verify.analyse` of the spec at its own discount (computed once)."""
+        return self.analysis_at(None)
+
+    def analysis_at(self, gamma: float | None = None):
+        """:func:`ethiplan.verify.analyse` at discount ``gamma`` (None: the spec's), computed once per discount."""
+        from ethiplan.verify import analyse
+
+        g = float(self.spec.training.get("gamma", 0.95) if gamma is None else gamma)
+        if g not in self._analyses:
+            self._analyses[g] = analyse(self.spec, self.ldgba, gamma=g, product=self.product)
+        return self._analyses[g]
+
+
+def compile_spec(spec: Spec) -> Compiled:
+    """The :class:`Compiled` form of ``spec``: built on the first call for this spec object, then reused.
+
+    Specs are kept by identity (a ``Spec`` holds dicts and is compared without
+    its training section, so equality is no cache key); the
+    :data:`_CACHE_SIZE` most recent ones stay.
+
+    Raises:
+        Whatever the translation raises for a formula it cannot translate.
+    """
+    key = id(spec)
+    with _lock:
+        hit = _cache.get(key)
+        if hit is not None and hit.spec is spec:
+            _cache.move_to_end(key)
+            return hit
+    ldgba = translate_spec(spec)
+    compiled = Compiled(spec, ldgba, build_product(spec, ldgba))
+    with _lock:
+        _cache[key] = compiled
+        _cache.move_to_end(key)
+        while len(_cache) > _CACHE_SIZE:
+            _cache.popitem(last=False)
+    return compiled
