@@ -26,17 +26,15 @@ class TrainedRun:
     evaluation: EvalCallback
 
 
-def optimum_reference(spec, product, gamma: float | None = None) -> Reference:
-    """The :class:`~ethiplan.eval.episodes.Reference` of a spec's product (model checking).
+def optimum_reference(compiled, gamma: float | None = None) -> Reference:
+    """The :class:`~ethiplan.eval.episodes.Reference` of a compiled spec at discount ``gamma`` (model checking).
 
     Raises:
         SpecError: the spec is infeasible (its located reason).
     """
-    from ethiplan.verify import analyse
-
-    analysis = analyse(spec, product.ldgba, **({"gamma": gamma} if gamma is not None else {}))
+    analysis = compiled.analysis_at(gamma)
     if not analysis.feasible:
-        raise analysis.infeasibility(spec)
+        raise analysis.infeasibility(compiled.spec)
     return reference_of(analysis)
 
 
@@ -59,7 +57,14 @@ def train_spec(spec, options, *, product=None, reference: Reference | None = Non
         trainer = Trainer(spec, options, product=product, shield=shield)
     product = trainer.product
     if reference is None:
-        reference = optimum_reference(spec, product, float(options.gamma))
+        from ethiplan.compile import compile_spec
+
+        compiled = compile_spec(spec)
+        if compiled.product is not product:  # a product built by hand: analyse that one
+            from ethiplan.compile import Compiled
+
+            compiled = Compiled(spec, product.ldgba, product)
+        reference = optimum_reference(compiled, float(options.gamma))
     evaluation = EvalCallback(spec, product, reference, options, folder=folder, shield=trainer.shield)
     result = train(spec, options, trainer=trainer, callbacks=[evaluation], callback=progress, stop=stop,
                    folder=folder)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from ethiplan.eval.report import evaluate_policy, spec_differences
+from ethiplan.eval.report import evaluate_policy
+from ethiplan.spec.compare import spec_differences
 from ethiplan.cli import app
 from ethiplan.product.grid import Move
 from ethiplan.product.product import build_product, translate_spec
@@ -167,7 +168,7 @@ def make_run(folder: Path, text: str = SHUTTLE_SPEC) -> Path:
     """A run folder as `ethiplan train` writes it, with an untrained network (tests replace the policy)."""
     import torch
 
-    from ethiplan.agent import config as configmod
+    from ethiplan.spec import options as configmod
     from ethiplan.agent.network import NetworkShape, build_network
 
     s = parse_spec(text, str(folder / "spec.eth"))

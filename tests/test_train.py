@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 
 from agent_fixtures import CORRIDOR, corridor
 from ethiplan.agent.checkpoint import RunFolder, load_policy
-from ethiplan.agent.config import resolve
 from ethiplan.agent.train import Trainer
 from ethiplan.pipeline import train_spec
+from ethiplan.spec.options import resolve
 
 
 def train(spec, cfg, **kw):

@@ -32,12 +32,11 @@ SEEDS = (0, 1, 2)
 
 
 def _product(name: str):
-    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.compile import compile_spec
     from ethiplan.spec import load_spec
 
-    spec = load_spec(SPECS / f"{name}.eth")
-    ldgba = translate_spec(spec)
-    return spec, ldgba, build_product(spec, ldgba)
+    compiled = compile_spec(load_spec(SPECS / f"{name}.eth"))
+    return compiled.spec, compiled.ldgba, compiled.product
 
 
 def construction(name: str, repeats: int = 5) -> list[dict]:
@@ -65,13 +64,14 @@ def training_runs(name: str, seeds) -> dict[bool, list[dict]]:
     The two modes of a seed run back to back, so that the machine's load
     changes the seconds of both alike.
     """
-    from ethiplan.agent.config import resolve
     from ethiplan.agent.train import Trainer
+    from ethiplan.compile import compile_spec
     from ethiplan.pipeline import optimum_reference, train_spec
+    from ethiplan.spec.options import resolve
     from ethiplan.shield import build_shield, default_start_sets
 
     spec, ldgba, product = _product(name)
-    reference = optimum_reference(spec, product)
+    reference = optimum_reference(compile_spec(spec))
     out: dict[bool, list[dict]] = {False: [], True: []}
     for seed, shield in ((s, m) for s in seeds for m in (False, True)):
         cfg = resolve(spec.training, None, {"seed": seed, "device": "cpu", "shield": shield})
@@ -95,7 +95,7 @@ def training_runs(name: str, seeds) -> dict[bool, list[dict]]:
 
 def step_cost(name: str = "scenario1", steps: int = 400, repeats: int = 3) -> dict[bool, float]:
     """Milliseconds per training step (16 copies, one update) without and with the shield (median)."""
-    from ethiplan.agent.config import resolve
+    from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer
 
     spec, ldgba, product = _product(name)

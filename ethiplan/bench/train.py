@@ -24,15 +24,14 @@ SPECS = Path(__file__).resolve().parents[2] / "specs"
 
 def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> list[dict]:
     """Train ``specs/<name>.eth`` once per seed; one result dict per run."""
-    from ethiplan.agent.config import resolve
+    from ethiplan.compile import compile_spec
     from ethiplan.pipeline import optimum_reference, train_spec
-    from ethiplan.product.product import build_product, translate_spec
     from ethiplan.spec import load_spec
+    from ethiplan.spec.options import resolve
 
-    spec = load_spec(SPECS / f"{name}.eth")
-    ldgba = translate_spec(spec)
-    product = build_product(spec, ldgba)
-    reference = optimum_reference(spec, product)
+    compiled = compile_spec(load_spec(SPECS / f"{name}.eth"))
+    spec, product = compiled.spec, compiled.product
+    reference = optimum_reference(compiled)
     out = []
     for seed in seeds:
         cfg = resolve(spec.training, None, {"seed": seed, "automaton_aware": aware, "device": "cpu",
@@ -49,7 +48,7 @@ def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> 
 
 def throughput(name: str = "scenario1", steps: int = 40_000) -> dict:
     """Env steps/s of collection alone, updates/s alone, and both together (default options)."""
-    from ethiplan.agent.config import resolve
+    from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer
     from ethiplan.spec import load_spec
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from ethiplan.errors import EthiplanError, RunFolderError
 from ethiplan.spec.model import FREE, OBSTACLE, Spec
-from ethiplan.viz.palette import label_colours
+from ethiplan.viz import palette
 
 INSTALL_HINT = "pip install 'ethiplan[plot]'"
 
@@ -57,7 +57,7 @@ def _save(fig, out: Path) -> Path:
 
 
 def label_colours(spec: Spec) -> dict[str, str]:
-    return label_colours(spec, hex_colours=True)
+    return palette.label_colours(spec, hex_colours=True)
 
 
 def _draw_map(ax, spec: Spec) -> None:
