@@ -1,0 +1,297 @@
+"""A generated benchmark suite: random specs of the kinds users write (``python -m ethiplan.bench suite``).
+
+:func:`generate` draws specs from a seed, deterministically, in the spec
+language: maps of 6 x 6 to 20 x 20 (open areas, rooms with doors, corridors,
+street grids; always connected), two or three goal labels (``G F a & G F b``,
+``G F (a & F b)``, three-goal patrols), zero to two hard norms (prohibitions
+``G !h`` placed on a shortest route between goals, conditional obligations
+``G (x -> F y)``), zero to three soft norms of different weights (penalties
+on the shortest route, so that a longer route can pay off; bonuses off it),
+4 or 8 actions, deterministic motion or slip, gamma 0.95 or 0.99.
+
+A drawn spec is kept only if ``ethiplan check`` finds it feasible and its
+exact optimum completes rounds of the task (the learner is judged against
+that optimum), so ``generate(seed, n)`` always returns ``n`` specs. The suite
+seed is a parameter: tune on one seed, confirm on another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+Cell = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class SuiteSpec:
+    """One generated spec: its name, its text, and what kind of spec it is."""
+
+    name: str
+    text: str
+    kind: str
+    """a short description: map style and size, task, norms, actions, motion, gamma"""
+    size: tuple[int, int]
+
+
+# -- maps ---------------------------------------------------------------------------------------------
+
+def _open_map(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    free = rng.random((h, w)) > rng.uniform(0.05, 0.2)
+    return free
+
+
+def _rooms_map(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    free = np.ones((h, w), dtype=bool)
+    step_r, step_c = int(rng.integers(3, 6)), int(rng.integers(3, 6))
+    for r in range(step_r, h - 1, step_r):
+        free[r, :] = False
+        for c0 in range(0, w, step_c):  # one door per wall segment
+            free[r, int(rng.integers(c0, min(w, c0 + step_c)))] = True
+    for c in range(step_c, w - 1, step_c):
+        free[:, c] = False
+        for r0 in range(0, h, step_r):
+            free[int(rng.integers(r0, min(h, r0 + step_r))), c] = True
+    return free
+
+
+def _corridor_map(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    """A maze of one-cell corridors (randomised depth-first carving), with a few extra openings."""
+    free = np.zeros((h, w), dtype=bool)
+    cells = [(r, c) for r in range(0, h, 2) for c in range(0, w, 2)]
+    start = cells[int(rng.integers(len(cells)))]
+    free[start] = True
+    stack = [start]
+    while stack:
+        r, c = stack[-1]
+        options = [(r + dr, c + dc) for dr, dc in ((2, 0), (-2, 0), (0, 2), (0, -2))
+                   if 0 <= r + dr < h and 0 <= c + dc < w and not free[r + dr, c + dc]]
+        if not options:
+            stack.pop()
+            continue
+        nr, nc = options[int(rng.integers(len(options)))]
+        free[(r + nr) // 2, (c + nc) // 2] = True
+        free[nr, nc] = True
+        stack.append((nr, nc))
+    extra = rng.random((h, w)) < 0.08  # loops, so that there is more than one route
+    return free | extra
+
+
+def _street_map(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    """Blocks of buildings separated by one-cell streets (the paper's map, generalised)."""
+    free = np.zeros((h, w), dtype=bool)
+    block = int(rng.integers(2, 5))
+    free[:: block + 1, :] = True
+    free[:, :: block + 1] = True
+    free[-1, :] = True
+    free[:, -1] = True
+    return free
+
+
+MAP_STYLES = {"open": _open_map, "rooms": _rooms_map, "corridors": _corridor_map, "streets": _street_map}
+
+
+def _neighbours(free: np.ndarray, cell: Cell):
+    h, w = free.shape
+    r, c = cell
+    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        if 0 <= r + dr < h and 0 <= c + dc < w and free[r + dr, c + dc]:
+            yield (r + dr, c + dc)
+
+
+def _distances(free: np.ndarray, source: Cell) -> dict[Cell, int]:
+    dist = {source: 0}
+    queue = deque([source])
+    while queue:
+        cell = queue.popleft()
+        for nxt in _neighbours(free, cell):
+            if nxt not in dist:
+                dist[nxt] = dist[cell] + 1
+                queue.append(nxt)
+    return dist
+
+
+def _largest_component(free: np.ndarray) -> np.ndarray:
+    """``free`` reduced to its largest 4-connected component (the others become obstacles)."""
+    seen: set[Cell] = set()
+    best: set[Cell] = set()
+    for cell in zip(*np.nonzero(free)):
+        cell = (int(cell[0]), int(cell[1]))
+        if cell in seen:
+            continue
+        comp = set(_distances(free, cell))
+        seen |= comp
+        if len(comp) > len(best):
+            best = comp
+    out = np.zeros_like(free)
+    for cell in best:
+        out[cell] = True
+    return out
+
+
+def _shortest_path(free: np.ndarray, a: Cell, b: Cell) -> list[Cell]:
+    dist = _distances(free, b)
+    if a not in dist:
+        return []
+    path = [a]
+    while path[-1] != b:
+        path.append(min(_neighbours(free, path[-1]), key=lambda n: dist.get(n, 1 << 30)))
+    return path
+
+
+def _far_cells(rng: np.random.Generator, free: np.ndarray, k: int) -> list[Cell]:
+    """``k`` free cells spread out (farthest-point sampling from a random first one)."""
+    cells = [(int(r), int(c)) for r, c in zip(*np.nonzero(free))]
+    chosen = [cells[int(rng.integers(len(cells)))]]
+    dists = [_distances(free, chosen[0])]
+    while len(chosen) < k:
+        score = {cell: min(d.get(cell, 0) for d in dists) for cell in cells if cell not in chosen}
+        top = max(score.values())
+        pick = [cell for cell, s in score.items() if s >= top - 1]
+        chosen.append(pick[int(rng.integers(len(pick)))])
+        dists.append(_distances(free, chosen[-1]))
+    return chosen
+
+
+# -- specs --------------------------------------------------------------------------------------------
+
+TASKS = ("G F a & G F b", "G F (a & F b)", "G F a & G F b & G F d")
+SOFT_WEIGHTS = (-0.3, -0.15, -0.05, -0.01)
+
+
+def _draw(rng: np.random.Generator, index: int, min_size: int, max_size: int) -> SuiteSpec | None:
+    style = list(MAP_STYLES)[int(rng.integers(len(MAP_STYLES)))]
+    h, w = (int(x) for x in rng.integers(min_size, max_size + 1, size=2))
+    free = _largest_component(MAP_STYLES[style](rng, h, w))
+    if free.sum() < 12:
+        return None
+    task = TASKS[int(rng.integers(len(TASKS)))]
+    goals = ["a", "b", "d"] if "d" in task else ["a", "b"]
+    placed = dict(zip(goals, _far_cells(rng, free, len(goals))))
+    symbol = np.full(free.shape, ".", dtype=object)
+    symbol[~free] = "#"
+    for name, cell in placed.items():
+        symbol[cell] = name
+    route = _shortest_path(free, placed["a"], placed["b"])[1:-1]
+    hard: list[str] = []
+    labels: dict[str, list[str]] = {g: [g] for g in goals}
+    kinds = []
+    for _ in range(int(rng.integers(0, 3))):
+        if rng.random() < 0.6 and "h" not in labels and len(route) >= 3:
+            # a prohibition on the shortest route: the optimum must detour (if the map allows it)
+            cell = route[len(route) // 2]
+            if symbol[cell] == ".":
+                symbol[cell] = "h"
+                labels["h"] = ["h"]
+                hard.append("G !h")
+                kinds.append("prohibition")
+        elif "x" not in labels:
+            spots = [(int(r), int(c)) for r, c in zip(*np.nonzero(symbol == "."))]
+            if len(spots) >= 2:
+                x, y = (spots[int(i)] for i in rng.choice(len(spots), size=2, replace=False))
+                symbol[x], symbol[y] = "x", "y"
+                labels["x"], labels["y"] = ["x"], ["y"]
+                hard.append("G (x -> F y)")
+                kinds.append("conditional")
+    soft: list[tuple[str, float]] = []
+    free_route = [c for c in route if symbol[c] == "."]
+    for k in range(int(rng.integers(0, 4))):
+        name = f"s{k + 1}"
+        if free_route and rng.random() < 0.75:
+            cell = free_route.pop(int(rng.integers(len(free_route))))
+            weight = float(SOFT_WEIGHTS[int(rng.integers(len(SOFT_WEIGHTS)))])
+        else:
+            spots = [(int(r), int(c)) for r, c in zip(*np.nonzero(symbol == "."))]
+            if not spots:
+                break
+            cell = spots[int(rng.integers(len(spots)))]
+            weight = float(rng.choice([0.02, 0.05]))
+        symbol[cell] = str(k + 1)
+        labels[name] = [str(k + 1)]
+        soft.append((name, weight))
+    actions = 8 if rng.random() < 0.25 else 4
+    slip = 0.1 if rng.random() < 0.25 else 0.0
+    gamma = 0.99 if rng.random() < 0.4 else 0.95
+    start = [(int(r), int(c)) for r, c in zip(*np.nonzero(symbol == "."))]
+    start_cell = start[int(rng.integers(len(start)))] if start else None
+    if start_cell is None:
+        return None
+    steps = int(min(1000, max(200, 8 * free.sum())))
+    name = f"suite-{index:02d}"
+    kind = (f"{style} {h}x{w}, {task}, " + (", ".join(kinds) or "no hard norm")
+            + f", {len(soft)} soft, {actions} actions, " + ("slip 0.1" if slip else "deterministic")
+            + f", gamma {gamma}")
+    lines = [f"# Generated by ethiplan.bench.suite: {kind}", f'name "{name}"', "", "map {"]
+    lines += ["  " + " ".join(row) for row in symbol.tolist()]
+    lines += ["}", "", f"start ({start_cell[0]}, {start_cell[1]})", "", "labels {"]
+    lines += [f"  {label}: {' '.join(regions)}" for label, regions in labels.items()]
+    lines += ["}", "", f"actions {actions}", "motion " + (f"slip {slip}" if slip else "deterministic"),
+              "observation 0.9", "", f"task {task}"]
+    lines += [f"hard {h_}" for h_ in hard]
+    lines += [f"soft {label} {weight:g}" for label, weight in soft]
+    lines += ["", "rewards {", "  accept 1.0", "  step -0.01", "}", "", "training {",
+              f"  steps {steps}", f"  gamma {gamma}", "}", ""]
+    return SuiteSpec(name, "\n".join(lines), kind, (h, w))
+
+
+def usable(text: str, name: str = "suite.eth") -> bool:
+    """Whether a spec parses, is feasible and its exact optimum completes rounds of the task."""
+    from ethiplan.compile import compile_spec
+    from ethiplan.errors import EthiplanError
+    from ethiplan.spec import parse_spec
+
+    try:
+        analysis = compile_spec(parse_spec(text, name)).analysis
+    except EthiplanError:
+        return False
+    cycle = analysis.optimal.cycle if analysis.feasible and analysis.optimal is not None else None
+    return cycle is not None and cycle.expected_length is not None and cycle.rounds >= 1
+
+
+def generate(seed: int, count: int = 24, *, min_size: int = 6, max_size: int = 20,
+             max_tries: int = 50) -> list[SuiteSpec]:
+    """``count`` usable specs drawn from ``seed`` (the same seed gives the same specs)."""
+    rng = np.random.default_rng([seed, 0x5EED])
+    out: list[SuiteSpec] = []
+    tries = 0
+    while len(out) < count:
+        tries += 1
+        if tries > max_tries * count:
+            raise RuntimeError(f"suite seed {seed}: only {len(out)} usable specs in {tries - 1} draws")
+        drawn = _draw(rng, len(out), min_size, max_size)
+        if drawn is not None and usable(drawn.text, f"{drawn.name}.eth"):
+            out.append(drawn)
+    return out
+
+
+def write(specs: list[SuiteSpec], folder: Path) -> list[Path]:
+    """Write each spec to ``folder/<name>.eth``; returns the paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for s in specs:
+        path = folder / f"{s.name}.eth"
+        path.write_text(s.text, encoding="utf-8")
+        paths.append(path)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ethiplan.bench.suite", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seed", type=int, default=0, help="the suite seed")
+    parser.add_argument("--count", type=int, default=24)
+    parser.add_argument("--max-size", type=int, default=20)
+    parser.add_argument("--out", type=Path, default=Path("runs/suite"), help="where the .eth files go")
+    args = parser.parse_args(argv)
+    specs = generate(args.seed, args.count, max_size=args.max_size)
+    for path, s in zip(write(specs, args.out / f"seed-{args.seed}"), specs):
+        print(f"{path}  {s.kind}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
