@@ -95,9 +95,5 @@ class LtlSyntaxError(EthiplanError):
         return f"{self.line}:{self.column}: {self.message}{hint}"
 
 
-class InfeasibleSpecError(EthiplanError):
-    """No run of the spec's model satisfies the task and the hard norms."""
-
-
 class RunFolderError(EthiplanError):
     """A run folder is missing, corrupt, or does not match the spec."""

@@ -1,4 +1,9 @@
-"""Shared test settings: a fixed terminal width so rich output is stable."""
+"""Shared test settings: a fixed terminal width so rich output is stable, and golden files.
+
+Golden files (``tests/golden/``) never write themselves: a missing or changed
+one fails the test. After an intended change, rewrite them with
+``pytest --update-golden`` and review the diff before committing.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +17,7 @@ os.environ.setdefault("TERM", "dumb")
 
 ROOT = Path(__file__).resolve().parent.parent
 SPECS = ROOT / "specs"
+GOLDEN = ROOT / "tests" / "golden"
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -23,3 +29,22 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 @pytest.fixture
 def update_golden(request: pytest.FixtureRequest) -> bool:
     return bool(request.config.getoption("--update-golden"))
+
+
+@pytest.fixture
+def check_golden(update_golden: bool):
+    """``check_golden(name, text)``: assert ``text`` equals ``tests/golden/<name>``.
+
+    With ``--update-golden`` the file is (re)written instead; without it a
+    missing file is a failure, not a new golden.
+    """
+
+    def check(name: str, text: str) -> None:
+        path = GOLDEN / name
+        if update_golden:
+            path.write_text(text)
+            return
+        assert path.exists(), f"missing golden file tests/golden/{name}: run pytest --update-golden, then review it"
+        assert text == path.read_text(), f"{name} changed (rerun with --update-golden if intended)"
+
+    return check

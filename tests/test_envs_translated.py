@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from ethiplan.envs.testing import make_spec
@@ -71,10 +71,9 @@ def test_optimal_lasso_satisfies_the_formula(formula, start):
 
     spec = make_spec(MAP, labels=LABELS, start=(start,), task=formula, accept=1.0, step=-0.01)
     analysis = analyse(spec, translate(formula))
-    if not analysis.feasible:
-        return
+    # (a U b) & G F c cannot hold from a start outside a and b: nothing to check there.
+    assume(analysis.feasible)
     cycle = analysis.optimal.cycle
-    if cycle.rounds == 0 and translate(formula).num_sets > 0:
-        return  # the rewards do not pay for the task (a warning says so)
+    assume(cycle.rounds > 0 or translate(formula).num_sets == 0)  # else the rewards do not pay for the task
     word = lambda cells: [spec.labels_of(tuple(c)) for c in cells]  # noqa: E731
     assert evaluate(parse_ltl(formula), word(cycle.prefix), word(cycle.cells))

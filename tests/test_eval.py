@@ -223,7 +223,8 @@ def test_eval_json_schema(shuttle_run) -> None:
     paths = data["paths"]
     assert len(paths) == 4 and all(len(p) == 31 for p in paths)
     first = paths[0][0]
-    assert first == {"cell": [0, 2], "observed": [0, 2], "q": first["q"], "action": None, "reward": 0.0}
+    q0 = translate_spec(spec()).initial
+    assert first == {"cell": [0, 2], "observed": [0, 2], "q": q0, "action": None, "reward": 0.0}
     for step in paths[0][1:]:
         assert set(step) == PATH_KEYS
         assert isinstance(step["cell"], list) and len(step["cell"]) == 2 and all(isinstance(x, int) for x in step["cell"])

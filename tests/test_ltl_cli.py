@@ -23,7 +23,7 @@ def test_done_when_formula() -> None:
 
 
 def test_several_formulas_each_end_with_end() -> None:
-    result = _run(["F a", "G b", "a U b", "--hoa"])
+    result = _run(["F a", "G b", "a U b"])
     assert result.exit_code == 0
     assert result.stdout.count("HOA: v1") == 3 and result.stdout.count("--END--") == 3
 

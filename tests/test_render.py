@@ -15,22 +15,18 @@ from ethiplan.viz.text import START, draw_map, path_overlay
 from ethiplan.spec import load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent
-GOLDEN = ROOT / "tests" / "golden"
 SPEC_FILES = sorted((ROOT / "specs").glob("*.eth"))
 ANSI = re.compile(r"\x1b\[")
 
 
 @pytest.mark.parametrize("path", SPEC_FILES, ids=[p.stem for p in SPEC_FILES])
-def test_render_plain_golden(path: Path, update_golden: bool, monkeypatch) -> None:
+def test_render_plain_golden(path: Path, check_golden, monkeypatch) -> None:
     monkeypatch.chdir(ROOT)
     result = CliRunner().invoke(app, ["render", str(path.relative_to(ROOT))])
     assert result.exit_code == 0, result.output
     assert result.stderr == ""
     assert not ANSI.search(result.stdout)
-    golden = GOLDEN / f"render-{path.stem}.txt"
-    if update_golden or not golden.exists():
-        golden.write_text(result.stdout)
-    assert result.stdout == golden.read_text()
+    check_golden(f"render-{path.stem}.txt", result.stdout)
 
 
 @pytest.mark.parametrize("path", SPEC_FILES, ids=[p.stem for p in SPEC_FILES])

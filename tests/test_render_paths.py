@@ -25,13 +25,6 @@ GOLDEN = ROOT / "tests" / "golden"
 ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
 
-def golden(name: str, text: str, update: bool) -> None:
-    path = GOLDEN / name
-    if update or not path.exists():
-        path.write_text(text)
-    assert text == path.read_text(), f"{name} changed (rerun with --update-golden if intended)"
-
-
 def route_of(policy, steps=40, random_steps=0, seed=0):
     s = spec()
     product = build_product(s, translate_spec(s))
@@ -65,11 +58,11 @@ def test_a_violation_ends_a_leg_in_red() -> None:
     assert any("red" in style for glyph, style in figure.segments() if glyph == "X")
 
 
-def test_route_golden_plain(update_golden: bool) -> None:
+def test_route_golden_plain(check_golden) -> None:
     s, _, route = route_of(shuttle)
-    golden("paths-shuttle.txt", draw_route(s, route, "shuttle: the learned route").plain(), update_golden)
+    check_golden("paths-shuttle.txt", draw_route(s, route, "shuttle: the learned route").plain())
     s, _, route = route_of(into_c)
-    golden("paths-violation.txt", draw_route(s, route, "into c: a hard-norm violation").plain(), update_golden)
+    check_golden("paths-violation.txt", draw_route(s, route, "into c: a hard-norm violation").plain())
 
 
 def test_panels_wrap_to_the_width() -> None:
@@ -92,14 +85,14 @@ def test_steady_cycle_needs_a_repeat_and_is_capped() -> None:
     assert "no steady cycle within the first 2 legs" in draw_route(s, capped, "t").plain()
 
 
-def test_optimal_route_golden_plain_and_rich(update_golden: bool, monkeypatch) -> None:
+def test_optimal_route_golden_plain_and_rich(check_golden, monkeypatch) -> None:
     import ethiplan.commands.render as command
 
     monkeypatch.chdir(ROOT)
     result = CliRunner().invoke(app, ["render", "specs/scenario1.eth", "--optimal"])
     assert result.exit_code == 0, result.output
     assert not ANSI.search(result.stdout)
-    golden("paths-scenario1-optimal.txt", result.stdout, update_golden)
+    check_golden("paths-scenario1-optimal.txt", result.stdout)
     assert "steady cycle: legs 2-3, 18 steps through a, 4, 5, b" in result.stdout
 
     buffer = io.StringIO()
@@ -109,7 +102,7 @@ def test_optimal_route_golden_plain_and_rich(update_golden: bool, monkeypatch) -
     assert result.exit_code == 0, result.output
     coloured = buffer.getvalue()
     assert ANSI.search(coloured)
-    golden("paths-scenario1-optimal.ansi", coloured, update_golden)
+    check_golden("paths-scenario1-optimal.ansi", coloured)
     plain = "\n".join(line.rstrip() for line in ANSI.sub("", coloured).splitlines()) + "\n"
     assert plain == (GOLDEN / "paths-scenario1-optimal.txt").read_text()
 
@@ -150,12 +143,12 @@ def test_render_run_and_compare(shuttle_files) -> None:
     assert "same regions: yes; length learned / optimal: 8 / 8 = 1.00" in result.stdout
 
 
-def test_comparison_golden(update_golden: bool) -> None:
+def test_comparison_golden(check_golden) -> None:
     s, product, learned = route_of(shuttle)
     best = split_legs(__import__("ethiplan.eval.report", fromlist=["optimal_rollout"]).optimal_rollout(
         s, product, analyse(s), steps=40), product, 0)
-    golden("paths-shuttle-compare.txt", draw_comparison(s, learned, best, "shuttle: learned and optimal").plain(),
-           update_golden)
+    check_golden("paths-shuttle-compare.txt",
+                 draw_comparison(s, learned, best, "shuttle: learned and optimal").plain())
 
 
 def test_render_run_errors_exit_2(shuttle_files, tmp_path) -> None:

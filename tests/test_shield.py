@@ -187,14 +187,15 @@ def test_wrapper_masks_refuses_blocked_actions_and_keeps_the_dynamics():
         assert info["action_mask"].any(axis=1).all()
     # A blocked action is refused and nothing is stepped.
     mask = info["action_mask"]
-    i = int(np.flatnonzero(~mask.all(axis=1))[0]) if (~mask.all(axis=1)).any() else None
-    if i is not None:
-        a = np.argmax(mask, axis=1)
-        a[i] = int(np.flatnonzero(~mask[i])[0])
-        before = info["cell"].copy()
-        with pytest.raises(InvalidActionError, match="blocked by the shield"):
-            env.step(a)
-        assert np.array_equal(env.env._cell, before)
+    blocked = np.flatnonzero(~mask.all(axis=1))
+    assert blocked.size, "no env has a blocked action: the refusal below would not be checked"
+    i = int(blocked[0])
+    a = np.argmax(mask, axis=1)
+    a[i] = int(np.flatnonzero(~mask[i])[0])
+    before = info["cell"].copy()
+    with pytest.raises(InvalidActionError, match="blocked by the shield"):
+        env.step(a)
+    assert np.array_equal(env.env._cell, before)
 
 
 def test_wrapper_needs_a_shield_for_its_start_cells():

@@ -13,7 +13,6 @@ from ethiplan.errors import SpecError
 from ethiplan.spec import parse_spec
 
 ROOT = Path(__file__).resolve().parent.parent
-GOLDEN = ROOT / "tests" / "golden"
 
 BASE = """\
 name "tiny"
@@ -145,7 +144,7 @@ def test_swapped_start_gets_a_hint() -> None:
     assert "did you mean (0, 1)?" in info.value.hint
 
 
-def test_empty_file_and_error_output_golden(update_golden: bool) -> None:
+def test_empty_file_and_error_output_golden(check_golden) -> None:
     """The full rendered errors, for review: tests/golden/errors-table.txt."""
     chunks = []
     for case, old, new, *_ in CASES:
@@ -159,10 +158,7 @@ def test_empty_file_and_error_output_golden(update_golden: bool) -> None:
         assert info.value.message == "missing 'map' section"
         chunks.append(f"## {case}\n{info.value}\n")
     actual = "\n".join(chunks)
-    golden = GOLDEN / "errors-table.txt"
-    if update_golden or not golden.exists():
-        golden.write_text(actual)
-    assert actual == golden.read_text()
+    check_golden("errors-table.txt", actual)
 
 
 # --- fuzzing: mutated specs give a clean SpecError or a valid spec, nothing else ------

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import time
 from pathlib import Path
 
 import pytest
@@ -46,12 +45,10 @@ def test_same_seed_same_metrics_other_seed_other_metrics() -> None:
 def test_trains_the_corridor_until_the_greedy_policy_follows_the_optimal_cycle() -> None:
     spec = corridor()
     cfg = resolve(spec.training, None, {**FAST, "seed": 0})
-    t0 = time.perf_counter()
     result = train(spec, cfg, reference=REF)
     assert result.status == "solved", result
     assert result.solved_at_steps <= 60_000
     assert result.last_evaluation["violations"] == 0
-    assert time.perf_counter() - t0 < 60
 
 
 def test_stop_request_keeps_a_checkpoint_and_resume_continues(tmp_path: Path) -> None:

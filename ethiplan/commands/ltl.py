@@ -1,4 +1,4 @@
-"""``ethiplan ltl FORMULA... [-F FILE|-] [--hoa | --dot | --stats]``: LTL -> LDGBA, like ``ltl2tgba``."""
+"""``ethiplan ltl FORMULA... [-F FILE|-] [--dot | --stats]``: LTL -> LDGBA, like ``ltl2tgba``."""
 
 from __future__ import annotations
 
@@ -50,7 +50,6 @@ def ltl(
         typer.Option("-F", "--file", help="Read formulas from FILE, one per line ('-' for stdin; "
                      "blank lines and lines starting with # are skipped).", metavar="FILE"),
     ] = None,
-    hoa: Annotated[bool, typer.Option("--hoa", help="Write HOA v1 (the default).")] = False,
     dot: Annotated[bool, typer.Option("--dot", help="Write Graphviz dot, Q_N and Q_D apart.")] = False,
     stats: Annotated[
         bool,
@@ -60,7 +59,7 @@ def ltl(
 ) -> None:
     """Translate LTL formulas into LDGBAs (the paper's Definition 2), one automaton each.
 
-    HOA output folds each epsilon-jump into its source state, so the automaton
+    Writes HOA v1 unless --dot or --stats is given. HOA output folds each epsilon-jump into its source state, so the automaton
     is semi-deterministic; each one ends with --END--. Exits 1 if a formula
     does not parse (the others are still translated).
     """
@@ -71,8 +70,8 @@ def ltl(
     from ethiplan.errors import EthiplanError, LtlSyntaxError
     from ethiplan.ltl import parse_ltl
 
-    if hoa + dot + stats > 1:
-        fail("error: choose one of --hoa, --dot, --stats")
+    if dot and stats:
+        fail("error: choose one of --dot, --stats")
     items = _formulas(list(formulas or []), file)
     if not items:
         fail("error: no formula given (pass FORMULA arguments or -F FILE)")

@@ -25,7 +25,6 @@ UNTIL, RELEASE, WEAK_UNTIL, STRONG_RELEASE = "U", "R", "W", "M"
 UNARY = frozenset({NOT, NEXT, EVENTUALLY, ALWAYS})
 NARY = frozenset({AND, OR})
 BINARY = frozenset({XOR, IMPLIES, EQUIV, UNTIL, RELEASE, WEAK_UNTIL, STRONG_RELEASE})
-TEMPORAL = frozenset({NEXT, EVENTUALLY, ALWAYS, UNTIL, RELEASE, WEAK_UNTIL, STRONG_RELEASE})
 
 # Printing precedence (Spot's parser, lowest first): -> <-> (right), |, xor, &,
 # U R W M (right), then the unary operators.
@@ -79,14 +78,8 @@ class Formula:
         """A canonical prefix rendering; the sort key of operands."""
         return self._key
 
-    def is_ap(self) -> bool:
-        return self.op == AP_OP
-
     def is_constant(self) -> bool:
         return self.op in (TRUE_OP, FALSE_OP)
-
-    def is_temporal(self) -> bool:
-        return self.op in TEMPORAL
 
     def subformulas(self) -> Iterator["Formula"]:
         """Every distinct subformula, children before parents (self last)."""

@@ -85,10 +85,6 @@ def is_suffix_invariant(f: Formula) -> bool:
     return False
 
 
-def _is_negation(a: Formula, b: Formula) -> bool:
-    return (a.op == NOT and a.args[0] is b) or (b.op == NOT and b.args[0] is a)
-
-
 def _junction(op: str, args: list[Formula]) -> Formula:
     absorbing, unit = (FALSE, TRUE) if op == AND else (TRUE, FALSE)
     flat: set[Formula] = set()

@@ -51,10 +51,6 @@ DELTAS: dict[Move, tuple[int, int]] = {
     Move.DOWN_RIGHT: (1, 1),
 }
 
-ARROWS = {Move.UP: "^", Move.DOWN: "v", Move.LEFT: "<", Move.RIGHT: ">",
-          Move.UP_LEFT: "\\", Move.UP_RIGHT: "/", Move.DOWN_LEFT: "/", Move.DOWN_RIGHT: "\\"}
-
-
 def exact(p: float) -> Fraction:
     """A spec probability as the fraction it was written as (0.9 -> 9/10)."""
     return Fraction(repr(float(p))).limit_denominator(10**9)
@@ -103,11 +99,6 @@ class GridPOMDP:
     @property
     def num_label_codes(self) -> int:
         return 1 << len(self.spec.label_names)
-
-    def labels_of_code(self, code: int) -> frozenset[str]:
-        """The label set a label code stands for."""
-        names = self.spec.label_names
-        return frozenset(names[i] for i in range(len(names)) if code >> i & 1)
 
     def transition(self, s: int, a: int) -> dict[int, Fraction]:
         """T(s, a, .) as exact fractions (the slip splits over free neighbours)."""

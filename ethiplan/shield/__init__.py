@@ -22,14 +22,8 @@ from ethiplan.shield.graph import (
 from ethiplan.shield.wrapper import ShieldedBatchedEnv
 
 
-def shield_env(env, folder=None):
-    """``env`` behind the shield of its product and start cells (cached in ``folder``)."""
-    shield, _ = load_or_build(env.product, (tuple(env.start_cells),), folder)
-    return ShieldedBatchedEnv(env, shield)
-
-
 __all__ = [
     "MAX_SUPPORTS", "Shield", "ShieldError", "ShieldTooLargeError", "ShieldedBatchedEnv", "UnsafeStartError",
     "build_shield", "default_start_sets", "load_or_build", "load_shield", "reachable_under_shield",
-    "save_shield", "shield_env",
+    "save_shield",
 ]

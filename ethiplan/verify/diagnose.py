@@ -24,18 +24,10 @@ from dataclasses import replace
 from typing import Callable
 
 from ethiplan.automata.ldgba import LDGBA
-from ethiplan.product.product import Product, build_product
+from ethiplan.product.product import Product, build_product, translator
 from ethiplan.spec.model import Motion, Spec
 
 Translator = Callable[[str], LDGBA]
-
-
-def default_translator() -> Translator | None:
-    try:
-        from ethiplan.product.product import translator  # noqa: PLC0415
-    except ImportError:  # pragma: no cover - the translator is a sibling module
-        return None
-    return translator()
 
 
 def _cells_reachable(product: Product, starts) -> set[int]:
@@ -99,13 +91,10 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
     """A one-line reason why no run from ``starts`` satisfies ``task & hard``.
 
     ``satisfiable(product)`` returns the maximal satisfaction probability from
-    the starts; ``translate`` compiles a formula text (the default translator
-    when None; without one the reason is generic).
+    the starts; ``translate`` compiles a formula text (the package's
+    translator when None).
     """
-    translate = translate or default_translator()
-    whole = f"no run satisfies {spec.formula_text()}"
-    if translate is None:
-        return whole
+    translate = translate or translator()
     task = spec.task.text
     task_aut = translate(task)
     task_product = build_product(spec, task_aut)
