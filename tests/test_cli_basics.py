@@ -1,10 +1,11 @@
-"""The CLI's shell: version, help, and a start-up that does not import torch."""
+"""The CLI's shell: version, help, and a start-up (and every --help) that imports neither torch, gymnasium, ray nor matplotlib."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
+import pytest
 from typer.testing import CliRunner
 
 from ethiplan import __version__
@@ -17,12 +18,14 @@ def test_version() -> None:
     assert result.stdout.strip() == f"ethiplan {__version__}"
 
 
-def test_help_does_not_import_heavy_dependencies() -> None:
+@pytest.mark.parametrize("command", ["", "check", "ltl", "train", "eval", "render", "plot"])
+def test_help_does_not_import_heavy_dependencies(command: str) -> None:
+    args = [a for a in (command, "--help") if a]
     code = (
         "import sys\n"
         "from ethiplan.cli import app\n"
-        "try:\n    app(['--help'])\nexcept SystemExit:\n    pass\n"
-        "heavy = [m for m in ('torch', 'gymnasium', 'matplotlib') if m in sys.modules]\n"
+        f"try:\n    app({args!r})\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in ('torch', 'gymnasium', 'ray', 'matplotlib') if m in sys.modules]\n"
         "print('HEAVY', heavy)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
