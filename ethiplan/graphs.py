@@ -1,4 +1,9 @@
-"""Graph algorithms shared by the automata and the model checker."""
+"""Graph algorithms shared by the automata, the model checker and the diagnosis.
+
+Graphs are given implicitly, by a ``successors(v)`` function, so the same
+code serves automaton states, product states and BDD nodes. Backward
+reachability is :func:`reachable` over predecessors (see :func:`predecessors`).
+"""
 
 from __future__ import annotations
 
@@ -54,3 +59,35 @@ def strongly_connected_components(
                             break
                     out.append(comp)
     return out
+
+
+def reachable(starts: Iterable[Node], successors: Callable[[Node], Iterable[Node]]) -> list[Node]:
+    """Every node reachable from ``starts`` (themselves included), in breadth-first order.
+
+    The order is that of discovery: the starts first (duplicates dropped), then
+    each node's successors in the order ``successors`` yields them. Callers that
+    number states by this order (e.g. automaton renumbering) rely on it.
+    """
+    seen: set[Node] = set()
+    order: list[Node] = []
+    for v in starts:
+        if v not in seen:
+            seen.add(v)
+            order.append(v)
+    i = 0
+    while i < len(order):
+        for w in successors(order[i]):
+            if w not in seen:
+                seen.add(w)
+                order.append(w)
+        i += 1
+    return order
+
+
+def predecessors(nodes: Iterable[Node], successors: Callable[[Node], Iterable[Node]]) -> dict[Node, list[Node]]:
+    """The reversed graph: ``predecessors(...)[w]`` lists the nodes with an edge to ``w``."""
+    preds: dict[Node, list[Node]] = {}
+    for v in nodes:
+        for w in successors(v):
+            preds.setdefault(w, []).append(v)
+    return preds

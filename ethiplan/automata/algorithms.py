@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
-from ethiplan.graphs import strongly_connected_components
+from ethiplan.graphs import predecessors, strongly_connected_components
+from ethiplan.graphs import reachable as graph_reachable
 
 
 @dataclass
@@ -66,19 +67,9 @@ def nonempty_states(raw: Raw) -> list[bool]:
     for comp in accepting_sccs(n, labelled, full, raw.is_det):
         for v in comp:
             good[v] = True
-    preds: list[set[int]] = [set() for _ in range(n)]
-    for q in range(n):
-        for t in raw.succ[q]:
-            preds[t].add(q)
-        for t in raw.epsilon[q]:
-            preds[t].add(q)
-    stack = [q for q in range(n) if good[q]]
-    while stack:
-        v = stack.pop()
-        for u in preds[v]:
-            if not good[u]:
-                good[u] = True
-                stack.append(u)
+    preds = predecessors(range(n), lambda q: [*raw.succ[q], *raw.epsilon[q]])
+    for q in graph_reachable([q for q in range(n) if good[q]], lambda v: preds.get(v, ())):
+        good[q] = True
     return good
 
 
@@ -142,17 +133,7 @@ class Inclusion:
 
 def reachable(raw: Raw) -> list[int]:
     """States reachable from the initial one, in breadth-first order."""
-    seen = {raw.initial}
-    order = [raw.initial]
-    i = 0
-    while i < len(order):
-        q = order[i]
-        i += 1
-        for t in list(raw.succ[q]) + list(raw.epsilon[q]):
-            if t not in seen:
-                seen.add(t)
-                order.append(t)
-    return order
+    return graph_reachable([raw.initial], lambda q: [*raw.succ[q], *raw.epsilon[q]])
 
 
 def quotient(raw: Raw, block: Sequence[int], keep: Sequence[int] | None = None) -> Raw:

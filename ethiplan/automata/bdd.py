@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Callable
 
+from ethiplan.graphs import reachable
+
 Node = int
 FALSE_NODE: Node = 0
 TRUE_NODE: Node = 1
@@ -89,18 +91,10 @@ class BDD:
 
     def support(self, f: Node) -> set[int]:
         """The variables f depends on."""
-        out: set[int] = set()
-        seen: set[Node] = set()
-        stack = [f]
-        while stack:
-            n = stack.pop()
-            if n <= TRUE_NODE or n in seen:
-                continue
-            seen.add(n)
-            out.add(self.var[n])
-            stack.append(self.lo[n])
-            stack.append(self.hi[n])
-        return out
+        def children(n: Node) -> tuple[Node, ...]:
+            return () if n <= TRUE_NODE else (self.lo[n], self.hi[n])
+
+        return {self.var[n] for n in reachable([f], children) if n > TRUE_NODE}
 
     def cubes(self, f: Node) -> list[list[tuple[int, bool]]]:
         """The paths to true, as lists of (variable, value)."""

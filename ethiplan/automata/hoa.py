@@ -22,6 +22,7 @@ from ethiplan.automata.algorithms import lasso_product_accepts
 from ethiplan.automata.bdd import BDD, FALSE_NODE, TRUE_NODE
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.errors import EthiplanError
+from ethiplan.graphs import reachable
 
 Edge = tuple[int, int, int]  # (target, marks, letter)
 
@@ -123,12 +124,7 @@ def to_hoa(aut: LDGBA) -> str:
         edges = [[(t, 1 if q in aut.deterministic else 0, l) for t, _, l in es]
                  for q, es in enumerate(edges)]
     # Keep the states reachable by the folded edges, breadth-first from q0.
-    order, seen = [aut.initial], {aut.initial}
-    for q in order:
-        for t, _, _ in edges[q]:
-            if t not in seen:
-                seen.add(t)
-                order.append(t)
+    order = reachable([aut.initial], lambda q: [t for t, _, _ in edges[q]])
     new = {q: i for i, q in enumerate(order)}
     n_aps = len(aut.aps)
     # Check the properties we claim on the exported edges.
@@ -178,16 +174,10 @@ def to_hoa(aut: LDGBA) -> str:
 def _semi_deterministic(order: Sequence[int], edges: Sequence[Sequence[Edge]]) -> bool:
     """Every state reachable from the target of a marked edge has one edge per letter."""
     start = {t for q in order for t, m, _ in edges[q] if m}
-    seen, stack = set(start), list(start)
-    while stack:
-        q = stack.pop()
+    for q in reachable(sorted(start), lambda v: [t for t, _, _ in edges[v]]):
         letters = [l for _, _, l in edges[q]]
         if len(letters) != len(set(letters)):
             return False
-        for t, _, _ in edges[q]:
-            if t not in seen:
-                seen.add(t)
-                stack.append(t)
     return True
 
 

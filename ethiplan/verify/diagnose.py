@@ -24,6 +24,7 @@ from dataclasses import replace
 from typing import Callable
 
 from ethiplan.automata.ldgba import LDGBA
+from ethiplan.graphs import reachable
 from ethiplan.product.product import Product, build_product, translator
 from ethiplan.spec.model import Motion, Spec
 
@@ -32,16 +33,7 @@ Translator = Callable[[str], LDGBA]
 
 def _cells_reachable(product: Product, starts) -> set[int]:
     g = product.pomdp
-    seen = set(starts)
-    stack = list(seen)
-    while stack:
-        s = stack.pop()
-        for a in range(g.num_actions):
-            for t in g.transition(s, a):
-                if t not in seen:
-                    seen.add(t)
-                    stack.append(t)
-    return seen
+    return set(reachable(starts, lambda s: [t for a in range(g.num_actions) for t in g.transition(s, a)]))
 
 
 def _safe_region(spec: Spec, norm: LDGBA, starts) -> tuple[set[int], set[int]]:
@@ -49,25 +41,22 @@ def _safe_region(spec: Spec, norm: LDGBA, starts) -> tuple[set[int], set[int]]:
     product = build_product(spec, norm)
     g = product.pomdp
     nF = product.num_frontiers
-    q0 = norm.initial
-    seen = {(s, q0) for s in starts}
-    stack = list(seen)
     breaking: set[int] = set()
-    while stack:
-        s, q = stack.pop()
+
+    def successors(state: tuple[int, int]) -> list[tuple[int, int]]:
+        s, q = state
+        out = []
         for a in range(g.num_actions):
             for t in g.transition(s, a):
                 q2 = int(product.next_z[q * nF + product.full, t]) // nF
                 if q2 in norm.trap:
                     breaking.add(t)
-                    continue
-                if (t, q2) not in seen:
-                    seen.add((t, q2))
-                    stack.append((t, q2))
-        for q2 in norm.epsilon[q]:
-            if q2 not in norm.trap and (s, q2) not in seen:
-                seen.add((s, q2))
-                stack.append((s, q2))
+                else:
+                    out.append((t, q2))
+        out.extend((s, q2) for q2 in norm.epsilon[q] if q2 not in norm.trap)
+        return out
+
+    seen = reachable([(s, norm.initial) for s in starts], successors)
     return {s for s, _ in seen}, breaking
 
 
