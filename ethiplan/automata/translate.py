@@ -65,7 +65,7 @@ from __future__ import annotations
 import itertools
 from typing import Iterable
 
-from ethiplan.automata import algorithms as analysis
+from ethiplan.automata import algorithms
 from ethiplan.automata.algorithms import Raw
 from ethiplan.automata.bdd import BDD, FALSE_NODE, TRUE_NODE, Node
 from ethiplan.automata.ldgba import LDGBA
@@ -466,150 +466,204 @@ class _Translator:
 
     # --- the automaton ------------------------------------------------------------
     def build(self, max_states: int | None = None) -> Raw:
-        nl = self.num_letters
-        raw = Raw(nl, 0)
-        ids: dict[object, int] = {}
-        queue: list[object] = []
+        """The raw LDGBA of phi, explored breadth-first from its initial state.
 
-        def state(key: object, det: bool) -> int:
-            if key[0] == "N" and key[1] == TRUE_NODE:  # accepts everything: a Q_D state
-                key, det = ("D", TRUE_NODE, (), ()), True
-            i = ids.get(key)
-            if i is None:
-                if max_states is not None and raw.n >= max_states:
-                    raise _TooLarge()
-                i = ids[key] = raw.n
-                raw.succ.append([])
-                raw.marks.append([])
-                raw.epsilon.append([])
-                raw.is_det.append(det)
-                raw.names.append("")
-                queue.append(key)
-            return i
-
-        trap = state(("trap",), True)
-        raw.trap = trap
-        raw.initial = state(("N", self.bdd_of(self.phi)), False)
+        States are keyed by what they track: ``("trap",)``, ``("N", node)`` in
+        Q_N, and in Q_D ``("D", S, chis, thetas)`` (master variant) or
+        ``("B", theta, safe, chis, trackers)`` (breakpoint variant). Each is
+        expanded once; then every component's marks are padded to the common
+        number of acceptance sets.
+        """
+        g = _Exploration(self.num_letters, max_states)
+        raw = g.raw
+        raw.trap = g.state(("trap",), True)
+        raw.initial = g.state(("N", self.bdd_of(self.phi)), False)
         invariant = is_suffix_invariant(self.phi)
-        own_sets: dict[int, int] = {}
-        gated: set[tuple[int, int]] = set()  # transitions that get no padding marks
         head = 0
-        while head < len(queue):
-            key = queue[head]
-            q = ids[key]
+        while head < len(g.queue):
+            key = g.queue[head]
+            q = g.ids[key]
             head += 1
             if key[0] == "trap":
-                raw.succ[q] = [trap] * nl
-                raw.marks[q] = [0] * nl
-                raw.names[q] = ("false",)
-                own_sets[q] = 0
+                self._expand_trap(g, q)
             elif key[0] == "N":
-                node = key[1]
-                raw.names[q] = ("N", node)
-                if q == raw.initial and invariant:
-                    # phi holds at a position iff at every later one, so jumping from
-                    # phi itself at any time is sound and complete: Q_N is one state
-                    raw.succ[q] = [q] * nl
-                    raw.marks[q] = [0] * nl
-                for letter in range(nl if not raw.succ[q] else 0):
-                    t = self.af(node, letter)
-                    raw.succ[q].append(trap if t == FALSE_NODE else state(("N", t), False))
-                    raw.marks[q].append(0)
-                if self.is_cosafety(node):
-                    # a mu-formula holds iff af reaches true: letter moves find it, no jump needed
-                    continue
-                targets = []
-                kinds = self.kinds
-                if "hybrid" in kinds:
-                    # a safety state (no F/U/M) has one exact master target, S = itself;
-                    # elsewhere the breakpoint variant is usually smaller
-                    kinds = ("master",) if not self.has_mu(node) else ("breakpoint",)
-                if "master" in kinds:
-                    targets += [state(("D", s, chis, chis), True) for s, chis in self.jumps(node)]
-                if "breakpoint" in kinds:
-                    targets += [state(("B", th, sf, chis,
-                                       tuple(c if k == "gf" else (c, TRUE_NODE) for k, c in chis)), True)
-                                for (th, sf), chis in self.breakpoint_jumps(node)]
-                raw.epsilon[q] = targets
+                self._expand_initial(g, q, key[1], invariant)
             elif key[0] == "B":
-                _, theta, safe, chis, pairs = key
-                own_sets[q] = len(chis)
-                raw.names[q] = ("B", theta, safe, pairs)
-                for letter in range(nl):
-                    t0 = self.af(theta, letter)
-                    sf = self.af(safe, letter)
-                    if t0 == FALSE_NODE or sf == FALSE_NODE:
-                        raw.succ[q].append(trap)
-                        raw.marks[q].append(0)
-                        gated.add((q, letter))
-                        continue
-                    mark, new, dead = 0, [], False
-                    for j, ((kind, chi), st) in enumerate(zip(chis, pairs)):
-                        if kind == "gf":
-                            t = self.af(st, letter)
-                            if t == TRUE_NODE:
-                                mark |= 1 << j
-                                t = chi
-                            else:
-                                t = self.bdd.or_(t, chi)
-                            new.append(t)
-                            continue
-                        cur, nxt = st
-                        t1 = self.af(cur, letter)
-                        t2 = self.bdd.and_(self.af(nxt, letter), chi)
-                        if t1 == FALSE_NODE or t2 == FALSE_NODE:
-                            dead = True
-                            break
-                        if t1 == TRUE_NODE:  # the current batch of instances is done
-                            mark |= 1 << j
-                            t1, t2 = t2, TRUE_NODE
-                        new.append((t1, t2))
-                    if dead:
-                        raw.succ[q].append(trap)
-                        raw.marks[q].append(0)
-                        gated.add((q, letter))
-                        continue
-                    if t0 != TRUE_NODE:  # marks count only once theta has been met
-                        mark = 0
-                        gated.add((q, letter))
-                    raw.succ[q].append(state(("B", t0, sf, chis, tuple(new)), True))
-                    raw.marks[q].append(mark)
+                self._expand_breakpoint(g, q, key)
             else:
-                _, s, chis, thetas = key
-                own_sets[q] = len(chis)
-                raw.names[q] = ("D", s, thetas)
-                for letter in range(nl):
-                    s2 = self.af(s, letter)
-                    if s2 == FALSE_NODE:
-                        raw.succ[q].append(trap)
-                        raw.marks[q].append(0)
-                        continue
-                    mark = 0
-                    new = []
-                    for j, (chi, th) in enumerate(zip(chis, thetas)):
-                        t = self.af(th, letter)
-                        if t == TRUE_NODE:
-                            mark |= 1 << j
-                            t = chi
-                        else:
-                            t = self.bdd.or_(t, chi)
-                        new.append(t)
-                    raw.succ[q].append(state(("D", s2, chis, tuple(new)), True))
-                    raw.marks[q].append(mark)
-        f = max([1] + list(own_sets.values()))
+                self._expand_master(g, q, key)
+        g.pad_marks()
+        return raw
+
+    def _expand_trap(self, g: "_Exploration", q: int) -> None:
+        raw = g.raw
+        raw.succ[q] = [raw.trap] * self.num_letters
+        raw.marks[q] = [0] * self.num_letters
+        raw.names[q] = ("false",)
+        g.own_sets[q] = 0
+
+    def _expand_initial(self, g: "_Exploration", q: int, node: Node, invariant: bool) -> None:
+        """A Q_N state: a letter move by af to each successor formula, then its jumps."""
+        raw, nl = g.raw, self.num_letters
+        raw.names[q] = ("N", node)
+        if q == raw.initial and invariant:
+            # phi holds at a position iff at every later one, so jumping from
+            # phi itself at any time is sound and complete: Q_N is one state
+            raw.succ[q] = [q] * nl
+            raw.marks[q] = [0] * nl
+        for letter in range(nl if not raw.succ[q] else 0):
+            t = self.af(node, letter)
+            raw.succ[q].append(raw.trap if t == FALSE_NODE else g.state(("N", t), False))
+            raw.marks[q].append(0)
+        if self.is_cosafety(node):
+            # a mu-formula holds iff af reaches true: letter moves find it, no jump needed
+            return
+        raw.epsilon[q] = self._jump_targets(g, node)
+
+    def _jump_targets(self, g: "_Exploration", node: Node) -> list[int]:
+        """The Q_D states a Q_N state jumps to, one per guess of the chosen kinds."""
+        targets = []
+        kinds = self.kinds
+        if "hybrid" in kinds:
+            # a safety state (no F/U/M) has one exact master target, S = itself;
+            # elsewhere the breakpoint variant is usually smaller
+            kinds = ("master",) if not self.has_mu(node) else ("breakpoint",)
+        if "master" in kinds:
+            targets += [g.state(("D", s, chis, chis), True) for s, chis in self.jumps(node)]
+        if "breakpoint" in kinds:
+            targets += [g.state(("B", th, sf, chis,
+                                 tuple(c if k == "gf" else (c, TRUE_NODE) for k, c in chis)), True)
+                        for (th, sf), chis in self.breakpoint_jumps(node)]
+        return targets
+
+    def _expand_breakpoint(self, g: "_Exploration", q: int, key: tuple) -> None:
+        """A breakpoint-variant Q_D state: theta and the safety part by af, each
+        tracker by its rule; marks only once theta has been met."""
+        raw = g.raw
+        _, theta, safe, chis, pairs = key
+        g.own_sets[q] = len(chis)
+        raw.names[q] = ("B", theta, safe, pairs)
+        for letter in range(self.num_letters):
+            t0 = self.af(theta, letter)
+            sf = self.af(safe, letter)
+            if t0 == FALSE_NODE or sf == FALSE_NODE:
+                g.to_trap(q, letter)
+                continue
+            step = self._step_trackers(chis, pairs, letter)
+            if step is None:
+                g.to_trap(q, letter)
+                continue
+            mark, new = step
+            if t0 != TRUE_NODE:  # marks count only once theta has been met
+                mark = 0
+                g.gated.add((q, letter))
+            raw.succ[q].append(g.state(("B", t0, sf, chis, tuple(new)), True))
+            raw.marks[q].append(mark)
+
+    def _step_trackers(self, chis: tuple, pairs: tuple, letter: int) -> tuple[int, list] | None:
+        """(marks, next trackers) of a breakpoint state's trackers on ``letter``;
+        None when a breakpoint tracker fails (the move goes to the trap)."""
+        mark, new = 0, []
+        for j, ((kind, chi), st) in enumerate(zip(chis, pairs)):
+            if kind == "gf":
+                t, met = self._step_gf(st, chi, letter)
+                mark |= met << j
+                new.append(t)
+                continue
+            cur, nxt = st
+            t1 = self.af(cur, letter)
+            t2 = self.bdd.and_(self.af(nxt, letter), chi)
+            if t1 == FALSE_NODE or t2 == FALSE_NODE:
+                return None
+            if t1 == TRUE_NODE:  # the current batch of instances is done
+                mark |= 1 << j
+                t1, t2 = t2, TRUE_NODE
+            new.append((t1, t2))
+        return mark, new
+
+    def _step_gf(self, theta: Node, chi: Node, letter: int) -> tuple[Node, bool]:
+        """A G F chi tracker on ``letter``: (next tracker, whether an instance was met).
+
+        Once theta is met the tracker restarts as chi; otherwise a new instance
+        starts beside the pending ones (theta' | chi).
+        """
+        t = self.af(theta, letter)
+        return (chi, True) if t == TRUE_NODE else (self.bdd.or_(t, chi), False)
+
+    def _expand_master(self, g: "_Exploration", q: int, key: tuple) -> None:
+        """A master-variant Q_D state: S by af, each G F tracker restarting once met."""
+        raw = g.raw
+        _, s, chis, thetas = key
+        g.own_sets[q] = len(chis)
+        raw.names[q] = ("D", s, thetas)
+        for letter in range(self.num_letters):
+            s2 = self.af(s, letter)
+            if s2 == FALSE_NODE:
+                raw.succ[q].append(raw.trap)
+                raw.marks[q].append(0)
+                continue
+            mark = 0
+            new = []
+            for j, (chi, th) in enumerate(zip(chis, thetas)):
+                t, met = self._step_gf(th, chi, letter)
+                mark |= met << j
+                new.append(t)
+            raw.succ[q].append(g.state(("D", s2, chis, tuple(new)), True))
+            raw.marks[q].append(mark)
+
+
+class _Exploration:
+    """The automaton under construction: numbers states by key, queues the new ones."""
+
+    def __init__(self, num_letters: int, max_states: int | None) -> None:
+        self.raw = Raw(num_letters, 0)
+        self.max_states = max_states
+        self.ids: dict[object, int] = {}
+        self.queue: list[object] = []
+        self.own_sets: dict[int, int] = {}  # acceptance sets of each state's own component
+        self.gated: set[tuple[int, int]] = set()  # transitions that get no padding marks
+
+    def state(self, key: tuple, det: bool) -> int:
+        """The number of the state ``key`` (a new state is queued for expansion)."""
+        raw = self.raw
+        if key[0] == "N" and key[1] == TRUE_NODE:  # accepts everything: a Q_D state
+            key, det = ("D", TRUE_NODE, (), ()), True
+        i = self.ids.get(key)
+        if i is None:
+            if self.max_states is not None and raw.n >= self.max_states:
+                raise _TooLarge()
+            i = self.ids[key] = raw.n
+            raw.succ.append([])
+            raw.marks.append([])
+            raw.epsilon.append([])
+            raw.is_det.append(det)
+            raw.names.append("")
+            self.queue.append(key)
+        return i
+
+    def to_trap(self, q: int, letter: int) -> None:
+        """q's move on ``letter`` enters the trap (and gets no padding marks)."""
+        self.raw.succ[q].append(self.raw.trap)
+        self.raw.marks[q].append(0)
+        self.gated.add((q, letter))
+
+    def pad_marks(self) -> None:
+        """Components with fewer than f sets carry the others on every move not
+        entering the trap (nor gated), so all share f acceptance sets."""
+        raw = self.raw
+        f = max([1] + list(self.own_sets.values()))
         full = (1 << f) - 1
         raw.num_sets = f
-        for q, k in own_sets.items():
+        for q, k in self.own_sets.items():
             pad = full & ~((1 << k) - 1)
-            if q == trap or not pad:
+            if q == raw.trap or not pad:
                 continue
-            raw.marks[q] = [m | pad if raw.succ[q][l] != trap and (q, l) not in gated else m
+            raw.marks[q] = [m | pad if raw.succ[q][l] != raw.trap and (q, l) not in self.gated else m
                             for l, m in enumerate(raw.marks[q])]
-        return raw
 
 
 def _merge_empty(raw: Raw) -> Raw:
-    good = analysis.nonempty_states(raw)
+    good = algorithms.nonempty_states(raw)
     block = [raw.trap if not good[q] else q for q in range(raw.n)]
     for q in range(raw.n):
         raw.epsilon[q] = [t for t in raw.epsilon[q] if good[t]]
@@ -624,10 +678,10 @@ def _merge_empty(raw: Raw) -> Raw:
                     raw.marks[q][l] = 0
     if not good[raw.initial]:
         raw.initial = raw.trap
-    return analysis.quotient(raw, block)
+    return algorithms.quotient(raw, block)
 
 
-def _prune_jumps(raw: Raw, inc: analysis.Inclusion) -> None:
+def _prune_jumps(raw: Raw, inc: algorithms.Inclusion) -> None:
     for q in range(raw.n):
         targets = raw.epsilon[q]
         if len(targets) < 2:
@@ -640,7 +694,7 @@ def _prune_jumps(raw: Raw, inc: analysis.Inclusion) -> None:
         raw.epsilon[q] = kept
 
 
-def _included_from(raw: Raw, inc: analysis.Inclusion, q: int, t: int) -> bool:
+def _included_from(raw: Raw, inc: algorithms.Inclusion, q: int, t: int) -> bool:
     """Whether L(q) is a subset of L(t), for q in Q_N and t in Q_D: walk the pairs
     (q', d) that q and t reach on the same word; every jump target of a Q_N
     state q' and every Q_D state q' reached by a letter must be included in d."""
@@ -663,13 +717,13 @@ def _included_from(raw: Raw, inc: analysis.Inclusion, q: int, t: int) -> bool:
     return True
 
 
-def _replace_by_jump_targets(raw: Raw, inc: analysis.Inclusion) -> bool:
+def _replace_by_jump_targets(raw: Raw, inc: algorithms.Inclusion) -> bool:
     """Replace each Q_N state q by a jump target t with L(t) = L(q) (t is a jump
     target, so L(t) is a subset; the walk checks the converse). With q0 this
     skips the initial component: the automaton is deterministic from the start."""
     changed = False
-    live = set(analysis.reachable(raw))
-    for q in analysis.reachable(raw):
+    live = set(algorithms.reachable(raw))
+    for q in algorithms.reachable(raw):
         if raw.is_det[q] or q not in live:
             continue
         for t in raw.epsilon[q]:
@@ -680,7 +734,7 @@ def _replace_by_jump_targets(raw: Raw, inc: analysis.Inclusion) -> bool:
                     raw.initial = t
                 raw.epsilon[q] = []
                 changed = True
-                live = set(analysis.reachable(raw))
+                live = set(algorithms.reachable(raw))
                 break
     return changed
 
@@ -700,11 +754,11 @@ def _determinise_tail(raw: Raw) -> None:
 
 
 def _minimise(raw: Raw) -> Raw:
-    return analysis.quotient(raw, analysis.bisimulation_blocks(raw))
+    return algorithms.quotient(raw, algorithms.bisimulation_blocks(raw))
 
 
 def _finish(raw: Raw, aps: tuple[str, ...], text: str, namer) -> LDGBA:
-    order = analysis.reachable(raw)
+    order = algorithms.reachable(raw)
     has_trap = raw.trap in order
     # Renumber: breadth-first from the initial state, the trap last.
     order = [q for q in order if q != raw.trap] + ([raw.trap] if has_trap else [])
@@ -784,10 +838,10 @@ def _translate(f: Formula, kinds: tuple[str, ...], max_states: int | None = None
     raw = tr.build(max_states)
     raw = _merge_empty(raw)
     raw = _minimise(raw)
-    inc = analysis.Inclusion(raw, budget=INCLUSION_BUDGET)
+    inc = algorithms.Inclusion(raw, budget=INCLUSION_BUDGET)
     _prune_jumps(raw, inc)
     if _replace_by_jump_targets(raw, inc):
-        raw = analysis.quotient(raw, list(range(raw.n)))
+        raw = algorithms.quotient(raw, list(range(raw.n)))
     _determinise_tail(raw)
     raw = _minimise(raw)
     out = _finish(raw, aps, str(f), tr.name)
