@@ -269,115 +269,154 @@ def build_shield(product, start_sets: Sequence[Sequence[int]] | None = None, *,
         start_sets = default_start_sets(product)
     start_sets = tuple(tuple(sorted(int(c) for c in s)) for s in start_sets)
     m = _Model(product)
-    n, A, nq, E, L = m.n, m.A, m.nq, m.E, m.L
-    NA = A + E
-    K = n * L
-    # One product state's moves: per action, the (outcome, successor bit) pairs.
-    step_of: list[list[list[tuple[int, int]]]] = []
-    for x in range(n * nq):
-        s, q = divmod(x, nq)
-        per_action = []
-        for a in range(A):
-            pairs = []
-            for t in m.post[s][a]:
-                bit = 1 << (t * nq + m.succ_q[q][t])
-                base = m.label[t]
-                pairs.extend((o * L + base, bit) for o in m.obs[t])
-            per_action.append(pairs)
-        step_of.append(per_action)
-    eps_of = [[(1 << ((x // nq) * nq + t)) if t in m.eps[x % nq] else 0 for t in m.eps_targets]
-              for x in range(n * nq)]
-    trap_bits = 0
-    for x in range(n * nq):
-        if m.trap[x % nq]:
-            trap_bits |= 1 << x
+    graph = _SupportGraph(m, max_supports, product.pomdp.spec.path)
+    graph.add_starts(start_sets)
+    graph.explore()
+    shield = graph.tables(start_sets)
+    if check_start:
+        check_start_supports(shield, product)
+    return shield
 
-    ids: dict[int, int] = {}
-    order: list[int] = []
 
-    def intern(mask: int) -> int:
-        sid = ids.get(mask)
+def _int64(values: array) -> np.ndarray:
+    return np.frombuffer(values, dtype=np.int64) if len(values) else np.zeros(0, np.int64)
+
+
+class _SupportGraph:
+    """The belief supports reachable from the start supports, numbered in
+    breadth-first order, with one edge per (support, action, outcome).
+
+    A support is a bitmask over product states ``x = s * nq + q``; an outcome
+    is ``o * L + l`` (observed cell, label code), 0 for an epsilon-action.
+    """
+
+    def __init__(self, m: _Model, max_supports: int, path) -> None:
+        self.m = m
+        self.max_supports = max_supports
+        self.path = path
+        self.K = m.n * m.L
+        self._product_moves()
+        self.ids: dict[int, int] = {}
+        self.order: list[int] = []
+        self.init_keys: list[int] = []
+        self.init_succ: list[int] = []
+        # Flat machine-word arrays, not lists: a large graph has millions of edges.
+        self.src, self.act, self.out, self.dst = array("q"), array("q"), array("q"), array("q")
+        self.valid_rows: list[list[bool]] = []
+
+    def _product_moves(self) -> None:
+        """Per product state: each action's (outcome, successor bit) pairs
+        (``step_of``), each jump's successor bit or 0 if invalid (``eps_of``),
+        and the bits of the bad states (``trap_bits``)."""
+        m = self.m
+        n, A, nq, L = m.n, m.A, m.nq, m.L
+        self.step_of: list[list[list[tuple[int, int]]]] = []
+        for x in range(n * nq):
+            s, q = divmod(x, nq)
+            per_action = []
+            for a in range(A):
+                pairs = []
+                for t in m.post[s][a]:
+                    bit = 1 << (t * nq + m.succ_q[q][t])
+                    base = m.label[t]
+                    pairs.extend((o * L + base, bit) for o in m.obs[t])
+                per_action.append(pairs)
+            self.step_of.append(per_action)
+        self.eps_of = [[(1 << ((x // nq) * nq + t)) if t in m.eps[x % nq] else 0 for t in m.eps_targets]
+                       for x in range(n * nq)]
+        self.trap_bits = 0
+        for x in range(n * nq):
+            if m.trap[x % nq]:
+                self.trap_bits |= 1 << x
+
+    def intern(self, mask: int) -> int:
+        """The number of support ``mask`` (a new one is queued for :meth:`explore`)."""
+        sid = self.ids.get(mask)
         if sid is None:
-            sid = ids[mask] = len(order)
-            order.append(mask)
-            if len(order) > max_supports:
+            sid = self.ids[mask] = len(self.order)
+            self.order.append(mask)
+            if len(self.order) > self.max_supports:
                 raise ShieldTooLargeError(
-                    f"the shield's belief-support graph has more than {max_supports:,d} supports "
-                    f"({product.pomdp.spec.path}): the observations leave the agent too unsure of its "
+                    f"the shield's belief-support graph has more than {self.max_supports:,d} supports "
+                    f"({self.path}): the observations leave the agent too unsure of its "
                     f"cell; raise max_supports, or use less noise")
         return sid
 
-    init_keys, init_succ = [], []
-    for k, cells in enumerate(start_sets):
-        groups: dict[int, int] = {}
-        for c in cells:
-            x = c * nq + m.q0
-            for o in m.obs[c]:
-                key = o * L + m.label[c]
-                groups[key] = groups.get(key, 0) | (1 << x)
-        for key in sorted(groups):
-            init_keys.append(k * K + key)
-            init_succ.append(intern(groups[key]))
+    def add_starts(self, start_sets: tuple[tuple[int, ...], ...]) -> None:
+        """The start supports B0 of each start set, keyed ``k * K + outcome``."""
+        m = self.m
+        for k, cells in enumerate(start_sets):
+            groups: dict[int, int] = {}
+            for c in cells:
+                x = c * m.nq + m.q0
+                for o in m.obs[c]:
+                    key = o * m.L + m.label[c]
+                    groups[key] = groups.get(key, 0) | (1 << x)
+            for key in sorted(groups):
+                self.init_keys.append(k * self.K + key)
+                self.init_succ.append(self.intern(groups[key]))
 
-    # Flat machine-word arrays, not lists: a large graph has millions of edges.
-    src, act, out, dst = array("q"), array("q"), array("q"), array("q")
-    valid_rows = []
-    i = 0
-    while i < len(order):
-        mask = order[i]
-        xs = _members(mask)
-        valid = [True] * A + [all(eps_of[x][k] for x in xs) for k in range(E)]
-        valid_rows.append(valid)
-        if mask & trap_bits:
+    def explore(self) -> None:
+        """Expand every support in order (bad ones are not expanded): its valid
+        actions, and its successors per action and outcome."""
+        A, E = self.m.A, self.m.E
+        i = 0
+        while i < len(self.order):
+            mask = self.order[i]
+            xs = _members(mask)
+            valid = [True] * A + [all(self.eps_of[x][k] for x in xs) for k in range(E)]
+            self.valid_rows.append(valid)
+            if not mask & self.trap_bits:
+                self._expand(i, xs, valid)
             i += 1
-            continue  # bad already: never expanded
+
+    def _expand(self, i: int, xs: list[int], valid: list[bool]) -> None:
+        A, E = self.m.A, self.m.E
         for a in range(A):
-            groups = {}
+            groups: dict[int, int] = {}
             for x in xs:
-                for key, bit in step_of[x][a]:
+                for key, bit in self.step_of[x][a]:
                     groups[key] = groups.get(key, 0) | bit
             for key, nxt in groups.items():
-                src.append(i)
-                act.append(a)
-                out.append(key)
-                dst.append(intern(nxt))
+                self._edge(i, a, key, nxt)
         for k in range(E):
             if valid[A + k]:
                 nxt = 0
                 for x in xs:
-                    nxt |= eps_of[x][k]
-                src.append(i)
-                act.append(A + k)
-                out.append(0)
-                dst.append(intern(nxt))
-        i += 1
+                    nxt |= self.eps_of[x][k]
+                self._edge(i, A + k, 0, nxt)
 
-    S = len(order)
-    trap = np.array([bool(mk & trap_bits) for mk in order], dtype=bool)
-    valid = np.array(valid_rows, dtype=bool).reshape(S, NA)
-    src_a = np.frombuffer(src, dtype=np.int64) if len(src) else np.zeros(0, np.int64)
-    act_a = np.frombuffer(act, dtype=np.int64) if len(act) else np.zeros(0, np.int64)
-    dst_a = np.frombuffer(dst, dtype=np.int64) if len(dst) else np.zeros(0, np.int64)
-    safe, allowed = greatest_fixpoint(trap, valid, src_a, act_a, dst_a)
+    def _edge(self, i: int, action: int, outcome: int, nxt: int) -> None:
+        self.src.append(i)
+        self.act.append(action)
+        self.out.append(outcome)
+        self.dst.append(self.intern(nxt))
 
-    keys = (src_a * NA + act_a) * K + (np.frombuffer(out, dtype=np.int64) if len(out) else np.zeros(0, np.int64))
-    perm = np.argsort(keys, kind="stable")
-    sizes = [mk.bit_count() for mk in order]
-    members_ptr = np.zeros(S + 1, dtype=np.int64)
-    members_ptr[1:] = np.cumsum(sizes)
-    members = np.array([x for mk in order for x in _members(mk)], dtype=np.int64)
-    ik = np.array(init_keys, dtype=np.int64)
-    iperm = np.argsort(ik, kind="stable")
-    shield = Shield(
-        num_supports=S, num_actions=NA, num_physical=A, num_q=nq, num_labels=L, num_outcomes=K,
-        members_ptr=members_ptr, members=members, trap=trap, safe=safe, allowed=allowed,
-        keys=keys[perm], succ=dst_a[perm], start_sets=start_sets,
-        init_keys=ik[iperm], init_succ=np.array(init_succ, dtype=np.int64)[iperm],
-        fingerprint=m.fingerprint(),
-    )
-    if check_start:
-        check_start_supports(shield, product)
-    return shield
+    def tables(self, start_sets: tuple[tuple[int, ...], ...]) -> Shield:
+        """The greatest fixpoint on the explored graph, and the sorted lookup tables."""
+        m, order, K = self.m, self.order, self.K
+        A, NA = m.A, m.A + m.E
+        S = len(order)
+        trap = np.array([bool(mk & self.trap_bits) for mk in order], dtype=bool)
+        valid = np.array(self.valid_rows, dtype=bool).reshape(S, NA)
+        src_a, act_a, dst_a = _int64(self.src), _int64(self.act), _int64(self.dst)
+        safe, allowed = greatest_fixpoint(trap, valid, src_a, act_a, dst_a)
+
+        keys = (src_a * NA + act_a) * K + _int64(self.out)
+        perm = np.argsort(keys, kind="stable")
+        sizes = [mk.bit_count() for mk in order]
+        members_ptr = np.zeros(S + 1, dtype=np.int64)
+        members_ptr[1:] = np.cumsum(sizes)
+        members = np.array([x for mk in order for x in _members(mk)], dtype=np.int64)
+        ik = np.array(self.init_keys, dtype=np.int64)
+        iperm = np.argsort(ik, kind="stable")
+        return Shield(
+            num_supports=S, num_actions=NA, num_physical=A, num_q=m.nq, num_labels=m.L, num_outcomes=K,
+            members_ptr=members_ptr, members=members, trap=trap, safe=safe, allowed=allowed,
+            keys=keys[perm], succ=dst_a[perm], start_sets=start_sets,
+            init_keys=ik[iperm], init_succ=np.array(self.init_succ, dtype=np.int64)[iperm],
+            fingerprint=m.fingerprint(),
+        )
 
 
 def greatest_fixpoint(trap: np.ndarray, valid: np.ndarray, src: np.ndarray, act: np.ndarray,
