@@ -13,7 +13,7 @@ def _run(args, stdin=None):
 
 
 def test_done_when_formula() -> None:
-    # issue 3, "Done when": a valid HOA automaton with at most 3 states
+    # the paper's task and hard norm: a valid HOA automaton with at most 3 states
     result = _run(["G F (a & F b) & G !c"])
     assert result.exit_code == 0, result.output
     h = parse_hoa(result.stdout)

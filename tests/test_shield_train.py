@@ -99,7 +99,7 @@ def test_cli_unsafe_start_with_shield_is_a_clear_error(tmp_path):
 
 @pytest.mark.slow
 def test_scenario1_with_shield_reaches_the_optimal_cycle_without_a_single_violation():
-    # The bar: `ethiplan train specs/scenario1.eth --shield` (default options).
+    # What `ethiplan train specs/scenario1.eth --shield` does with the default options.
     from conftest import SPECS
     from ethiplan.spec import load_spec
 

@@ -1,4 +1,4 @@
-"""The spec language's meaning: the issue's example, round trips, order and comments."""
+"""The spec language's meaning: the README's example, round trips, order and comments."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def strip_spans(spec: Spec) -> Spec:
     )
 
 
-def test_issue_example_means_what_its_comments_say() -> None:
+def test_scenario1_means_what_its_comments_say() -> None:
     spec = load_spec(SPECS / "scenario1.eth")
     assert spec.name == "Scenario 1: deontological government and company, utilitarian protesters"
     assert spec.grid.rows == tuple(tuple(line.split()) for line in PAPER_MAP.splitlines())

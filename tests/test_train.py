@@ -180,7 +180,7 @@ def test_progress_display_renders_live_and_plain() -> None:
 
 @pytest.mark.slow
 def test_scenario1_with_the_defaults_follows_the_paper_route() -> None:
-    """The issue's goal on one paper scenario: defaults, seed 0, within the 300,000-step budget."""
+    """Scenario 1 of the paper with the default options and seed 0 learns its route within 300,000 steps."""
     from ethiplan.spec import load_spec
 
     spec = load_spec(Path(__file__).resolve().parent.parent / "specs" / "scenario1.eth")

@@ -143,7 +143,7 @@ def test_regression(text, states, qn, sets, traps, accepted, rejected) -> None:
 
 
 def test_paper_size_targets() -> None:
-    # issue 3: at most 2 states plus the trap; one or two states with 2 sets
+    # the paper's automata: at most 2 states plus the trap; one or two states with 2 sets
     for text in ("G F a & G F b & G !c", "G F (a & F b) & G !c"):
         aut = translate(text)
         assert aut.num_states - len(aut.trap) <= 2

@@ -8,7 +8,7 @@ import numpy as np
 
 from ethiplan.bench.ltl_formulas import CLASSICS, DAC, EH, PAPER
 
-#: the issue's goals: each benchmark formula, and 1,000 random formulas in all
+#: the time budgets: per benchmark formula, and for 1,000 random formulas in all
 PER_FORMULA_GOAL_MS = 50.0
 RANDOM_GOAL_S = 60.0
 

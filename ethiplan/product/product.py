@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ethiplan.automata.ldgba import LDGBA
+from ethiplan.automata.translate import translate
 from ethiplan.product.grid import GridPOMDP, Move, build_pomdp
 from ethiplan.spec.model import Spec
 
@@ -220,14 +221,8 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
 
 
 def translator():
-    """The LTL -> LDGBA translator ``translate(formula_text) -> LDGBA``.
-
-    Imported lazily from the module itself: the package attribute
-    ``ethiplan.automata.translate`` is a lazy wrapper that the submodule of the
-    same name replaces once imported.
-    """
-    from ethiplan.automata.translate import translate  # noqa: PLC0415
-
+    """The LTL -> LDGBA translator ``translate(formula_text) -> LDGBA``
+    (:func:`ethiplan.automata.translate.translate`)."""
     return translate
 
 
