@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Callable, Hashable, Iterable, TypeVar
 
 Node = TypeVar("Node", bound=Hashable)
+Data = TypeVar("Data")
 
 
 def strongly_connected_components(
@@ -91,3 +92,31 @@ def predecessors(nodes: Iterable[Node], successors: Callable[[Node], Iterable[No
         for w in successors(v):
             preds.setdefault(w, []).append(v)
     return preds
+
+
+def explore(start: Node, moves: Callable[[Node], Iterable[tuple[Node, Data]]],
+            limit: int | None = None) -> tuple[list[Node], list[list[tuple[int, Data]]]] | None:
+    """The graph reachable from ``start``, numbered: ``(nodes, edges)``.
+
+    ``nodes[i]`` is the i-th node discovered (breadth-first, ``nodes[0]`` is
+    ``start``); ``moves(v)`` yields ``(target, data)`` pairs and ``edges[i]``
+    lists them as ``(number of target, data)`` in the same order. Returns None
+    when more than ``limit`` nodes would have to be expanded.
+    """
+    ids = {start: 0}
+    nodes = [start]
+    edges: list[list[tuple[int, Data]]] = []
+    i = 0
+    while i < len(nodes):
+        if limit is not None and i >= limit:
+            return None
+        out = []
+        for target, data in moves(nodes[i]):
+            j = ids.get(target)
+            if j is None:
+                j = ids[target] = len(nodes)
+                nodes.append(target)
+            out.append((j, data))
+        edges.append(out)
+        i += 1
+    return nodes, edges

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
-from ethiplan.graphs import predecessors, strongly_connected_components
+from ethiplan.graphs import explore, predecessors, strongly_connected_components
 from ethiplan.graphs import reachable as graph_reachable
 
 
@@ -100,26 +100,20 @@ class Inclusion:
     def _compute(self, p: int, q: int) -> bool:
         raw = self.raw
         full = (1 << raw.num_sets) - 1
-        ids = {(p, q): 0}
-        pairs = [(p, q)]
-        edges: list[list[tuple[int, int, int]]] = []
-        i = 0
-        while i < len(pairs):
-            if self.budget is not None:
-                self.budget -= 1
-                if self.budget < 0:
-                    return False
-            a, b = pairs[i]
-            out = []
+
+        def moves(pair: tuple[int, int]):
+            a, b = pair
             for sa, sb, ma, mb in set(zip(raw.succ[a], raw.succ[b], raw.marks[a], raw.marks[b])):
-                t = (sa, sb)
-                j = ids.get(t)
-                if j is None:
-                    j = ids[t] = len(pairs)
-                    pairs.append(t)
-                out.append((j, ma, mb))
-            edges.append(out)
-            i += 1
+                yield (sa, sb), (ma, mb)
+
+        found = explore((p, q), moves, self.budget)
+        if found is None:  # the budget is spent: "not shown included"
+            self.budget = -1
+            return False
+        pairs, product_edges = found
+        if self.budget is not None:
+            self.budget -= len(pairs)
+        edges = [[(j, ma, mb) for j, (ma, mb) in out] for out in product_edges]
         n = len(pairs)
         # L(p) \ L(q) is non-empty iff some cycle takes every mark of p's run and
         # avoids one acceptance set k of q's run.
@@ -190,22 +184,13 @@ def lasso_product_accepts(n_states: int, num_sets: int, initial: int, prefix_len
     """
     n = len(letters)
     nxt = [i + 1 for i in range(n - 1)] + [prefix_len]
-    ids = {(0, initial): 0}
-    nodes = [(0, initial)]
-    edges: list[list[tuple[int, int]]] = []
-    i = 0
-    while i < len(nodes):
-        pos, q = nodes[i]
-        out = []
+
+    def word_moves(node: tuple[int, int]):
+        pos, q = node
         for t, m, consumes in moves(q, letters[pos]):
-            key = (nxt[pos], t) if consumes else (pos, t)
-            j = ids.get(key)
-            if j is None:
-                j = ids[key] = len(nodes)
-                nodes.append(key)
-            out.append((j, m))
-        edges.append(out)
-        i += 1
+            yield ((nxt[pos], t) if consumes else (pos, t)), m
+
+    nodes, edges = explore((0, initial), word_moves)
     full = (1 << num_sets) - 1
     allowed = None
     if in_det is not None and num_sets == 0:
