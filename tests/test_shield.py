@@ -150,8 +150,10 @@ def test_epsilon_jump_allowed_only_where_the_rest_is_safe():
     sh = build_shield(p)
     jump = p.num_physical  # the only epsilon-action
     a_cell = p.pomdp.index[(0, 2)]
+    seen = set()
     for sid in np.flatnonzero(reachable_under_shield(sh)):
         (s, q), = sh.support(int(sid))
+        seen.add((q, s == a_cell))
         if q == 0:
             into_a = any(int(p.pomdp.move[s, m]) == a_cell for m in range(p.num_physical))
             assert sh.allowed[sid, jump] == into_a
@@ -160,6 +162,7 @@ def test_epsilon_jump_allowed_only_where_the_rest_is_safe():
             assert want and np.flatnonzero(sh.allowed[sid]).tolist() == want
             if s == a_cell:
                 assert want == [UP, RIGHT]
+    assert {(0, False), (1, False), (1, True)} <= seen  # each case above was checked
 
 
 # -- the wrapper ----------------------------------------------------------------

@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from ethiplan.envs.batched import BatchedProductEnv
@@ -221,8 +221,7 @@ def _oracle_feasible(spec, start) -> bool:
 def test_feasibility_matches_graph_oracle(cells, start):
     rows = [cells[i:i + 4] for i in range(0, 12, 4)]
     free = [(r, c) for r in range(3) for c in range(4) if rows[r][c] != "#"]
-    if not free:
-        return
+    assume(free)
     s0 = free[start % len(free)]
     spec = make_spec("\n".join(" ".join(r) for r in rows), start=(s0,),
                      labels={"a": ("a",), "b": ("b",), "c": ("c",)}, hard=("G !c",))
