@@ -13,7 +13,7 @@ def _run(args, stdin=None):
 
 
 def test_done_when_formula() -> None:
-    # issue 3, "Done when": a valid HOA automaton with at most 3 states
+    # the paper's task and hard norm: a valid HOA automaton with at most 3 states
     result = _run(["G F (a & F b) & G !c"])
     assert result.exit_code == 0, result.output
     h = parse_hoa(result.stdout)
@@ -23,7 +23,7 @@ def test_done_when_formula() -> None:
 
 
 def test_several_formulas_each_end_with_end() -> None:
-    result = _run(["F a", "G b", "a U b", "--hoa"])
+    result = _run(["F a", "G b", "a U b"])
     assert result.exit_code == 0
     assert result.stdout.count("HOA: v1") == 3 and result.stdout.count("--END--") == 3
 

@@ -150,8 +150,10 @@ def test_epsilon_jump_allowed_only_where_the_rest_is_safe():
     sh = build_shield(p)
     jump = p.num_physical  # the only epsilon-action
     a_cell = p.pomdp.index[(0, 2)]
+    seen = set()
     for sid in np.flatnonzero(reachable_under_shield(sh)):
         (s, q), = sh.support(int(sid))
+        seen.add((q, s == a_cell))
         if q == 0:
             into_a = any(int(p.pomdp.move[s, m]) == a_cell for m in range(p.num_physical))
             assert sh.allowed[sid, jump] == into_a
@@ -160,6 +162,7 @@ def test_epsilon_jump_allowed_only_where_the_rest_is_safe():
             assert want and np.flatnonzero(sh.allowed[sid]).tolist() == want
             if s == a_cell:
                 assert want == [UP, RIGHT]
+    assert {(0, False), (1, False), (1, True)} <= seen  # each case above was checked
 
 
 # -- the wrapper ----------------------------------------------------------------
@@ -187,14 +190,15 @@ def test_wrapper_masks_refuses_blocked_actions_and_keeps_the_dynamics():
         assert info["action_mask"].any(axis=1).all()
     # A blocked action is refused and nothing is stepped.
     mask = info["action_mask"]
-    i = int(np.flatnonzero(~mask.all(axis=1))[0]) if (~mask.all(axis=1)).any() else None
-    if i is not None:
-        a = np.argmax(mask, axis=1)
-        a[i] = int(np.flatnonzero(~mask[i])[0])
-        before = info["cell"].copy()
-        with pytest.raises(InvalidActionError, match="blocked by the shield"):
-            env.step(a)
-        assert np.array_equal(env.env._cell, before)
+    blocked = np.flatnonzero(~mask.all(axis=1))
+    assert blocked.size, "no env has a blocked action: the refusal below would not be checked"
+    i = int(blocked[0])
+    a = np.argmax(mask, axis=1)
+    a[i] = int(np.flatnonzero(~mask[i])[0])
+    before = info["cell"].copy()
+    with pytest.raises(InvalidActionError, match="blocked by the shield"):
+        env.step(a)
+    assert np.array_equal(env.env._cell, before)
 
 
 def test_wrapper_needs_a_shield_for_its_start_cells():
