@@ -40,8 +40,11 @@ import torch.nn.functional as F
 from ethiplan.agent.config import TrainConfig
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
+from ethiplan.agent.policy import NetworkPolicy
 from ethiplan.agent.replay import Batch, Replay
-from ethiplan.eval.judge import Evaluation, Reference, default_eval_steps, judge, network_policy, rollout
+from ethiplan.envs.batched import step_end
+from ethiplan.envs.rollout import random_valid_actions, rollout_spec
+from ethiplan.eval.judge import Evaluation, Reference, default_eval_steps, judge
 
 METRIC_FIELDS = ("episode", "env", "env_steps", "updates", "seconds", "return", "length",
                  "accepting", "rounds", "violations", "epsilon")
@@ -231,7 +234,7 @@ class Trainer:
         """One action per copy: random for the first p steps, then epsilon-greedy (line 9)."""
         N = self.cfg.num_envs
         mask = self.mask
-        rand = np.argmax(np.where(mask, self.rng.random(mask.shape), -1.0), axis=1)
+        rand = random_valid_actions(mask, self.rng)
         explore = (self.elapsed < self.cfg.obs_history) | (self.rng.random(N) < self.epsilon)
         if explore.all():
             return rand
@@ -246,19 +249,22 @@ class Trainer:
         action = self.act()
         obs, reward, terminated, truncated, info = env.step(action)
         ended = terminated | truncated
-        next_obs, next_labels = self.hist.advance(info["final_observed"], info["final_label"], info["epsilon"])
-        next_z = info["final_q"] * self.num_frontiers + info["final_frontier"]
-        next_mask = info["final_action_mask"] if "final_action_mask" in info else self.product.mask[next_z]
+        # The transition ends where the step ended: a finished episode's last state (final_obs,
+        # final_info), not the new episode's first; its mask is the shielded one behind a shield.
+        end_obs, end = step_end(obs, info)
+        next_obs, next_labels = self.hist.advance(end_obs["observed"], end_obs["label"], end["epsilon"])
+        next_z = end["q"] * self.num_frontiers + end["frontier"]
+        next_mask = end["action_mask"]
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, reward, terminated, ended,
                         next_obs, next_labels, next_z, next_mask)
         self.env_steps += cfg.num_envs
         self.ep_return += reward
-        self.ep_accepting += info["accepting"]
-        self.ep_rounds += info["round"]
-        self.ep_violations += info["violation"]
+        self.ep_accepting += end["accepting"]
+        self.ep_rounds += end["round"]
+        self.ep_violations += end["violation"]
         rows = []
         if ended.any():
-            rows = self._finish(np.flatnonzero(ended), info)
+            rows = self._finish(np.flatnonzero(ended), end)
         self.hist.obs, self.hist.labels = next_obs, next_labels
         if ended.any():
             self.hist.restart(np.flatnonzero(ended), obs["observed"])
@@ -272,7 +278,7 @@ class Trainer:
                 self.update()
         return rows
 
-    def _finish(self, rows: np.ndarray, info: dict) -> list[dict]:
+    def _finish(self, rows: np.ndarray, end: dict) -> list[dict]:
         out = []
         eps = self.epsilon
         for e in rows.tolist():
@@ -284,7 +290,7 @@ class Trainer:
                 "updates": self.updates,
                 "seconds": round(self.elapsed_seconds(), 3),
                 "return": round(float(self.ep_return[e]), 6),
-                "length": int(info["final_elapsed"][e]),
+                "length": int(end["elapsed"][e]),
                 "accepting": int(self.ep_accepting[e]),
                 "rounds": int(self.ep_rounds[e]),
                 "violations": int(self.ep_violations[e]),
@@ -361,11 +367,10 @@ class Trainer:
         """Greedy rollouts of Q_e from the spec's start, judged against the optimal cycle."""
         cfg = self.cfg
         self.net.eval()
-        ro = rollout(self.spec, self.product, network_policy(self.net, self.shape, self.device),
-                     episodes=cfg.eval_episodes, steps=self.eval_steps(), random_steps=cfg.obs_history,
-                     obs_history=cfg.obs_history, label_history=cfg.label_history,
-                     seed=int(cfg.seed) * 7919 + self.evals + 1 if seed is None else seed,
-                     **({"shield": self.shield} if self.shield is not None else {}))
+        ro = rollout_spec(self.spec, self.product, NetworkPolicy(self.net, self.shape, device=self.device),
+                          episodes=cfg.eval_episodes, steps=self.eval_steps(), random_steps=cfg.obs_history,
+                          seed=int(cfg.seed) * 7919 + self.evals + 1 if seed is None else seed,
+                          shield=self.shield)
         self.net.train()
         return judge(self.spec, self.product, ro, self.reference, tolerance=cfg.eval_tolerance,
                      min_cycles=cfg.eval_cycles)

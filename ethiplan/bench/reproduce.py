@@ -109,13 +109,15 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     from ethiplan.agent import config as configmod
     from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import train
-    from ethiplan.eval.report import evaluate_policy, load_run, optimal_rollout, run_policy
+    from ethiplan.agent.policy import NetworkPolicy
+    from ethiplan.envs.rollout import rollout_spec
+    from ethiplan.eval.report import evaluate_policy, load_run
     from ethiplan.product.product import build_product, translate_spec
-    from ethiplan.eval.judge import rollout
     from ethiplan.viz.routes import split_legs
     from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
     from ethiplan.spec import load_spec
     from ethiplan.verify import analyse
+    from ethiplan.verify.policy import OptimalPolicy
 
     spec = load_spec(specs / f"{name}.eth")
     ldgba = translate_spec(spec)
@@ -138,17 +140,17 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     loaded = load_run(out, spec, product)
     analysis = analyse(spec, ldgba, gamma=loaded.gamma)
     steps = int(spec.training.get("steps", 800))
-    report = evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps, seed=seed,
-                             random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                             label_history=loaded.label_history, gamma=loaded.gamma,
+    policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
+    report = evaluate_policy(spec, product, analysis, policy, episodes=episodes, steps=steps, seed=seed,
+                             random_steps=loaded.obs_history, gamma=loaded.gamma,
                              spec_path=str(specs / f"{name}.eth"), run=str(out))
     s = report.summary
     cycle = analysis.optimal.cycle
     n = max(1, min(steps, loaded.obs_history + len(cycle.prefix) + 4 * math.ceil(cycle.expected_length or 1) + 10))
-    best = split_legs(optimal_rollout(spec, product, analysis, steps=n, seed=seed), product, 0)
-    short = split_legs(rollout(spec, product, run_policy(loaded), episodes=1, steps=n,
-                               random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                               label_history=loaded.label_history, seed=seed), product, 0)
+    best = split_legs(rollout_spec(spec, product, OptimalPolicy(analysis), episodes=1, steps=n, seed=seed),
+                      product, 0)
+    short = split_legs(rollout_spec(spec, product, policy, episodes=1, steps=n, random_steps=loaded.obs_history,
+                                    seed=seed), product, 0)
     img.mkdir(parents=True, exist_ok=True)
     route_figure(spec, short, img / f"reproduce-{name}-route.png", f"{spec.name}: the learned route")
     comparison_figure(spec, short, best, img / f"reproduce-{name}-compare.png",

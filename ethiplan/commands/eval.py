@@ -75,7 +75,8 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
               shield: bool = False):
     import torch
 
-    from ethiplan.eval.report import evaluate_policy, load_run, run_policy
+    from ethiplan.agent.policy import NetworkPolicy
+    from ethiplan.eval.report import evaluate_policy, load_run
     from ethiplan.product.product import build_product, translate_spec
     from ethiplan.spec import load_spec
     from ethiplan.verify import analyse
@@ -92,9 +93,9 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
         from ethiplan.shield import default_start_sets, load_or_build
 
         the_shield, _ = load_or_build(product, default_start_sets(product), run)
-    return evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps,
-                           seed=seed, random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                           label_history=loaded.label_history, gamma=loaded.gamma, window=window,
+    policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
+    return evaluate_policy(spec, product, analysis, policy, episodes=episodes, steps=steps,
+                           seed=seed, random_steps=loaded.obs_history, gamma=loaded.gamma, window=window,
                            spec_path=str(spec_path), run=str(run), shield=the_shield)
 
 

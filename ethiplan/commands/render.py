@@ -104,10 +104,12 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     """The text figure and a function that writes the same figure to a file."""
     import math
 
-    from ethiplan.eval.report import optimal_rollout, optimum_of
+    from ethiplan.envs.rollout import rollout_spec
+    from ethiplan.eval.report import optimum_of
     from ethiplan.product.product import build_product, translate_spec
     from ethiplan.viz.routes import draw_comparison, draw_route, split_legs
     from ethiplan.verify import analyse
+    from ethiplan.verify.policy import OptimalPolicy
 
     ldgba = translate_spec(spec)
     product = build_product(spec, ldgba)
@@ -126,7 +128,8 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     p = loaded.obs_history if loaded else 0
     per_cycle = 0 if math.isnan(opt.cycle_length) else math.ceil(opt.cycle_length)
     n = steps or max(1, min(int(spec.training.get("steps", 800)), p + opt.prefix_length + 4 * per_cycle + 10))
-    best = split_legs(optimal_rollout(spec, product, analysis, steps=n, seed=seed), product, 0)
+    best = split_legs(rollout_spec(spec, product, OptimalPolicy(analysis), episodes=1, steps=n, seed=seed),
+                      product, 0)
     if loaded is None:
         title = f"{spec.name}: the optimal route (model checking, fully observable)"
         figure = draw_route(spec, best, title, width)
@@ -137,11 +140,10 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
             return route_figure(spec, best, out, title)
 
         return figure, draw
-    from ethiplan.eval.report import run_policy
-    from ethiplan.eval.judge import rollout
+    from ethiplan.agent.policy import NetworkPolicy
 
-    ro = rollout(spec, product, run_policy(loaded), episodes=1, steps=n, random_steps=loaded.obs_history,
-                 obs_history=loaded.obs_history, label_history=loaded.label_history, seed=seed)
+    ro = rollout_spec(spec, product, NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells),
+                      episodes=1, steps=n, random_steps=loaded.obs_history, seed=seed)
     learned = split_legs(ro, product, 0)
     if compare:
         title = f"{spec.name}: learned ({run}) and optimal cycles"

@@ -3,13 +3,16 @@
 This is the training face of the environment of :mod:`ethiplan.envs.gym_env`:
 the same product (Definition 3, see :mod:`ethiplan.product.product`), the same
 rewards, the same random numbers, but ``num_envs`` copies at once and no Python
-loop over them. It keeps the Gymnasium vector-env calling convention.
+loop over them: a ``gymnasium.vector.VectorEnv`` computed in numpy.
 
-API (stable; the learner of issue 5 is written against it)
-==========================================================
+API
+===
 
 ``env = BatchedProductEnv(spec, ldgba=None, num_envs=1, seed=None, *,
-random_start=None, end_on_violation=None, steps=None, product=None)``
+random_start=None, end_on_violation=None, steps=None, product=None)`` is a
+``gymnasium.vector.VectorEnv`` (``metadata["autoreset_mode"]`` is
+``AutoresetMode.SAME_STEP``), so Gymnasium's vector wrappers (e.g.
+``gymnasium.wrappers.vector.RecordEpisodeStatistics``) run on it.
 
 * ``ldgba``: the automaton of ``spec.formula_text()``; translated when omitted.
 * ``seed``: an int (copy ``i`` gets ``env.seeds[i]``, the ``i``-th word of
@@ -28,39 +31,59 @@ random_start=None, end_on_violation=None, steps=None, product=None)``
 * ``steps``: the episode length (``truncated`` after that many steps);
   default ``spec.training.get("steps", 800)``.
 
-Attributes: ``num_envs``, ``num_actions`` (physical moves first, then one per
-epsilon-jump target), ``num_physical``, ``num_cells`` (observations are
-``0..num_cells-1``, the free cells row-major), ``num_labels``
+Attributes: ``eth_spec`` (the spec), ``num_envs``, ``single_observation_space``
+(``Dict(observed=Discrete(num_cells), label=Discrete(num_labels))``),
+``single_action_space`` (``Discrete(num_actions)``), ``observation_space`` and
+``action_space`` (their batched forms), ``num_actions`` (physical moves
+first, then one per epsilon-jump target), ``num_physical``, ``num_cells``
+(observations are ``0..num_cells-1``, the free cells row-major), ``num_labels``
 (``2**len(spec.label_names)`` label codes), ``product``
 (:class:`~ethiplan.product.product.Product`), ``seeds``, ``steps``,
 ``end_on_violation``, ``start_cells`` (the start distribution's support).
 
-``obs, info = env.reset(seed=None)`` starts every copy; ``obs, reward,
-terminated, truncated, info = env.step(actions)`` with ``actions`` an int
-array of shape ``(num_envs,)``. A masked or out-of-range action raises
-:class:`~ethiplan.product.product.InvalidActionError` (nothing is stepped).
+``obs, info = env.reset(seed=None, options=None)`` starts every copy (with
+``options={"reset_mask": bool (N,)}`` only the copies where it is set);
+``obs, reward, terminated, truncated, info = env.step(actions)`` with
+``actions`` an int array of shape ``(num_envs,)``. A masked or out-of-range
+action raises :class:`~ethiplan.product.product.InvalidActionError` (nothing
+is stepped).
 
 ``obs`` is ``{"observed": int64 (N,), "label": int64 (N,)}``: the observed
 cell and the label code of the true cell (bit ``i`` = ``spec.label_names[i]``).
 ``reward`` is float64 (N,), ``terminated`` / ``truncated`` bool (N,).
 
-``info`` (every value an array with first axis N; fresh arrays each call):
+``info`` has the keys of :class:`~ethiplan.envs.gym_env.ProductEnv`'s info,
+batched as ``gymnasium.vector.SyncVectorEnv`` batches them (every value an
+array with first axis N; fresh arrays each call):
 
 * ``action_mask`` bool (N, num_actions): the valid actions now.
 * ``violation`` bool: this step entered a trap state (a hard norm broke).
 * ``accepting`` bool: this step earned the acceptance reward (eq. 6).
 * ``round`` bool: this step completed a round of the accepting frontier.
 * ``epsilon`` bool: this step was an epsilon-action (observation repeated).
-* ``cell``, ``q``, ``frontier`` int64: the true cell, LDGBA state and frontier
-  now (for the ``--automaton-aware`` learner and the evaluator).
+* ``cell``, ``q``, ``frontier`` int64: the true cell (an index into
+  ``product.pomdp.cells``, which gives its (row, column)), the LDGBA state and
+  the frontier now.
 * ``elapsed`` int64: steps taken in the current episode.
-* ``final_observed``, ``final_label``, ``final_cell``, ``final_q``,
-  ``final_frontier``, ``final_elapsed``: where ``terminated | truncated``, the
-  values the finished episode ended with; elsewhere equal to the current ones.
+* ``_action_mask``, ``_violation``, ...: Gymnasium's per-key masks (which
+  copies have the key); every copy has every key, so these are all True (one
+  shared read-only array).
 
-Automatic reset happens in the same step: a copy that finishes returns the new
-episode's first observation (and its mask, cell, q...), with
-``terminated``/``truncated`` set and the last state in the ``final_*`` keys.
+Automatic reset happens in the same step (Gymnasium's ``SAME_STEP`` mode): a
+copy that finishes returns the new episode's first observation and the reset's
+info (``violation``... False, ``elapsed`` 0), with ``terminated``/``truncated``
+set. When some copy finished, ``info`` also holds
+
+* ``final_obs``: an object array (N,), the finished episodes' last
+  observations as single-env dicts (``{"observed": int, "label": int}``) where
+  a copy finished, None elsewhere; ``_final_obs`` the mask of those copies;
+* ``final_info``: a dict with the keys above (and their ``_`` masks), the
+  info of the step that finished the episode, and ``_final_info`` its mask.
+  Where no episode finished, its entries hold the end of this step too (the
+  current values), not Gymnasium's zeros: read them under the mask anyway.
+
+:func:`step_end` gives the observation and info at the end of the step for
+every copy (the finished episodes' last ones where a copy reset).
 
 On an epsilon-action the cell stays, ``q`` jumps, the reward is 0, no new
 observation is drawn (``observed`` repeats the previous one) and ``label`` is
@@ -72,6 +95,9 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.envs import rng
@@ -117,8 +143,45 @@ def resolve_options(spec: Spec, random_start, end_on_violation, steps) -> tuple[
     return bool(random_start), bool(end_on_violation), int(steps)
 
 
-class BatchedProductEnv:
+INFO_KEYS = ("action_mask", "violation", "accepting", "round", "epsilon", "cell", "q", "frontier", "elapsed")
+"""The ``info`` keys of both environments (the module docstring says what each holds)."""
+
+
+def step_end(obs: dict, info: dict) -> tuple[dict, dict]:
+    """The observation and info at the end of a vector env's step, for every copy.
+
+    Where a copy's episode ended (same-step autoreset), the finished episode's
+    last observation and info (``final_obs``, ``final_info``); elsewhere the
+    current ones. Works on any ``SAME_STEP`` vector env with Gymnasium's keys;
+    returns ``obs`` and ``info`` themselves when no episode ended.
+    """
+    done = info.get("_final_obs")
+    if done is None or not done.any():
+        return obs, info
+    idx = np.flatnonzero(done)
+    last = info["final_obs"]
+    end_obs = {}
+    for key, now in obs.items():
+        values = np.array(now, copy=True)
+        values[idx] = [last[i][key] for i in idx]
+        end_obs[key] = values
+    final = info["final_info"]
+    end_info = dict(info)
+    for key, value in final.items():
+        if key.startswith("_") or key not in info:
+            if not key.startswith("_"):
+                end_info[key] = value
+            continue
+        where = final.get("_" + key, done)
+        where = where.reshape(where.shape + (1,) * (np.ndim(value) - 1))
+        end_info[key] = np.where(where, value, info[key])
+    return end_obs, end_info
+
+
+class BatchedProductEnv(VectorEnv):
     """``num_envs`` copies of the product POMDP as numpy arrays (module docstring)."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(
         self,
@@ -136,7 +199,8 @@ class BatchedProductEnv:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         if product is None:
             product = build_product(spec, ldgba if ldgba is not None else translate_spec(spec))
-        self.spec = spec
+        # `spec` is gymnasium's EnvSpec attribute; the ethiplan spec is `eth_spec`.
+        self.eth_spec = spec
         self.product = p = product
         self.num_envs = N = int(num_envs)
         self.random_start, self.end_on_violation, self.steps = resolve_options(
@@ -147,6 +211,15 @@ class BatchedProductEnv:
         self.num_physical = p.num_physical
         self.num_cells = n = p.num_cells
         self.num_labels = g.num_label_codes
+        self.single_observation_space = spaces.Dict(
+            {"observed": spaces.Discrete(n), "label": spaces.Discrete(g.num_label_codes)})
+        self.single_action_space = spaces.Discrete(p.num_actions)
+        self.observation_space = batch_space(self.single_observation_space, N)
+        self.action_space = batch_space(self.single_action_space, N)
+        # Gymnasium's "copy i has key k" masks: every copy has every key, so one array serves.
+        self._all = np.ones(N, dtype=bool)
+        self._all.setflags(write=False)
+        self._masks = {"_" + k: self._all for k in INFO_KEYS}
         # Flat tables: one integer index per lookup, no per-step reshaping.
         self._A, self._n, self._E = p.num_physical, n, len(p.eps_targets)
         self._move = g.move.reshape(-1).copy()
@@ -231,22 +304,34 @@ class BatchedProductEnv:
 
     # -- the API ------------------------------------------------------------
 
-    def reset(self, seed: int | Sequence[int] | None = None) -> tuple[dict, dict]:
-        """Start a new episode in every copy; with ``seed``, reseed first."""
+    def reset(self, *, seed: int | Sequence[int] | None = None,
+              options: dict | None = None) -> tuple[dict, dict]:
+        """Start a new episode in every copy; with ``seed``, reseed first.
+
+        ``options={"reset_mask": m}`` (bool (N,)) restarts only the copies where ``m`` is set.
+        """
+        options = dict(options or {})
+        reset_mask = options.pop("reset_mask", None)
+        if options:
+            raise ValueError(f"reset: unknown options {sorted(options)} (known: reset_mask)")
         if seed is not None:
             self.seeds = seeds_for(seed, self.num_envs)
             self._pos = self._positions(self.seeds)
-        self._reset_copies(None)
+        if reset_mask is None:
+            self._reset_copies(None)
+            fresh = self._all
+        else:
+            fresh = np.asarray(reset_mask)
+            if fresh.shape != (self.num_envs,) or fresh.dtype != bool:
+                raise ValueError(f"reset: reset_mask must be a bool array of shape ({self.num_envs},)")
+            if not self._started and not fresh.all():
+                raise RuntimeError("BatchedProductEnv: the first reset() must start every copy")
+            self._reset_copies(np.flatnonzero(fresh))
         self._started = True
         obs = {"observed": self._observed.copy(), "label": self._label[self._cell]}
-        info = self._info_now()
-        return obs, info
-
-    def _info_now(self) -> dict:
         z = self._z
-        N = self.num_envs
-        false = np.zeros(N, dtype=bool)
-        return {
+        false = np.zeros(self.num_envs, dtype=bool)
+        info = {
             "action_mask": self._mask[z],
             "violation": false,
             "accepting": false.copy(),
@@ -256,7 +341,9 @@ class BatchedProductEnv:
             "q": z >> self._fbits,
             "frontier": z & (self.product.num_frontiers - 1),
             "elapsed": self._t.copy(),
+            **self._masks,
         }
+        return obs, info
 
     def _check(self, a: np.ndarray) -> None:
         if a.shape != (self.num_envs,):
@@ -328,17 +415,40 @@ class BatchedProductEnv:
         self._cell = s2
         self._z = z2
         self._observed = observed
-        final = {}
+        nF = self.product.num_frontiers - 1
+        final = None
         if done.any():
+            idx = np.flatnonzero(done)
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            label = self._label[s2]
+            for i, o, lab in zip(idx.tolist(), observed[idx].tolist(), label[idx].tolist()):
+                final_obs[i] = {"observed": o, "label": lab}
+            ended = done.copy()
+            ended.setflags(write=False)
             final = {
-                "final_observed": observed.copy(),
-                "final_label": self._label[s2],
-                "final_cell": s2.copy(),
-                "final_q": z2 >> self._fbits,
-                "final_frontier": z2 & (self.product.num_frontiers - 1),
-                "final_elapsed": t.copy(),
+                "final_obs": final_obs,
+                "_final_obs": ended,
+                "final_info": {
+                    "action_mask": self._mask[z2],
+                    "violation": violation,
+                    "accepting": accepting,
+                    "round": rnd,
+                    "epsilon": eps,
+                    "cell": s2.copy(),
+                    "q": z2 >> self._fbits,
+                    "frontier": z2 & nF,
+                    "elapsed": t.copy(),
+                    **{"_" + k: ended for k in INFO_KEYS},
+                },
+                "_final_info": ended,
             }
-            self._reset_copies(np.flatnonzero(done))
+            self._reset_copies(idx)
+            # The reset copies report the reset's info, as Gymnasium's SAME_STEP envs do.
+            going = ~done
+            violation = violation & going
+            accepting = accepting & going
+            rnd = rnd & going
+            eps = eps & going
         z2, s2 = self._z, self._cell
         obs = {"observed": self._observed.copy(), "label": self._label[s2]}
         info = {
@@ -349,18 +459,10 @@ class BatchedProductEnv:
             "epsilon": eps,
             "cell": s2.copy(),
             "q": z2 >> self._fbits,
-            "frontier": z2 & (self.product.num_frontiers - 1),
+            "frontier": z2 & nF,
             "elapsed": t.copy(),
+            **self._masks,
         }
-        if final:
+        if final is not None:
             info.update(final)
-        else:
-            info.update(
-                final_observed=obs["observed"],
-                final_label=obs["label"],
-                final_cell=info["cell"],
-                final_q=info["q"],
-                final_frontier=info["frontier"],
-                final_elapsed=info["elapsed"],
-            )
         return obs, reward, terminated, truncated, info

@@ -74,8 +74,10 @@ class ProductEnv(gym.Env):
     ## Information
     ``action_mask``, ``violation``, ``accepting`` (acceptance reward earned),
     ``round`` (a round of the frontier completed), ``epsilon``, ``cell`` (the
-    true cell as (row, column)), ``state`` (its index), ``q``, ``frontier``,
-    ``elapsed``.
+    true cell's index into ``product.pomdp.cells``, which holds its (row,
+    column)), ``q``, ``frontier``, ``elapsed``: the keys of
+    :data:`ethiplan.envs.batched.INFO_KEYS`, with the same meaning and types
+    (Python scalars here, arrays there) as in the batched env.
 
     ## Arguments
     ``spec`` (a :class:`~ethiplan.spec.model.Spec`), ``ldgba`` (translated from
@@ -84,7 +86,8 @@ class ProductEnv(gym.Env):
     ``training`` options), ``product`` (prebuilt tables).
 
     ## Version History
-    * v0: initial version.
+    * v0: initial version; ``info["cell"]`` is the cell's index (it was (row,
+      column), with the index under ``state``).
     """
 
     metadata = {"render_modes": ["ansi"], "render_fps": 4}
@@ -163,8 +166,7 @@ class ProductEnv(gym.Env):
             "accepting": accepting,
             "round": rnd,
             "epsilon": epsilon,
-            "cell": p.pomdp.cells[self._cell],
-            "state": self._cell,
+            "cell": self._cell,
             "q": p.q_of(self._z),
             "frontier": p.frontier_of(self._z),
             "elapsed": self._t,

@@ -4,11 +4,12 @@
 the spec a user names (the run's ``spec.eth`` must describe the same model:
 map, start, labels, actions, motion, observation, task, norms, rewards; the
 name, the comments and the ``training`` table may differ), :func:`evaluate_run`
-rolls its saved greedy policy out (:func:`ethiplan.eval.judge.rollout`: the
-spec's start, noisy observations, the first p steps random) and measures it
-(:mod:`ethiplan.eval.metrics`) against :func:`ethiplan.verify.analyse`'s optimum.
-:func:`optimal_rollout` runs the optimal policy of the fully observable
-product in the same environment, for the ``--optimal`` pictures.
+rolls its saved greedy policy out (:func:`ethiplan.envs.rollout.rollout_spec`
+with :class:`~ethiplan.agent.policy.NetworkPolicy`: the spec's start, noisy
+observations, the first p steps random) and measures it
+(:mod:`ethiplan.eval.metrics`) against :func:`ethiplan.verify.analyse`'s optimum,
+whose policy (:class:`~ethiplan.verify.policy.OptimalPolicy`) runs in the same
+environment.
 
 torch is imported only by the functions that load a policy.
 """
@@ -110,13 +111,6 @@ def load_run(run: str | Path, spec: Spec, product) -> LoadedRun:
     if wrong:
         raise RunFolderError(f"{path / POLICY}: the network does not fit the spec: " + ", ".join(wrong))
     return LoadedRun(path, net, shape, config, obs_history, label_history, float(gamma))
-
-
-def run_policy(loaded: LoadedRun):
-    """The greedy :data:`~ethiplan.eval.judge.Policy` of a loaded run (on the CPU)."""
-    from ethiplan.eval.judge import network_policy
-
-    return network_policy(loaded.net, loaded.shape, "cpu")
 
 
 @dataclass(frozen=True)
@@ -265,23 +259,25 @@ class EvalReport:
 
 
 def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, steps: int, seed: int,
-                    random_steps: int, obs_history: int, label_history: int, gamma: float,
+                    random_steps: int, gamma: float,
                     window: int | None = None, spec_path: str = "", run: str = "", shield=None) -> EvalReport:
     """Roll ``policy`` out and measure it (the library half of ``ethiplan eval``).
 
     Args:
         spec, product, analysis: the spec, its product and
             :func:`ethiplan.verify.analyse`'s result for it.
-        policy: a :data:`~ethiplan.eval.judge.Policy`.
-        episodes, steps, seed: the rollouts (:func:`ethiplan.eval.judge.rollout`).
+        policy: a :class:`~ethiplan.envs.rollout.Policy` (e.g. a
+            :class:`~ethiplan.agent.policy.NetworkPolicy`, which owns its history windows).
+        episodes, steps, seed: the rollouts (:func:`ethiplan.envs.rollout.rollout_spec`).
         random_steps: the first p steps are random valid actions.
-        obs_history, label_history: the policy's history windows.
         gamma: the discount of the discounted return.
         window: ``W`` (:func:`default_window` when None).
         shield: a :class:`~ethiplan.shield.Shield` to restrict the policy's actions to (``--shield``).
     """
-    from ethiplan.eval.judge import Reference, judge, rollout
+    from ethiplan.envs.rollout import rollout_spec
+    from ethiplan.eval.judge import Reference, judge
     from ethiplan.eval.metrics import episode_metrics, rate_interval, summarise
+    from ethiplan.verify.policy import OptimalPolicy
 
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
@@ -290,15 +286,14 @@ def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, ste
     optimum = optimum_of(analysis)
     if window is None:
         window = default_window(optimum, random_steps) or steps
-    ro = rollout(spec, product, policy, episodes=episodes, steps=steps, random_steps=random_steps,
-                 obs_history=obs_history, label_history=label_history, seed=seed,
-                 **({"shield": shield} if shield is not None else {}))
+    ro = rollout_spec(spec, product, policy, episodes=episodes, steps=steps, random_steps=random_steps,
+                      seed=seed, shield=shield)
     per = episode_metrics(spec, product, ro, window=window, gamma=gamma)
     summary = summarise(per, window)
     if analysis.optimal is not None:
         # The optimum's value is over an infinite horizon; compare like with like: the optimal
         # policy's return over the same steps (exact under deterministic motion).
-        best = optimal_rollout(spec, product, analysis, steps=steps, seed=seed, episodes=episodes)
+        best = rollout_spec(spec, product, OptimalPolicy(analysis), episodes=episodes, steps=steps, seed=seed)
         horizon = float(np.mean([m.discounted for m in episode_metrics(spec, product, best, window=window,
                                                                        gamma=gamma)]))
         optimum = dataclasses.replace(optimum, horizon_return=horizon)
@@ -315,50 +310,3 @@ def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, ste
                       random_steps=random_steps, summary=summary, per_episode=per, optimum=optimum,
                       follows=rate_interval(follows_count, episodes), follows_count=follows_count,
                       rollouts=ro, product=product)
-
-
-def optimal_rollout(spec: Spec, product, analysis, *, steps: int, seed: int = 0, episodes: int = 1):
-    """Rollouts of the optimal policy of the fully observable product, in the real environment.
-
-    The policy reads the true cell, the LDGBA state and the frontier (the
-    model-checking optimum, an upper bound for the POMDP); with deterministic
-    motion its run is the optimal lasso of :func:`ethiplan.verify.analyse`.
-    No random first steps.
-    """
-    from ethiplan.envs.batched import BatchedProductEnv
-    from ethiplan.eval.judge import Rollouts
-    from ethiplan.verify.mdp import STOP
-
-    if analysis.optimal is None or analysis.solution is None:
-        raise RunFolderError(f"{spec.path}: no optimal policy: {analysis.reason or 'the spec is infeasible'}")
-    mdp, policy = analysis.value_mdp, analysis.solution.policy
-    env = BatchedProductEnv(spec, num_envs=episodes, seed=seed, random_start=False, steps=steps + 1,
-                            product=product)
-    obs, info = env.reset()
-    E = episodes
-    arrays = {k: np.zeros((steps + 1, E), dtype=np.int64) for k in ("cell", "observed", "q")}
-    action = np.zeros((steps, E), dtype=np.int64)
-    reward = np.zeros((steps, E))
-    flags = {k: np.zeros((steps, E), dtype=bool) for k in ("round", "accepting", "violation", "epsilon")}
-    length = np.full(E, steps, dtype=np.int64)
-    alive = np.ones(E, dtype=bool)
-    arrays["cell"][0], arrays["observed"][0], arrays["q"][0] = info["cell"], obs["observed"], info["q"]
-    for t in range(steps):
-        a = np.zeros(E, dtype=np.int64)
-        for e in range(E):
-            x = mdp.state(int(info["cell"][e]), int(info["q"][e]), int(info["frontier"][e]))
-            choice = int(mdp.choice_action[int(policy[x])])
-            a[e] = choice if choice != STOP else int(np.flatnonzero(info["action_mask"][e])[0])
-        obs, r, term, trunc, info = env.step(a)
-        action[t], reward[t] = a, np.where(alive, r, 0.0)
-        for k in flags:
-            flags[k][t] = info[k] & alive
-        arrays["cell"][t + 1], arrays["observed"][t + 1], arrays["q"][t + 1] = (
-            info["final_cell"], info["final_observed"], info["final_q"])
-        ended = term | trunc
-        length[ended & alive] = t + 1
-        alive &= ~ended
-        if not alive.any():
-            break
-    return Rollouts(cell=arrays["cell"], observed=arrays["observed"], q=arrays["q"], action=action,
-                    reward=reward, length=length, **flags)

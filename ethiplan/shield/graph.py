@@ -162,6 +162,12 @@ class Shield:
         cells = product.pomdp.cells
         return "{" + ", ".join(f"({cells[s][0]}, {cells[s][1]}) q{q}" for s, q in self.support(sid)) + "}"
 
+    def wrap(self, env):
+        """``env`` (a batched product env) behind this shield: a :class:`~ethiplan.shield.ShieldedBatchedEnv`."""
+        from ethiplan.shield.wrapper import ShieldedBatchedEnv
+
+        return ShieldedBatchedEnv(env, self)
+
     # -- storage --------------------------------------------------------------
 
     def arrays(self) -> dict[str, np.ndarray]:

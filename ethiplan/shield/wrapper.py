@@ -14,10 +14,11 @@ three things:
   :class:`~ethiplan.product.product.InvalidActionError` (nothing is stepped), the
   same way the env refuses a masked epsilon-action.
 
-Extra ``info`` keys: ``support`` (the copies' support ids now),
-``final_support`` and ``final_action_mask`` (the support and shielded mask of
-the state a finished episode ended in; elsewhere the current ones): the
-learner bootstraps from ``final_action_mask``.
+It is a ``gymnasium.vector.VectorWrapper`` (same-step autoreset, as the env).
+Extra ``info`` key: ``support`` (the copies' support ids now, with its
+``_support`` mask). Where an episode finished, ``info["final_info"]`` holds the
+support and the shielded ``action_mask`` of the state it ended in (the learner
+bootstraps from that mask).
 """
 
 from __future__ import annotations
@@ -25,12 +26,14 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+from gymnasium.vector import VectorWrapper
 
+from ethiplan.envs.batched import step_end
 from ethiplan.product.product import InvalidActionError
 from ethiplan.shield.graph import Shield, ShieldError
 
 
-class ShieldedBatchedEnv:
+class ShieldedBatchedEnv(VectorWrapper):
     """A batched product env whose action mask is restricted to the shield's Allowed(B)."""
 
     def __init__(self, env, shield: Shield) -> None:
@@ -42,7 +45,7 @@ class ShieldedBatchedEnv:
             raise ShieldError(
                 "the shield was built for other start cells than this environment's "
                 f"({len(env.start_cells)} cells); rebuild it with these start cells") from None
-        self.env = env
+        super().__init__(env)
         self.shield = shield
         self._sid = np.zeros(env.num_envs, dtype=np.int64)
         self._mask = np.zeros((env.num_envs, env.num_actions), dtype=bool)
@@ -69,13 +72,17 @@ class ShieldedBatchedEnv:
                 f"{self.shield.describe(s, self.env.product)}: the hard norms cannot be kept for sure")
         return sid
 
-    def reset(self, seed: int | Sequence[int] | None = None) -> tuple[dict, dict]:
+    def reset(self, *, seed: int | Sequence[int] | None = None,
+              options: dict | None = None) -> tuple[dict, dict]:
+        if options:
+            raise ValueError("ShieldedBatchedEnv.reset: options are not supported (every copy restarts)")
         obs, info = self.env.reset(seed=seed)
         self._sid = self._initial(obs["observed"], obs["label"])
         self._env_mask = info["action_mask"]
         self._mask = self._env_mask & self.shield.allowed[self._sid]
         info["action_mask"] = self._mask.copy()
         info["support"] = self._sid.copy()
+        info["_support"] = info["_action_mask"]
         return obs, info
 
     def step(self, actions) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -96,13 +103,15 @@ class ShieldedBatchedEnv:
         # Shape, dtype, range and epsilon-validity errors are the env's to report.
         obs, reward, terminated, truncated, info = self.env.step(a)
         a = a.astype(np.int64, copy=False)
-        final_sid = self.shield.advance(self._sid, a, info["final_observed"], info["final_label"])
-        final_z = info["final_q"] * self.env.product.num_frontiers + info["final_frontier"]
-        final_mask = self.env.product.mask[final_z] & self.shield.allowed[final_sid]
+        end_obs, end = step_end(obs, info)
+        final_sid = self.shield.advance(self._sid, a, end_obs["observed"], end_obs["label"])
         done = terminated | truncated
         sid = final_sid
         if done.any():
             idx = np.flatnonzero(done)
+            final = info["final_info"]
+            final["action_mask"] = end["action_mask"] & self.shield.allowed[final_sid]
+            final["support"], final["_support"] = final_sid, info["_final_info"]
             sid = final_sid.copy()
             sid[idx] = self._initial(obs["observed"][idx], obs["label"][idx])
         self._sid = sid
@@ -116,6 +125,5 @@ class ShieldedBatchedEnv:
                 f"{self.shield.describe(int(sid[i]), self.env.product)}")
         info["action_mask"] = self._mask.copy()
         info["support"] = sid.copy()
-        info["final_support"] = final_sid
-        info["final_action_mask"] = final_mask
+        info["_support"] = info["_action_mask"]
         return obs, reward, terminated, truncated, info
