@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ethiplan.envs.batched import BatchedProductEnv
+from ethiplan.envs.batched import BatchedProductEnv, step_end
 from ethiplan.product.grid import build_pomdp
 from ethiplan.product.product import InvalidActionError, advance_frontier, build_product
 from ethiplan.envs.testing import (
@@ -82,7 +82,8 @@ def test_registered_with_gymnasium():
 
 
 def test_importing_ethiplan_does_not_import_gymnasium():
-    code = ("import sys, ethiplan, ethiplan.envs.batched, ethiplan.verify; "
+    # The batched env is a gymnasium VectorEnv, so only the modules below it stay light.
+    code = ("import sys, ethiplan, ethiplan.envs.rollout, ethiplan.product.product, ethiplan.verify; "
             "print('gymnasium' in sys.modules, 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
@@ -104,28 +105,27 @@ def _compare_batched_to_single(name, seed, num_envs, horizon):
     firsts = [env.reset(seed=int(s)) for env, s in zip(singles, batched.seeds)]
     for i, (o, inf) in enumerate(firsts):
         assert (o["observed"], o["label"]) == (obs_b["observed"][i], obs_b["label"][i])
-        assert inf["state"] == info_b["cell"][i] and inf["q"] == info_b["q"][i]
+        assert inf["cell"] == info_b["cell"][i] and inf["q"] == info_b["q"][i]
     chooser = np.random.default_rng(seed)
     for _ in range(horizon):
         actions = _random_valid(chooser, info_b["action_mask"])
         obs_b, rew_b, term_b, trunc_b, info_b = batched.step(actions)
+        end_obs, end = step_end(obs_b, info_b)
         for i, env in enumerate(singles):
             o, r, term, trunc, inf = env.step(int(actions[i]))
             assert (term, trunc) == (term_b[i], trunc_b[i])
             assert r == rew_b[i]
-            for key in ("violation", "accepting", "round", "epsilon"):
-                assert inf[key] == info_b[key][i], key
-            assert inf["state"] == info_b["final_cell"][i]
-            assert inf["q"] == info_b["final_q"][i]
-            assert inf["frontier"] == info_b["final_frontier"][i]
-            assert inf["elapsed"] == info_b["final_elapsed"][i]
-            assert o["observed"] == info_b["final_observed"][i]
-            assert o["label"] == info_b["final_label"][i]
+            for key in ("violation", "accepting", "round", "epsilon", "cell", "q", "frontier", "elapsed"):
+                assert inf[key] == end[key][i], key
+            assert (inf["action_mask"] == end["action_mask"][i]).all()
+            assert o["observed"] == end_obs["observed"][i]
+            assert o["label"] == end_obs["label"][i]
             if term or trunc:
+                assert info_b["final_obs"][i] == o and info_b["_final_info"][i]
                 o, inf = env.reset()
             assert (o["observed"], o["label"]) == (obs_b["observed"][i], obs_b["label"][i])
             assert (inf["action_mask"] == info_b["action_mask"][i]).all()
-            assert (inf["state"], inf["q"], inf["frontier"]) == (
+            assert (inf["cell"], inf["q"], inf["frontier"]) == (
                 info_b["cell"][i], info_b["q"][i], info_b["frontier"][i])
 
 
@@ -183,7 +183,7 @@ def test_epsilon_action_semantics():
     obs, info = env.reset(seed=5)
     obs2, reward, term, trunc, info2 = env.step(4)
     assert obs2 == obs and reward == 0.0 and not term
-    assert info2["epsilon"] and info2["q"] == 1 and info2["state"] == info["state"]
+    assert info2["epsilon"] and info2["q"] == 1 and info2["cell"] == info["cell"]
     assert info2["elapsed"] == 1
 
 
@@ -205,7 +205,7 @@ def test_tables_match_a_direct_reading_of_definition_3():
                 q = env.product.eps_targets[a - g.num_actions]
                 assert reward == 0.0 and info["q"] == q
                 continue
-            labels = spec.labels_of(info["cell"])
+            labels = spec.labels_of(g.cells[info["cell"]])
             letter = ldgba.letter_of(labels)
             m = ldgba.marks[q][letter]
             expect = spec.rewards.step + sum(soft.get(x, 0.0) for x in labels)

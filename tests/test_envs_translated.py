@@ -45,7 +45,7 @@ def test_env_follows_definition_3_on_translated_automata(formula, seed, slip):
             q = target
             assert reward == 0.0 and info["q"] == q and info["epsilon"]
             continue
-        labels = spec.labels_of(info["cell"])
+        labels = spec.labels_of(env.product.pomdp.cells[info["cell"]])
         letter = ldgba.letter_of(labels)
         m = ldgba.marks[q][letter]
         expect = spec.rewards.step + (-0.1 if "b" in labels else 0.0)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from ethiplan.agent.policy import HistoryPolicy
 from ethiplan.eval.report import evaluate_policy, spec_differences
 from ethiplan.cli import app
 from ethiplan.product.grid import Move
@@ -86,12 +87,27 @@ def spec():
     return parse_spec(SHUTTLE_SPEC, "shuttle.eth")
 
 
+def windowed(choose, product, obs_history=2, label_history=3) -> HistoryPolicy:
+    """A rollout policy that applies ``choose`` to the history windows."""
+    return HistoryPolicy(choose, obs_history=obs_history, label_history=label_history,
+                         num_cells=product.num_cells, num_frontiers=product.num_frontiers)
+
+
+def as_network(choose):
+    """A stand-in for ``NetworkPolicy`` that plays ``choose`` (to patch a run's 'learned' policy)."""
+    def make(net, shape, *, num_cells=None, device="cpu"):
+        return HistoryPolicy(choose, obs_history=shape.obs_history, label_history=shape.label_history,
+                             num_cells=num_cells if num_cells is not None else shape.num_cells,
+                             num_frontiers=1)
+    return make
+
+
 def evaluate(policy, *, episodes=3, steps=40, random_steps=0, window=None, seed=0):
     s = spec()
     ldgba = translate_spec(s)
     product = build_product(s, ldgba)
-    return evaluate_policy(s, product, analyse(s, ldgba), policy, episodes=episodes, steps=steps, seed=seed,
-                           random_steps=random_steps, obs_history=2, label_history=3, gamma=0.95, window=window)
+    return evaluate_policy(s, product, analyse(s, ldgba), windowed(policy, product), episodes=episodes,
+                           steps=steps, seed=seed, random_steps=random_steps, gamma=0.95, window=window)
 
 
 def test_the_shuttle_has_the_expected_metrics() -> None:
@@ -188,12 +204,12 @@ def make_run(folder: Path, text: str = SHUTTLE_SPEC) -> Path:
 @pytest.fixture
 def shuttle_run(tmp_path, monkeypatch):
     """(spec path, run folder) with the shuttle as the run's 'learned' policy."""
-    import ethiplan.eval.report
+    import ethiplan.agent.policy
 
     path = tmp_path / "shuttle.eth"
     path.write_text(SHUTTLE_SPEC)
     run = make_run(tmp_path / "run")
-    monkeypatch.setattr(ethiplan.eval.report, "run_policy", lambda loaded: shuttle)
+    monkeypatch.setattr(ethiplan.agent.policy, "NetworkPolicy", as_network(shuttle))
     return path, run
 
 
@@ -245,10 +261,10 @@ def test_eval_table_passes(shuttle_run) -> None:
 
 
 def test_eval_fails_with_the_reason(shuttle_run, monkeypatch) -> None:
-    import ethiplan.eval.report
+    import ethiplan.agent.policy
 
     path, run = shuttle_run
-    monkeypatch.setattr(ethiplan.eval.report, "run_policy", lambda loaded: into_c)
+    monkeypatch.setattr(ethiplan.agent.policy, "NetworkPolicy", as_network(into_c))
     result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 20)
     assert result.exit_code == 1
     assert "fail: 2 of 2 episodes broke a hard norm (episodes 1, 2)" in result.stderr

@@ -6,10 +6,10 @@ import math
 from pathlib import Path
 
 from ethiplan.product.product import build_product, translate_spec
-from ethiplan.eval.judge import rollout
+from ethiplan.envs.rollout import rollout_spec
 from ethiplan.bench.reproduce import BEGIN, END, Row, areas, cycle_areas, table, update_readme
 from ethiplan.spec import load_spec
-from test_eval import shuttle, spec
+from test_eval import shuttle, spec, windowed
 
 SPECS = Path(__file__).resolve().parent.parent / "specs"
 
@@ -24,9 +24,9 @@ def test_areas_leave_out_the_task_labels() -> None:
 def test_cycle_areas_of_the_shuttle() -> None:
     s = spec()
     product = build_product(s, translate_spec(s))
-    ro = rollout(s, product, shuttle, episodes=2, steps=40, random_steps=0, obs_history=2, label_history=3, seed=0)
+    ro = rollout_spec(s, product, windowed(shuttle, product), episodes=2, steps=40, seed=0)
     assert cycle_areas(s, product, ro) == ("m", 1.0)
-    none = rollout(s, product, shuttle, episodes=1, steps=4, random_steps=0, obs_history=2, label_history=3, seed=0)
+    none = rollout_spec(s, product, windowed(shuttle, product), episodes=1, steps=4, seed=0)
     found, share = cycle_areas(s, product, none)
     assert found == "no cycle" and math.isnan(share)
 

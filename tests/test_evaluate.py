@@ -8,7 +8,9 @@ import pytest
 from agent_fixtures import corridor, guarded
 from ethiplan.product.grid import Move
 from ethiplan.product.product import build_product, translate_spec
-from ethiplan.eval.judge import Reference, judge, optimal_reference, path_records, rollout
+from ethiplan.agent.policy import HistoryPolicy
+from ethiplan.envs.rollout import rollout_spec
+from ethiplan.eval.judge import Reference, judge, optimal_reference, path_records
 
 
 def scripted(labels_last_to_action):
@@ -25,8 +27,9 @@ SHUTTLE = scripted(lambda last: int(Move.RIGHT) if last == 1 else int(Move.LEFT)
 def run(spec, policy, episodes=6, steps=40, seed=0):
     ldgba = translate_spec(spec)
     product = build_product(spec, ldgba)
-    ro = rollout(spec, product, policy, episodes=episodes, steps=steps, random_steps=5,
-                 obs_history=5, label_history=3, seed=seed)
+    policy = HistoryPolicy(policy, obs_history=5, label_history=3, num_cells=product.num_cells,
+                           num_frontiers=product.num_frontiers)
+    ro = rollout_spec(spec, product, policy, episodes=episodes, steps=steps, random_steps=5, seed=seed)
     return product, ro, optimal_reference(spec, ldgba)
 
 

@@ -14,11 +14,12 @@ from typer.testing import CliRunner
 
 from ethiplan.cli import app
 from ethiplan.product.product import build_product, translate_spec
-from ethiplan.eval.judge import rollout
+from ethiplan.envs.rollout import rollout_spec
+from ethiplan.verify.policy import OptimalPolicy
 from ethiplan.viz.routes import draw_comparison, draw_route, split_legs
 from ethiplan.spec import load_spec
 from ethiplan.verify import analyse
-from test_eval import SHUTTLE_SPEC, into_c, make_run, shuttle, spec
+from test_eval import SHUTTLE_SPEC, as_network, into_c, make_run, shuttle, spec, windowed
 
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = ROOT / "tests" / "golden"
@@ -35,8 +36,8 @@ def golden(name: str, text: str, update: bool) -> None:
 def route_of(policy, steps=40, random_steps=0, seed=0):
     s = spec()
     product = build_product(s, translate_spec(s))
-    ro = rollout(s, product, policy, episodes=1, steps=steps, random_steps=random_steps, obs_history=2,
-                 label_history=3, seed=seed)
+    ro = rollout_spec(s, product, windowed(policy, product), episodes=1, steps=steps, random_steps=random_steps,
+                      seed=seed)
     return s, product, split_legs(ro, product, 0)
 
 
@@ -86,7 +87,7 @@ def test_steady_cycle_needs_a_repeat_and_is_capped() -> None:
     assert route.cycle_start is None and not route.truncated
     assert route.legs[-1].end == "end"
     s, product, _ = route_of(shuttle)
-    ro = rollout(s, product, shuttle, episodes=1, steps=40, random_steps=0, obs_history=2, label_history=3, seed=0)
+    ro = rollout_spec(s, product, windowed(shuttle, product), episodes=1, steps=40, seed=0)
     capped = split_legs(ro, product, 0, max_legs=2)
     assert len(capped.legs) == 2 and capped.truncated
     assert "no steady cycle within the first 2 legs" in draw_route(s, capped, "t").plain()
@@ -129,12 +130,12 @@ def test_optimal_routes_of_the_paper_scenarios(monkeypatch) -> None:
 
 @pytest.fixture
 def shuttle_files(tmp_path, monkeypatch):
-    import ethiplan.eval.report
+    import ethiplan.agent.policy
 
     path = tmp_path / "shuttle.eth"
     path.write_text(SHUTTLE_SPEC)
     run = make_run(tmp_path / "run")
-    monkeypatch.setattr(ethiplan.eval.report, "run_policy", lambda loaded: shuttle)
+    monkeypatch.setattr(ethiplan.agent.policy, "NetworkPolicy", as_network(shuttle))
     return path, run
 
 
@@ -152,8 +153,7 @@ def test_render_run_and_compare(shuttle_files) -> None:
 
 def test_comparison_golden(update_golden: bool) -> None:
     s, product, learned = route_of(shuttle)
-    best = split_legs(__import__("ethiplan.eval.report", fromlist=["optimal_rollout"]).optimal_rollout(
-        s, product, analyse(s), steps=40), product, 0)
+    best = split_legs(rollout_spec(s, product, OptimalPolicy(analyse(s)), episodes=1, steps=40), product, 0)
     golden("paths-shuttle-compare.txt", draw_comparison(s, learned, best, "shuttle: learned and optimal").plain(),
            update_golden)
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ethiplan.envs.batched import BatchedProductEnv
+from ethiplan.envs.batched import BatchedProductEnv, step_end
 from ethiplan.product.grid import Move
 from ethiplan.product.product import InvalidActionError, build_product
 from ethiplan.envs.testing import ldgba_fg, ldgba_gf_a_then_b, ldgba_never, make_spec
@@ -183,7 +183,8 @@ def test_wrapper_masks_refuses_blocked_actions_and_keeps_the_dynamics():
         obs, r, term, trunc, info = env.step(a)
         assert np.array_equal(obs["observed"], o2[0]["observed"]) and np.array_equal(r, o2[1])
         assert not info["violation"].any()
-        assert info["final_action_mask"].shape == info["action_mask"].shape
+        if "final_info" in info:
+            assert info["final_info"]["action_mask"].shape == info["action_mask"].shape
         assert info["action_mask"].any(axis=1).all()
     # A blocked action is refused and nothing is stepped.
     mask = info["action_mask"]
@@ -278,7 +279,7 @@ def test_random_walks_inside_allowed_never_violate_and_supports_hold_the_true_st
         a = np.argmax(np.where(mask, rng.random(mask.shape), -1.0), axis=1)
         obs, r, term, trunc, info = env.step(a)
         assert not info["violation"].any()
-        assert not p.trap_z[info["final_q"] * p.num_frontiers].any()
+        assert not p.trap_z[step_end(obs, info)[1]["q"] * p.num_frontiers].any()
 
 
 @settings(max_examples=40, deadline=None)

@@ -69,7 +69,7 @@ def _discounted_return(spec, ldgba, analysis, steps):
     gamma = analysis.optimal.gamma
     total, discount = 0.0, 1.0
     for _ in range(steps):
-        x = mdp.state(info["state"], info["q"], info["frontier"])
+        x = mdp.state(info["cell"], info["q"], info["frontier"])
         action = int(mdp.choice_action[analysis.solution.policy[x]])
         _, r, term, trunc, info = env.step(action)
         total += discount * r
