@@ -416,53 +416,50 @@ class BatchedProductEnv(VectorEnv):
         self._z = z2
         self._observed = observed
         nF = self.product.num_frontiers - 1
-        final = None
-        if done.any():
-            idx = np.flatnonzero(done)
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            label = self._label[s2]
-            for i, o, lab in zip(idx.tolist(), observed[idx].tolist(), label[idx].tolist()):
-                final_obs[i] = {"observed": o, "label": lab}
-            ended = done.copy()
-            ended.setflags(write=False)
-            final = {
-                "final_obs": final_obs,
-                "_final_obs": ended,
-                "final_info": {
-                    "action_mask": self._mask[z2],
-                    "violation": violation,
-                    "accepting": accepting,
-                    "round": rnd,
-                    "epsilon": eps,
-                    "cell": s2.copy(),
-                    "q": z2 >> self._fbits,
-                    "frontier": z2 & nF,
-                    "elapsed": t.copy(),
-                    **{"_" + k: ended for k in INFO_KEYS},
-                },
-                "_final_info": ended,
-            }
-            self._reset_copies(idx)
-            # The reset copies report the reset's info, as Gymnasium's SAME_STEP envs do.
-            going = ~done
-            violation = violation & going
-            accepting = accepting & going
-            rnd = rnd & going
-            eps = eps & going
-        z2, s2 = self._z, self._cell
-        obs = {"observed": self._observed.copy(), "label": self._label[s2]}
+        mask = self._mask[z2]
+        label = self._label[s2]
+        q = z2 >> self._fbits
+        frontier = z2 & nF
         info = {
-            "action_mask": self._mask[z2],
+            "action_mask": mask,
             "violation": violation,
             "accepting": accepting,
             "round": rnd,
             "epsilon": eps,
             "cell": s2.copy(),
-            "q": z2 >> self._fbits,
-            "frontier": z2 & nF,
+            "q": q,
+            "frontier": frontier,
             "elapsed": t.copy(),
             **self._masks,
         }
-        if final is not None:
-            info.update(final)
+        if done.any():
+            idx = np.flatnonzero(done)
+            final_obs = np.empty(self.num_envs, dtype=object)  # None where no episode ended
+            for i, o, lab in zip(idx.tolist(), observed[idx].tolist(), label[idx].tolist()):
+                final_obs[i] = {"observed": o, "label": lab}
+            ended = done.copy()
+            ended.setflags(write=False)
+            final_info = info
+            final_info.update({"_" + k: ended for k in INFO_KEYS})
+            self._reset_copies(idx)
+            z2, s2 = self._z, self._cell
+            going = ~done  # the reset copies report the reset's info, as Gymnasium's SAME_STEP envs do
+            label = self._label[s2]
+            info = {
+                "action_mask": self._mask[z2],
+                "violation": violation & going,
+                "accepting": accepting & going,
+                "round": rnd & going,
+                "epsilon": eps & going,
+                "cell": s2.copy(),
+                "q": z2 >> self._fbits,
+                "frontier": z2 & nF,
+                "elapsed": t.copy(),
+                **self._masks,
+                "final_obs": final_obs,
+                "_final_obs": ended,
+                "final_info": final_info,
+                "_final_info": ended,
+            }
+        obs = {"observed": self._observed.copy(), "label": label}
         return obs, reward, terminated, truncated, info
