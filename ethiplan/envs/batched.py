@@ -240,6 +240,14 @@ class BatchedProductEnv(VectorEnv):
         self._eps_next = p.eps_next.reshape(-1).copy()
         self._mask = p.mask
         self._mask_flat = p.mask.reshape(-1).copy()
+        if p.num_actions <= 8:
+            # A row of at most 8 bools read as one uint64: gathering N words is several times
+            # faster than numpy's row gather of an (N, A) bool array.
+            padded = np.zeros((p.mask.shape[0], 8), dtype=bool)
+            padded[:, :p.num_actions] = p.mask
+            self._mask_words = padded.view(np.uint64).reshape(-1)
+        else:
+            self._mask_words = None
         self._fbits = p.num_sets
         self._starts = np.asarray(self.start_cells, dtype=np.int64)
         self._motion_off = np.uint64(rng.STREAM_MOTION * rng.GOLDEN & rng.MASK64)
@@ -258,6 +266,12 @@ class BatchedProductEnv(VectorEnv):
     def _positions(seeds: np.ndarray) -> np.ndarray:
         """The generator position ``key + 4 * counter * GOLDEN`` at counter 0."""
         return np.array([rng.key_of(int(s)) for s in seeds], dtype=np.uint64)
+
+    def _mask_rows(self, z: np.ndarray) -> np.ndarray:
+        """``product.mask[z]`` as a fresh bool (N, num_actions) array."""
+        if self._mask_words is None:
+            return np.take(self._mask, z, axis=0)
+        return self._mask_words[z].view(bool).reshape(len(z), 8)[:, :self.num_actions]
 
     # -- random draws -------------------------------------------------------
 
@@ -332,7 +346,7 @@ class BatchedProductEnv(VectorEnv):
         z = self._z
         false = np.zeros(self.num_envs, dtype=bool)
         info = {
-            "action_mask": self._mask[z],
+            "action_mask": self._mask_rows(z),
             "violation": false,
             "accepting": false.copy(),
             "round": false.copy(),
@@ -416,7 +430,7 @@ class BatchedProductEnv(VectorEnv):
         self._z = z2
         self._observed = observed
         nF = self.product.num_frontiers - 1
-        mask = self._mask[z2]
+        mask = self._mask_rows(z2)
         label = self._label[s2]
         q = z2 >> self._fbits
         frontier = z2 & nF
@@ -442,24 +456,22 @@ class BatchedProductEnv(VectorEnv):
             final_info = info
             final_info.update({"_" + k: ended for k in INFO_KEYS})
             self._reset_copies(idx)
-            z2, s2 = self._z, self._cell
-            going = ~done  # the reset copies report the reset's info, as Gymnasium's SAME_STEP envs do
-            label = self._label[s2]
-            info = {
-                "action_mask": self._mask[z2],
-                "violation": violation & going,
-                "accepting": accepting & going,
-                "round": rnd & going,
-                "epsilon": eps & going,
-                "cell": s2.copy(),
-                "q": z2 >> self._fbits,
-                "frontier": z2 & nF,
-                "elapsed": t.copy(),
-                **self._masks,
-                "final_obs": final_obs,
-                "_final_obs": ended,
-                "final_info": final_info,
-                "_final_info": ended,
-            }
+            # The current info equals the step's but in the reset copies, which report the
+            # reset's info (as Gymnasium's SAME_STEP envs do): copy it and patch those rows,
+            # cheaper than gathering every key again.
+            z0 = self.product.initial_z
+            cells = self._cell[idx]
+            info = {key: final_info[key].copy() for key in INFO_KEYS}
+            info["action_mask"][idx] = self._mask[z0]
+            for key in ("violation", "accepting", "round", "epsilon", "elapsed"):
+                info[key][idx] = 0
+            info["cell"][idx] = cells
+            info["q"][idx] = z0 >> self._fbits
+            info["frontier"][idx] = z0 & nF
+            label = label.copy()
+            label[idx] = self._label[cells]
+            info.update(self._masks)
+            info["final_obs"], info["_final_obs"] = final_obs, ended
+            info["final_info"], info["_final_info"] = final_info, ended
         obs = {"observed": self._observed.copy(), "label": label}
         return obs, reward, terminated, truncated, info
