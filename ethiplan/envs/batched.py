@@ -461,10 +461,12 @@ class BatchedProductEnv(VectorEnv):
             # cheaper than gathering every key again.
             z0 = self.product.initial_z
             cells = self._cell[idx]
-            info = {key: final_info[key].copy() for key in INFO_KEYS}
+            flags = np.stack((violation, accepting, rnd, eps))  # one patch for the four
+            flags[:, idx] = False
+            info = {key: final_info[key].copy() for key in ("action_mask", "cell", "q", "frontier", "elapsed")}
+            info["violation"], info["accepting"], info["round"], info["epsilon"] = flags
             info["action_mask"][idx] = self._mask[z0]
-            for key in ("violation", "accepting", "round", "epsilon", "elapsed"):
-                info[key][idx] = 0
+            info["elapsed"][idx] = 0
             info["cell"][idx] = cells
             info["q"][idx] = z0 >> self._fbits
             info["frontier"][idx] = z0 & nF
