@@ -461,10 +461,10 @@ class BatchedProductEnv(VectorEnv):
             # cheaper than gathering every key again.
             z0 = self.product.initial_z
             cells = self._cell[idx]
-            flags = np.stack((violation, accepting, rnd, eps))  # one patch for the four
-            flags[:, idx] = False
+            going = ~done
             info = {key: final_info[key].copy() for key in ("action_mask", "cell", "q", "frontier", "elapsed")}
-            info["violation"], info["accepting"], info["round"], info["epsilon"] = flags
+            info["violation"], info["accepting"] = violation & going, accepting & going
+            info["round"], info["epsilon"] = rnd & going, eps & going
             info["action_mask"][idx] = self._mask[z0]
             info["elapsed"][idx] = 0
             info["cell"][idx] = cells
