@@ -209,7 +209,7 @@ def episode_metrics(spec: Spec, product, rollouts, *, window: int, gamma: float)
     Args:
         spec: the spec the rollouts ran on.
         product: its :class:`~ethiplan.product.product.Product` (for the cell numbering).
-        rollouts: greedy rollouts (:func:`ethiplan.eval.judge.rollout`).
+        rollouts: greedy rollouts (:func:`ethiplan.envs.rollout.rollout_spec`).
         window: ``W``, the most steps allowed without completing a cycle.
         gamma: the discount of the discounted return.
     """
