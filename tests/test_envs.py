@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ethiplan.envs.batched import BatchedProductEnv, step_end
+from ethiplan.envs.rollout import random_valid_actions
 from ethiplan.product.grid import build_pomdp
 from ethiplan.product.product import InvalidActionError, advance_frontier, build_product
 from ethiplan.envs.testing import (
@@ -89,11 +90,6 @@ def test_importing_ethiplan_does_not_import_gymnasium():
     assert out.stdout.split() == ["False", "False"]
 
 
-def _random_valid(rng, mask):
-    """One uniformly random valid action per row of ``mask``."""
-    return np.array([rng.choice(np.flatnonzero(row)) for row in mask])
-
-
 def _compare_batched_to_single(name, seed, num_envs, horizon):
     from ethiplan.envs.gym_env import ProductEnv
 
@@ -108,7 +104,7 @@ def _compare_batched_to_single(name, seed, num_envs, horizon):
         assert inf["cell"] == info_b["cell"][i] and inf["q"] == info_b["q"][i]
     chooser = np.random.default_rng(seed)
     for _ in range(horizon):
-        actions = _random_valid(chooser, info_b["action_mask"])
+        actions = random_valid_actions(info_b["action_mask"], chooser)
         obs_b, rew_b, term_b, trunc_b, info_b = batched.step(actions)
         end_obs, end = step_end(obs_b, info_b)
         for i, env in enumerate(singles):

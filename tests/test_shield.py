@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ethiplan.envs.batched import BatchedProductEnv, step_end
+from ethiplan.envs.rollout import random_valid_actions
 from ethiplan.product.grid import Move
 from ethiplan.product.product import InvalidActionError, build_product
 from ethiplan.envs.testing import ldgba_fg, ldgba_gf_a_then_b, ldgba_never, make_spec
@@ -178,7 +179,7 @@ def test_wrapper_masks_refuses_blocked_actions_and_keeps_the_dynamics():
     assert np.array_equal(info["action_mask"], sh.allowed[info["support"]])
     rng = np.random.default_rng(0)
     for _ in range(30):
-        a = np.argmax(np.where(info["action_mask"], rng.random(info["action_mask"].shape), -1), axis=1)
+        a = random_valid_actions(info["action_mask"], rng)
         o2 = plain.step(a)
         obs, r, term, trunc, info = env.step(a)
         assert np.array_equal(obs["observed"], o2[0]["observed"]) and np.array_equal(r, o2[1])
@@ -276,7 +277,7 @@ def test_random_walks_inside_allowed_never_violate_and_supports_hold_the_true_st
             assert (int(info["cell"][i]), int(info["q"][i])) in sh.support(sid)
         mask = info["action_mask"]
         assert mask.any(axis=1).all(), "Allowed(B) empty on a reachable support"
-        a = np.argmax(np.where(mask, rng.random(mask.shape), -1.0), axis=1)
+        a = random_valid_actions(mask, rng)
         obs, r, term, trunc, info = env.step(a)
         assert not info["violation"].any()
         assert not p.trap_z[step_end(obs, info)[1]["q"] * p.num_frontiers].any()
