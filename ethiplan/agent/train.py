@@ -41,7 +41,10 @@ import torch.nn.functional as F
 from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
+from ethiplan.agent.policy import NetworkPolicy
 from ethiplan.agent.replay import Batch, Replay
+from ethiplan.envs.batched import step_end
+from ethiplan.envs.rollout import random_valid_actions
 
 
 
@@ -241,7 +244,7 @@ class Trainer:
         """One action per copy: random for the first p steps, then epsilon-greedy (line 9)."""
         N = self.cfg.num_envs
         mask = self.mask
-        rand = np.argmax(np.where(mask, self.rng.random(mask.shape), -1.0), axis=1)
+        rand = random_valid_actions(mask, self.rng)
         explore = (self.elapsed < self.cfg.obs_history) | (self.rng.random(N) < self.epsilon)
         if explore.all():
             return rand
@@ -256,19 +259,22 @@ class Trainer:
         action = self.act()
         obs, reward, terminated, truncated, info = env.step(action)
         ended = terminated | truncated
-        next_obs, next_labels = self.hist.advance(info["final_observed"], info["final_label"], info["epsilon"])
-        next_z = info["final_q"] * self.num_frontiers + info["final_frontier"]
-        next_mask = info["final_action_mask"] if "final_action_mask" in info else self.product.mask[next_z]
+        # The transition ends where the step ended: a finished episode's last state (final_obs,
+        # final_info), not the new episode's first; its mask is the shielded one behind a shield.
+        end_obs, end = step_end(obs, info)
+        next_obs, next_labels = self.hist.advance(end_obs["observed"], end_obs["label"], end["epsilon"])
+        next_z = end["q"] * self.num_frontiers + end["frontier"]
+        next_mask = end["action_mask"]
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, reward, terminated, ended,
                         next_obs, next_labels, next_z, next_mask)
         self.env_steps += cfg.num_envs
         self.ep_return += reward
-        self.ep_accepting += info["accepting"]
-        self.ep_rounds += info["round"]
-        self.ep_violations += info["violation"]
+        self.ep_accepting += end["accepting"]
+        self.ep_rounds += end["round"]
+        self.ep_violations += end["violation"]
         rows = []
         if ended.any():
-            rows = self._finish(np.flatnonzero(ended), info)
+            rows = self._finish(np.flatnonzero(ended), end)
         self.hist.obs, self.hist.labels = next_obs, next_labels
         if ended.any():
             self.hist.restart(np.flatnonzero(ended), obs["observed"])
@@ -282,7 +288,7 @@ class Trainer:
                 self.update()
         return rows
 
-    def _finish(self, rows: np.ndarray, info: dict) -> list[dict]:
+    def _finish(self, rows: np.ndarray, end: dict) -> list[dict]:
         out = []
         eps = self.epsilon
         for e in rows.tolist():
@@ -294,7 +300,7 @@ class Trainer:
                 "updates": self.updates,
                 "seconds": round(self.elapsed_seconds(), 3),
                 "return": round(float(self.ep_return[e]), 6),
-                "length": int(info["final_elapsed"][e]),
+                "length": int(end["elapsed"][e]),
                 "accepting": int(self.ep_accepting[e]),
                 "rounds": int(self.ep_rounds[e]),
                 "violations": int(self.ep_violations[e]),
