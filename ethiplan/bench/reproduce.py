@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="where the run folders go")
     parser.add_argument("--no-write", action="store_true", help="print the table only; write no docs")
     args = parser.parse_args(argv)
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     wanted = [s for s in SCENARIOS if not args.scenarios or s[0] in args.scenarios]
     if not wanted:
         parser.error(f"unknown scenarios {args.scenarios}; choose from {', '.join(s[0] for s in SCENARIOS)}")
