@@ -61,10 +61,11 @@ def verify(spec: Spec, summary: dict[str, Any]):
 
     Returns the LDGBA (for ``--hoa``) and the :class:`~ethiplan.verify.Analysis`.
     """
-    from ethiplan.automata import automaton_summary, translate
+    from ethiplan.automata import automaton_summary
+    from ethiplan.product.product import translate_spec
     from ethiplan.verify import analyse
 
-    ldgba = translate(spec.formula_text())
+    ldgba = translate_spec(spec)
     analysis = analyse(spec, ldgba)
     summary["automaton"] = automaton_summary(ldgba)
     result = analysis.to_dict()
@@ -195,6 +196,11 @@ def check(
         Optional[Path],
         typer.Option("--hoa", metavar="FILE", help="Write each spec's automaton (HOA v1, one after another) to FILE."),
     ] = None,
+    automaton: Annotated[
+        Optional[Path],
+        typer.Option("--automaton", metavar="FILE.hoa",
+                     help="Take the task from this HOA automaton instead of the spec's task (docs/hoa.md)."),
+    ] = None,
 ) -> None:
     """Parse, validate and model-check specs: grid, labels, norms, automaton, feasibility, optimum.
 
@@ -206,6 +212,10 @@ def check(
     for path in specs:
         try:
             spec = load_spec(path)
+            if automaton is not None:
+                from ethiplan.automata.imported import with_automaton
+
+                spec = with_automaton(spec, automaton)
             summary = summarize(spec)
             ldgba, analysis = verify(spec, summary)
         except EthiplanError as err:

@@ -232,5 +232,9 @@ def translator():
 
 
 def translate_spec(spec: Spec) -> LDGBA:
-    """The LDGBA of ``task & hard``."""
+    """The LDGBA of ``task & hard`` (the task read from its HOA file for ``task automaton``)."""
+    if spec.automaton is not None:
+        from ethiplan.automata.imported import spec_automaton  # noqa: PLC0415
+
+        return spec_automaton(spec)
     return translator()(spec.formula_text())

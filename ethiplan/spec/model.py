@@ -174,6 +174,9 @@ class Spec:
     soft: tuple[SoftNorm, ...] = ()
     rewards: Rewards = Rewards()
     training: dict = field(default_factory=dict, hash=False, compare=False)
+    automaton: str | None = None
+    """``task automaton "FILE.hoa"``: the task's HOA file, resolved against the spec's
+    folder (``task.text`` keeps the directive as written); None for an LTL task."""
     path: str = "<spec>"
     source: str = field(default="", repr=False, compare=False)
     spans: dict = field(default_factory=dict, hash=False, compare=False, repr=False)

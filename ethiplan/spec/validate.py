@@ -114,7 +114,9 @@ def build_spec(sections: tuple[RawSection, ...], *, path: str = "<spec>", source
     names = tuple(label.name for label in labels)
     soft = _soft(ck, by_kind.get("soft", []), names)
     training = _training(ck, one("training"))
-    task = _formula(ck, required("task"), names)
+    automaton = _automaton_task(ck, required("task"))
+    task = LtlText(required("task").value.value, required("task").value.span) if automaton else \
+        _formula(ck, required("task"), names)
     hard = tuple(_formula(ck, section, names) for section in by_kind.get("hard", []))
     name_section = one("name")
     if name_section is not None:
@@ -136,6 +138,7 @@ def build_spec(sections: tuple[RawSection, ...], *, path: str = "<spec>", source
         soft=soft,
         rewards=rewards,
         training=training,
+        automaton=automaton,
         path=path,
         source=source,
         spans={kind: found[0].span for kind, found in by_kind.items()},
@@ -349,6 +352,38 @@ def _training(ck: _Checker, section: RawSection | None) -> dict[str, Any]:
         where = given.get(key) or next(iter(given.values()), None)
         raise ck.error(message, where if where is not None else ck.keyword(section))
     return values
+
+
+_AUTOMATON = re.compile(r'automaton\s*(?=")')
+_QUOTED = re.compile(r'"((?:[^"\\]|\\.)*)"\s*$')
+
+
+def _automaton_task(ck: _Checker, section: RawSection) -> str | None:
+    """``task automaton "FILE.hoa"``: the file, resolved against the spec's folder
+    (read later, by :mod:`ethiplan.automata.imported`); None for an LTL task."""
+    from pathlib import Path
+
+    tok: Tok = section.value
+    m = _AUTOMATON.match(tok.value)
+    if not m:
+        return None
+    q = _QUOTED.match(tok.value, m.end())
+    if not q:
+        where = SourceLocation(tok.span.line, tok.span.column + m.end(), len(tok.value) - m.end())
+        raise ck.error("expected one quoted file name after 'automaton'", where,
+                       'e.g.  task automaton "tasks/patrol.hoa"  (relative to the spec\'s folder)')
+    file = Path(re.sub(r"\\(.)", r"\1", q.group(1)))
+    if not file.is_absolute() and path_is_file(ck.path):
+        file = Path(ck.path).parent / file
+    if not file.is_file():
+        where = SourceLocation(tok.span.line, tok.span.column + m.end(), len(q.group(0).rstrip()))
+        raise ck.error(f"automaton file not found: {file}", where, "the path is relative to the spec's folder")
+    return str(file)
+
+
+def path_is_file(path: str) -> bool:
+    """Whether a spec's ``path`` names a file (not ``<spec>`` or another placeholder)."""
+    return not (path.startswith("<") and path.endswith(">"))
 
 
 def _formula(ck: _Checker, section: RawSection, names: tuple[str, ...]) -> LtlText:

@@ -107,11 +107,24 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
     if translate is None:
         return whole
     task = spec.task.text
-    task_aut = translate(task)
+    if spec.automaton is not None:  # an imported task: conjoined with each norm as the spec is
+        from ethiplan.automata.hoa_read import conjoin, load_hoa  # noqa: PLC0415
+
+        task_aut = load_hoa(spec.automaton, spec.label_names)
+        task_props = list(task_aut.aps)
+
+        def with_norm(h: str) -> LDGBA:
+            return conjoin(task_aut, translate(h))
+    else:
+        task_aut = translate(task)
+        task_props = _props(task, task_aut.aps)
+
+        def with_norm(h: str) -> LDGBA:
+            return translate(f"({task}) & ({h})")
     task_product = build_product(spec, task_aut)
     if satisfiable(task_product) <= 0:
         reach = _cells_reachable(product, starts)
-        needed = _props(task, task_aut.aps)
+        needed = task_props
         present = set(_labels(spec, product, reach, needed))
         missing = [ap for ap in needed if ap not in present]
         if missing:
@@ -120,7 +133,7 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
         return f"no run satisfies the task {task} on this map, even without the hard norms"
     culprit = None
     for h in spec.hard:
-        if satisfiable(build_product(spec, translate(f"({task}) & ({h.text})"))) <= 0:
+        if satisfiable(build_product(spec, with_norm(h.text))) <= 0:
             culprit = h.text
             break
     if culprit is None:
@@ -135,7 +148,7 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
                     f"breaks it with probability 1 (with deterministic motion the spec is feasible)")
     norm = translate(culprit)
     safe, breaking = _safe_region(spec, norm, starts)
-    needed = _props(task, task_aut.aps)
+    needed = task_props
     present = set(_labels(spec, product, safe, needed))
     missing = [ap for ap in needed if ap not in present]
     blockers = _labels(spec, product, breaking, norm.aps)

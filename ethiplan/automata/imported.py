@@ -1,0 +1,63 @@
+"""A spec's task given as a HOA automaton (``task automaton "FILE.hoa"``).
+
+The HOA file carries the task only. The hard norms stay LTL: they are
+translated (all together, as one conjunction) and conjoined with the imported
+automaton by a synchronous product (:func:`ethiplan.automata.hoa_read.conjoin`).
+The product keeps one layer of epsilon-jumps, the task's, so the hard norms'
+automaton must have none: that holds for safety norms (``G !x``,
+``G (a -> X b)``) and for the recurrence norms the translator makes
+deterministic (``G F x``, ``G (a -> F b)``), and fails for persistence-like
+norms (``F G x``). Such a spec is refused at the hard norm, with the advice to
+put the whole formula into the HOA file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from ethiplan.automata.ldgba import LDGBA
+from ethiplan.spec.model import LtlText, Spec
+
+__all__ = ["spec_automaton", "with_automaton"]
+
+
+def with_automaton(spec: Spec, path: str | Path) -> Spec:
+    """The spec with its task replaced by the automaton in ``path`` (``--automaton``).
+
+    Raises:
+        HoaFormatError: the file does not exist (read later, by :func:`spec_automaton`).
+    """
+    from ethiplan.automata.hoa_read import HoaFormatError  # noqa: PLC0415
+
+    if not Path(path).is_file():
+        raise HoaFormatError("cannot read the automaton: no such file", path=str(path))
+    return replace(spec, automaton=str(path), task=LtlText(f'automaton "{path}"', spec.task.span))
+
+
+def spec_automaton(spec: Spec) -> LDGBA:
+    """The LDGBA of an automaton task conjoined with the spec's hard norms.
+
+    Raises:
+        HoaFormatError: the HOA file is malformed, names an AP that is not a
+            label, or is not limit-deterministic (located in the HOA file).
+        SpecError: a hard norm whose automaton needs an epsilon-jump (located
+            at the norm).
+    """
+    from ethiplan.automata.hoa_read import conjoin, load_hoa  # noqa: PLC0415
+    from ethiplan.automata.translate import translate  # noqa: PLC0415
+
+    assert spec.automaton is not None, "spec_automaton: an LTL task"
+    task = load_hoa(spec.automaton, spec.label_names)
+    if not spec.hard:
+        return task
+    norms = translate(" & ".join(f"({h.text})" for h in spec.hard))
+    if norms.num_epsilon:
+        culprit = next((h for h in spec.hard if translate(h.text).num_epsilon), spec.hard[0])
+        raise spec.error(
+            "this hard norm needs an epsilon-jump (its automaton is not deterministic), so it cannot "
+            "be conjoined with an imported task automaton",
+            culprit.span,
+            "with 'task automaton', hard norms must be safety or recurrence properties (G !x, G F x); "
+            "otherwise put the whole formula, task and hard norms, into the HOA file and drop the hard norms")
+    return conjoin(task, norms, f"(automaton {Path(spec.automaton).name}) & {' & '.join(f'({h.text})' for h in spec.hard)}")
