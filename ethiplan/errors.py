@@ -101,3 +101,12 @@ class InfeasibleSpecError(EthiplanError):
 
 class RunFolderError(EthiplanError):
     """A run folder is missing, corrupt, or does not match the spec."""
+
+
+class MissingExtraError(EthiplanError):
+    """An optional dependency is not installed; the message names the extra to install."""
+
+    def __init__(self, what: str, extra: str, module: str) -> None:
+        self.extra = extra
+        super().__init__(f"{what} needs {module}, which is not installed: "
+                         f"pip install 'ethiplan[{extra}]'")

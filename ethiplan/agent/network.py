@@ -126,8 +126,13 @@ class QNetwork(nn.Module):
             aware: ``(B, automaton_states + acceptance_sets)`` float features when
                 automaton-aware, else ``None``.
         """
+        bits = ((labels.unsqueeze(-1) >> self.bit_shifts) & 1).to(self.obs_gates.weight.dtype)
+        return self.forward_bits(obs, bits, aware)
+
+    def forward_bits(self, obs: torch.Tensor, bits: torch.Tensor, aware: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`forward` with the label codes already split into bits ``(B, k, label_bits)``
+        (the ONNX export computes them without a shift, which ONNX lacks for int64)."""
         h_obs = _lstm_last(self.obs_gates(obs), self.obs_w_hh, self.shape.obs_hidden)
-        bits = ((labels.unsqueeze(-1) >> self.bit_shifts) & 1).to(h_obs.dtype)
         h_lab = _lstm_last(self.label_gates(bits), self.label_w_hh, self.shape.label_hidden)
         parts = [h_obs, h_lab]
         if self.shape.aware:

@@ -1,0 +1,88 @@
+"""ONNX export: onnxruntime gives torch's Q-values and greedy actions on random histories."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnx")
+torch = pytest.importorskip("torch")
+
+from ethiplan.agent import config as configmod  # noqa: E402
+from ethiplan.agent.network import NetworkShape, aware_features, build_network, greedy, masked  # noqa: E402
+from ethiplan.cli import app  # noqa: E402
+from ethiplan.product.product import build_product, translate_spec  # noqa: E402
+from ethiplan.spec import parse_spec  # noqa: E402
+from tests.agent_fixtures import GUARDED  # noqa: E402
+
+# persistence-like task: the automaton has an epsilon-jump, so the mask matters
+JUMPY = GUARDED.replace("task G F (a & F b)", "task F G b | G F a")
+
+
+def make_run(folder: Path, text: str, aware: bool) -> tuple[Path, object]:
+    s = parse_spec(text, str(folder / "spec.eth"))
+    product = build_product(s, translate_spec(s))
+    cfg = configmod.resolve(s.training)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "spec.eth").write_text(text)
+    (folder / "config.yaml").write_text(configmod.to_yaml(cfg, {"spec": "x.eth"}))
+    shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(s.label_names),
+                         num_actions=product.num_actions, obs_history=cfg.obs_history,
+                         label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
+                         fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers,
+                         automaton_states=product.ldgba.num_states if aware else 0,
+                         acceptance_sets=product.num_sets if aware else 0)
+    torch.save({"net": build_network(shape, 3).state_dict(), "shape": shape.as_dict()}, folder / "policy.pt")
+    return folder, product
+
+
+@pytest.mark.parametrize("aware", [False, True], ids=["task-unaware", "automaton-aware"])
+def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool) -> None:
+    import onnxruntime as ort
+
+    from ethiplan.agent.checkpoint import load_policy
+
+    run, product = make_run(tmp_path / "run", JUMPY, aware)
+    assert product.num_actions > product.num_physical  # an epsilon-action to mask
+    out = tmp_path / "policy.onnx"
+    res = CliRunner().invoke(app, ["export", str(run), "--onnx", str(out)])
+    assert res.exit_code == 0, res.output
+    info = json.loads((tmp_path / "policy.json").read_text())
+    net, shape = load_policy(run)
+    n = 1000
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, shape.num_cells + 1, (n, shape.obs_history))
+    labels = rng.integers(0, 1 << shape.num_label_bits, (n, shape.label_history))
+    z = rng.integers(0, product.num_z, n)
+    mask = product.mask[z]
+    feeds = {"obs_window": obs, "label_window": labels, "action_mask": mask}
+    aware_t = None
+    if aware:
+        feeds["q"], feeds["frontier"] = z // product.num_frontiers, z % product.num_frontiers
+        zt = torch.as_tensor(z)
+        aware_t = aware_features(zt // product.num_frontiers, zt % product.num_frontiers, shape)
+    session = ort.InferenceSession(str(out))
+    assert [i.name for i in session.get_inputs()] == list(feeds) if not aware else \
+        [i.name for i in session.get_inputs()] == ["obs_window", "label_window", "q", "frontier", "action_mask"]
+    q_onnx, action_onnx = session.run(["q_values", "action"], feeds)
+    with torch.no_grad():
+        q_torch = net(torch.as_tensor(obs), torch.as_tensor(labels), aware_t)
+        want = greedy(q_torch, torch.as_tensor(mask)).numpy()
+        q_torch = masked(q_torch, torch.as_tensor(mask)).numpy()
+    assert (action_onnx == want).all()
+    assert (np.isinf(q_onnx) == ~mask).all() and (np.isinf(q_torch) == ~mask).all()
+    np.testing.assert_allclose(q_onnx[mask], q_torch[mask], atol=1e-5, rtol=0)
+    assert info["actions"][:4] == ["up", "down", "left", "right"] and info["actions"][4].startswith("epsilon->")
+    assert info["labels"] == ["a", "b", "c"] and info["cell_padding"] == product.num_cells
+    assert len(info["cells"]) == product.num_cells and info["automaton_aware"] is aware
+    assert set(info["inputs"]) == set(feeds)
+
+
+def test_export_errors(tmp_path: Path) -> None:
+    res = CliRunner().invoke(app, ["export", str(tmp_path / "nope"), "--onnx", str(tmp_path / "p.onnx")])
+    assert res.exit_code == 1 and "no spec.eth" in res.stderr
