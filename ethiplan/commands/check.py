@@ -189,9 +189,17 @@ def check(
         typer.Option(
             "--json",
             help="Print one JSON list with an object per spec (in argument order): the summary, "
-            'or {"valid": false, "error": {...}} for a spec that fails.',
+            'or {"valid": false, "error": {...}} for a spec that fails (the same as --format json).',
         ),
     ] = False,
+    fmt: Annotated[
+        str,
+        typer.Option(
+            "--format", metavar="text|json|github", case_sensitive=False,
+            help="text: a table per spec; json: as --json; github: one GitHub Actions annotation "
+            "(::error file=F,line=L,col=C::message) per error, for CI.",
+        ),
+    ] = "text",
     hoa: Annotated[
         Optional[Path],
         typer.Option("--hoa", metavar="FILE", help="Write each spec's automaton (HOA v1, one after another) to FILE."),
@@ -206,6 +214,13 @@ def check(
 
     Exits 0 only if every spec is valid and feasible; each error goes to stderr.
     """
+    fmt = fmt.lower()
+    if fmt not in ("text", "json", "github"):
+        stderr.print(f"--format: unknown format '{fmt}'; use text, json or github", markup=False)
+        raise typer.Exit(code=2)
+    as_json = as_json or fmt == "json"
+    github = fmt == "github" and not as_json
+    annotations: list[str] = []
     results: list[dict[str, Any]] = []
     automata = []
     ok = True
@@ -221,6 +236,10 @@ def check(
         except EthiplanError as err:
             ok = False
             stderr.print(str(err), markup=False, highlight=False, emoji=False, soft_wrap=True)
+            if github:
+                from ethiplan.commands.annotations import annotation
+
+                annotations.append(annotation(err, str(path)))
             if isinstance(err, SpecError):
                 results.append(error_summary(str(path), err))
             else:
@@ -231,7 +250,13 @@ def check(
             ok = False
             err = analysis.infeasibility(spec)
             stderr.print(str(err), markup=False, highlight=False, emoji=False, soft_wrap=True)
+            if github:
+                from ethiplan.commands.annotations import annotation
+
+                annotations.append(annotation(err, str(path)))
         results.append(summary)
+        if github:
+            continue
         if not as_json:
             _print_summary(summary)
     if hoa is not None and automata:
@@ -244,5 +269,10 @@ def check(
             ok = False
     if as_json:
         typer.echo(json.dumps(results, indent=2))
+    if github:
+        for line in annotations:
+            typer.echo(line)
+        bad = sum(1 for r in results if not r.get("valid", True) or r.get("feasible") is False)
+        typer.echo(f"ethiplan check: {len(results) - bad} of {len(results)} specs ok")
     if not ok:
         raise typer.Exit(code=1)

@@ -58,6 +58,9 @@ def eval_command(
     _positive("--episodes", episodes)
     _positive("--steps", steps)
     _positive("--window", window)
+    from ethiplan.commands.extras import require
+
+    require("ethiplan eval", "train", "torch")
     try:
         report = _evaluate(spec, run, episodes, steps, seed, window, shield)
     except EthiplanError as err:

@@ -23,6 +23,10 @@ def export(
 ) -> None:
     """Export a run's policy: ONNX model plus policy.json (cells, label bits, windows, actions)."""
     from ethiplan.agent.export import export_onnx
+    from ethiplan.commands.extras import require
+
+    require("ethiplan export", "train", "torch")
+    require("ethiplan export --onnx", "onnx", "onnx")
 
     try:
         info = export_onnx(run, onnx, json_path)

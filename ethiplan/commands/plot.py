@@ -28,7 +28,7 @@ def plot(
     try:
         written = learning_curve(run, target)
     except PlotUnavailable as err:
-        fail(err, 1)
+        fail(err, 2)
     except RunFolderError as err:
         fail(err, 2)
     except EthiplanError as err:

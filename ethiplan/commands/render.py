@@ -113,6 +113,9 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     product = build_product(spec, ldgba)
     loaded = None
     if run is not None:
+        from ethiplan.commands.extras import require
+
+        require("ethiplan render --run", "train", "torch")
         import torch
 
         from ethiplan.eval.report import load_run

@@ -64,6 +64,9 @@ def train(
     ] = False,
 ) -> None:
     """Learn a policy that completes the task, never breaks a hard norm and weighs the soft ones."""
+    from ethiplan.commands.extras import require
+
+    require("ethiplan train", "train", "torch", "gymnasium")
     try:
         _train(spec, out, seed, episodes, steps, envs, max_env_steps, time_limit, config, resume,
                automaton_aware, device, no_early_stop, plain, shield)
