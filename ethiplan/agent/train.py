@@ -169,6 +169,7 @@ class Trainer:
         self.evals = 0
         self.last_eval: dict | None = None
         self.loss_ema = math.nan
+        self.last_loss = self.last_q = math.nan  # the latest update's loss and mean Q (TensorBoard)
         self.returns: deque[float] = deque(maxlen=50)
         self.metrics: list[dict] = []
         self.eval_rows: list[dict] = []
@@ -345,6 +346,7 @@ class Trainer:
         if self.updates % cfg.target_update == 0:
             self.target.load_state_dict(self.net.state_dict())
         value = float(loss.detach())
+        self.last_loss, self.last_q = value, float(q.detach().mean())
         self.loss_ema = value if math.isnan(self.loss_ema) else 0.99 * self.loss_ema + 0.01 * value
         return value
 

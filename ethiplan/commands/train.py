@@ -145,6 +145,13 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
 
             save_shield(the_shield, folder.path / "shield.npz")
 
+    from ethiplan.agent.tensorboard import LoggingFolder, open_writer
+
+    writer, note = open_writer(folder.path, trainer.env_steps if resume is not None else None)
+    if writer is None:
+        stderr.print(note, markup=False, highlight=False, soft_wrap=True)
+    else:
+        folder = LoggingFolder(folder, writer, trainer, configmod.to_yaml(cfg))
     live = not plain and stdout.is_terminal
     display = _Display(cfg, live)
     stop = {"requested": False}
