@@ -4,8 +4,9 @@ Accepted input (Hanoi Omega-Automata format v1, https://adl.github.io/hoaf/):
 
 * one automaton per file; ``/* comments */`` anywhere;
 * ``Acceptance: n Inf(i)&...&Inf(j)`` (generalized Büchi, any order of the
-  sets), ``Inf(i)`` (Büchi), ``t`` (every infinite run) or ``f`` (none); sets
-  that the condition does not name are ignored;
+  sets), ``Inf(i)`` (Büchi), ``t`` (every infinite run: read as one set on
+  every edge, the translator's form of safety) or ``f`` (none); sets that
+  the condition does not name are ignored;
 * acceptance marks on states (``state-acc``: a state's marks belong to every
   edge leaving it) or on edges (``trans-acc``), or both;
 * explicit labels (``[0&!1]``, ``[t]``, ``@alias``), state labels
@@ -278,7 +279,6 @@ class _Parser:
 
     def acceptance(self, count: int):
         """An acceptance condition -> ('inf', sets) | ('t',) | ('f',); anything else is refused."""
-        start = self.tok
 
         def atom():
             t = self.next()
@@ -327,9 +327,7 @@ class _Parser:
                     "convert with Spot's 'autfilt --gba'")
             return node
 
-        node = disj()
-        del start
-        return node
+        return disj()
 
     def parse(self) -> HoaAutomaton:
         first = self.tok
@@ -465,18 +463,12 @@ class _Parser:
         if num_states is None:
             num_states = max([*starts, *states, -1]) + 1
         count, cond = acc
-        used = set()
         for s in states.values():
-            used.update(s.marks)
-            for e in s.edges:
-                used.update(e.marks)
-        bad = [m for m in used if m >= count]
-        if bad:
-            where = next(e.where for s in states.values() for e in s.edges if max(e.marks, default=-1) >= count) \
-                if any(max(e.marks, default=-1) >= count for s in states.values() for e in s.edges) \
-                else next(s.where for s in states.values() if max(s.marks, default=-1) >= count)
-            raise self.error(f"acceptance set {bad[0]} out of range", where,
-                             f"Acceptance: declares {count} sets (line {acc_tok.line})")
+            for where, marks in [(s.where, s.marks), *((e.where, e.marks) for e in s.edges)]:
+                bad = [m for m in marks if m >= count]
+                if bad:
+                    raise self.error(f"acceptance set {bad[0]} out of range", where,
+                                     f"Acceptance: declares {count} sets (line {acc_tok.line})")
         inf = tuple(dict.fromkeys(cond[1])) if cond[0] == "inf" else ()
         return HoaAutomaton(self.path, self.text, num_states, starts, aps, ap_where, inf,
                             cond == ("t",), cond == ("f",), frozenset(props), name, states, implicit)
