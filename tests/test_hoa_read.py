@@ -138,26 +138,46 @@ State: 1
 [!@b & @safe] 1
 --END--
 """),
-    "owl-ldgba-jump-folded": ("F G a | G F b", """HOA: v1
-tool: "owl ltl2ldgba" "21.0"
-name: "(F G a) | (G F b)"
-States: 3
+    # Owl's layout: no States: line, AP: after the properties, owlArgs:, empty {} marks.
+    "owl-ltl2ldba": ("F goal", """HOA: v1
+tool: "owl ltl2ldba" "21.0"
+name: "Automaton for F(goal)"
+owlArgs: "ltl2ldba" "-f" "F goal"
 Start: 0
-AP: 2 "a" "b"
 acc-name: Buchi
 Acceptance: 1 Inf(0)
-properties: trans-acc trans-labels explicit-labels semi-deterministic
+properties: trans-acc no-univ-branch
+properties: deterministic unambiguous
+properties: complete
+AP: 1 "goal"
+--BODY--
+State: 0
+[!0] 0
+[0] 1
+State: 1
+[t] 1 {0}
+--END--
+"""),
+    "owl-ldgba-jump-folded": ("F G a | G F b", """HOA: v1
+tool: "owl ltl2ldgba" "21.0"
+name: "Automaton for ((F G a) | (G F b))"
+owlArgs: "ltl2ldgba" "-f" "F G a | G F b"
+Start: 0
+acc-name: Buchi
+Acceptance: 1 Inf(0)
+properties: trans-acc no-univ-branch
+AP: 2 "a" "b"
 --BODY--
 State: 0 "initial"
-[t] 0
-[0] 1
+[ t] 0 {}
+[0] 1 {}
 [1] 2 {0}
-[!1] 2
+[!1] 2 {}
 State: 1 "G a"
 [0] 1 {0}
 State: 2 "G F b"
 [1] 2 {0}
-[!1] 2
+[!1] 2 {}
 --END--
 """),
     "implicit-labels-state-acc": ("G F (a & !b)", """HOA: v1
