@@ -74,3 +74,31 @@ def test_without_tensorboard_training_says_so_once(tmp_path: Path, monkeypatch) 
     assert r.exit_code == 0, r.output
     assert r.stderr.count("pip install 'ethiplan[tb]'") == 1
     assert not (run / "tb").exists() and (run / "metrics.csv").exists()
+
+
+def test_resume_purges_the_events_after_the_checkpoint(tmp_path: Path) -> None:
+    """A kill after the last checkpoint: its later rows are dropped and replayed on resume; so are the events."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    spec = tmp_path / "corridor.eth"
+    spec.write_text(CORRIDOR)
+    conf = tmp_path / "c.yaml"
+    conf.write_text(CONF)
+    run = tmp_path / "run"
+    cli = CliRunner()
+    r = cli.invoke(app, ["train", str(spec), "--out", str(run), "--config", str(conf), "--max-env-steps", "400",
+                         "--seed", "1", "--plain"])
+    assert r.exit_code == 0, r.output
+    saved = (run / "checkpoint.pt").read_bytes()
+    r = cli.invoke(app, ["train", "--resume", str(run), "--max-env-steps", "1200", "--plain"])
+    assert r.exit_code == 0, r.output
+    (run / "checkpoint.pt").write_bytes(saved)  # as if killed before any checkpoint after 400 steps
+    r = cli.invoke(app, ["train", "--resume", str(run), "--max-env-steps", "800", "--plain"])
+    assert r.exit_code == 0, r.output
+    acc = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    got = [(e.step, e.value) for e in acc.Scalars("charts/episodic_return")]
+    rows = _rows(run / "metrics.csv")
+    assert sorted({int(m["env_steps"]) for m in rows}) == [400, 800]
+    assert got == [(int(m["env_steps"]), pytest.approx(float(m["return"]), abs=1e-6)) for m in rows]
+    assert len(list((run / "tb").iterdir())) == 3

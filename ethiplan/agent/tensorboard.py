@@ -41,9 +41,10 @@ INSTALL_NOTE = ("tensorboard is not installed: this run writes no TensorBoard ev
 def open_writer(run_dir: str | Path, purge_step: int | None = None):
     """``(writer, note)``: a SummaryWriter on ``run_dir/tb``, or ``(None, INSTALL_NOTE)``.
 
-    ``purge_step`` (a resumed run's env steps) makes TensorBoard drop the
-    events a killed session wrote after its checkpoint, as ``metrics.csv`` is
-    truncated there.
+    ``purge_step`` (a resumed run's env steps at its checkpoint, plus one)
+    makes TensorBoard drop the events a killed session wrote after the
+    checkpoint, as ``metrics.csv`` is truncated there (rows at the
+    checkpoint's own step stay).
     """
     try:
         import tensorboard  # noqa: F401

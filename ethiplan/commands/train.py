@@ -147,7 +147,7 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
 
     from ethiplan.agent.tensorboard import LoggingFolder, open_writer
 
-    writer, note = open_writer(folder.path, trainer.env_steps if resume is not None else None)
+    writer, note = open_writer(folder.path, trainer.env_steps + 1 if resume is not None else None)
     if writer is None:
         stderr.print(note, markup=False, highlight=False, soft_wrap=True)
     else:
