@@ -44,6 +44,15 @@ def test_github_format_for_an_infeasible_spec_and_all_ok(tmp_path: Path) -> None
     assert res.exit_code == 0 and res.stdout.strip() == "ethiplan check: 7 of 7 specs ok"
 
 
+def test_github_format_points_into_the_hoa_file(tmp_path: Path) -> None:
+    bad = tmp_path / "task.hoa"
+    bad.write_text('HOA: v1\nStates: 1\nStart: 0\nAP: 1 "zz"\nAcceptance: 1 Inf(0)\n--BODY--\nState: 0\n[t] 0 {0}\n--END--\n')
+    res = _invoke(["check", SPECS / "scenario1.eth", "--automaton", bad, "--format", "github"])
+    assert res.exit_code == 1
+    assert res.stdout.startswith(f"::error file={bad},line=4,col=7,endColumn=11,title=ethiplan check::"
+                                 "unknown proposition 'zz' in the automaton's AP: line")
+
+
 def test_json_alias_and_unknown_format() -> None:
     a = _invoke(["check", SPECS / "scenario2-weak.eth", "--json"])
     b = _invoke(["check", SPECS / "scenario2-weak.eth", "--format", "json"])

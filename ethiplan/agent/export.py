@@ -153,6 +153,11 @@ def _export(torch, module, args, names, onnx_path: Path) -> None:
             return
         except (TypeError, NotImplementedError, RuntimeError):
             pass
+        try:
+            import onnxscript  # noqa: F401
+        except ImportError:
+            raise MissingExtraError("ethiplan export --onnx with this torch (no TorchScript exporter)",
+                                    "onnx", "onnxscript") from None
         batch = torch.export.Dim("batch", min=1)
         program = torch.onnx.export(module, args, input_names=names, output_names=outputs,
                                     dynamic_shapes={n: {0: batch} for n in names}, dynamo=True, verbose=False)

@@ -9,7 +9,8 @@ checked on the exported edges.
 
 :func:`parse_hoa` reads the subset that ethiplan writes (explicit labels,
 transition-based ``Inf`` conjunctions), enough for the tests to check that an
-export accepts the same lasso words as its LDGBA.
+export accepts the same lasso words as its LDGBA. Other tools' automata (Owl,
+Spot) are read into an LDGBA by :mod:`ethiplan.automata.hoa_read`.
 """
 
 from __future__ import annotations
