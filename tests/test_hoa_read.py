@@ -376,3 +376,18 @@ def test_check_cli_automaton_option_and_errors(tmp_path: Path) -> None:
 def test_load_hoa_unreadable(tmp_path: Path) -> None:
     with pytest.raises(HoaFormatError, match="cannot read the automaton"):
         load_hoa(tmp_path / "nope.hoa")
+
+
+def test_run_folder_gets_a_copy_of_the_automaton(tmp_path: Path) -> None:
+    from ethiplan.automata.imported import copy_automaton
+    from ethiplan.spec import parse_spec
+
+    hoa = to_hoa(translate("G F (a & F b)"))
+    spec = load_spec(_spec_with(tmp_path, 'task automaton "tasks/t.hoa"', hoa))
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "spec.eth").write_text(spec.source)
+    assert copy_automaton(spec, run) == run / "tasks" / "t.hoa"
+    again = parse_spec(spec.source, str(run / "spec.eth"))
+    assert again.automaton == str(run / "tasks" / "t.hoa") and (run / "tasks" / "t.hoa").read_text() == hoa
+    assert copy_automaton(load_spec(SPECS / "scenario1.eth"), run) is None

@@ -19,7 +19,7 @@ from pathlib import Path
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.spec.model import LtlText, Spec
 
-__all__ = ["spec_automaton", "with_automaton"]
+__all__ = ["copy_automaton", "spec_automaton", "with_automaton"]
 
 
 def with_automaton(spec: Spec, path: str | Path) -> Spec:
@@ -33,6 +33,32 @@ def with_automaton(spec: Spec, path: str | Path) -> Spec:
     if not Path(path).is_file():
         raise HoaFormatError("cannot read the automaton: no such file", path=str(path))
     return replace(spec, automaton=str(path), task=LtlText(f'automaton "{path}"', spec.task.span))
+
+
+def copy_automaton(spec: Spec, folder: str | Path) -> Path | None:
+    """Copy a ``task automaton`` file into a run folder, at the path the task names.
+
+    The run folder keeps a copy of the spec's text, and its ``task automaton
+    "FILE"`` resolves against the folder: with the file beside it, resuming,
+    evaluating and exporting the run find the automaton it was trained with.
+    Returns the copy (None for an LTL task, or a path that is absolute or leaves
+    the folder, which then resolves as it did or not at all).
+    """
+    import re
+    import shutil
+
+    if spec.automaton is None:
+        return None
+    m = re.match(r'automaton\s*"((?:[^"\\]|\\.)*)"', spec.task.text)
+    if not m:
+        return None
+    name = Path(re.sub(r"\\(.)", r"\1", m.group(1)))
+    if name.is_absolute() or ".." in name.parts:
+        return None
+    target = Path(folder) / name
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(spec.automaton, target)
+    return target
 
 
 def spec_automaton(spec: Spec) -> LDGBA:

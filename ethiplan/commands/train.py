@@ -140,6 +140,10 @@ def _train(spec_path, out, seed, episodes, steps, envs, max_env_steps, time_limi
         extra = {"ethiplan_version": ethiplan.__version__, "torch_version": str(torch.__version__),
                  "spec": str(spec_path)}
         folder.create(spec.source, configmod.to_yaml(cfg, extra))
+        if spec.automaton is not None:  # the run folder's spec.eth must find its HOA file
+            from ethiplan.automata.imported import copy_automaton
+
+            copy_automaton(spec, folder.path)
         if the_shield is not None:
             from ethiplan.shield import save_shield
 
