@@ -101,3 +101,10 @@ class RunFolderError(EthiplanError):
 
 class ConfigError(EthiplanError):
     """A training option (from a YAML file or the command line) is unknown or invalid."""
+class MissingExtraError(EthiplanError):
+    """An optional dependency is not installed; the message names the extra to install."""
+
+    def __init__(self, what: str, extra: str, module: str) -> None:
+        self.extra = extra
+        super().__init__(f"{what} needs {module}, which is not installed: "
+                         f"pip install 'ethiplan[{extra}]'")

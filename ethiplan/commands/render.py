@@ -115,6 +115,9 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     product = compiled.product
     loaded = None
     if run is not None:
+        from ethiplan.commands.extras import require
+
+        require("ethiplan render --run", "train", "torch")
         import torch
 
         from ethiplan.runs import open_run

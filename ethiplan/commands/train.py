@@ -120,6 +120,9 @@ def train(
     overrides: dict,
 ) -> None:
     """Learn a policy that completes the task, never breaks a hard norm and weighs the soft ones."""
+    from ethiplan.commands.extras import require
+
+    require("ethiplan train", "train", "torch", "gymnasium")
     try:
         _train(spec, out, config, resume, plain, overrides)
     except EthiplanError as err:
@@ -137,7 +140,7 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
     from ethiplan.pipeline import optimum_reference, train_spec
     from ethiplan.runs import create_run, resume_run, setup_shield
     from ethiplan.spec import load_spec
-    from ethiplan.spec.options import load_yaml, resolve
+    from ethiplan.spec.options import load_yaml, resolve, to_yaml
 
     yaml_options = load_yaml(config_path) if config_path is not None else {}
     given = load_spec(spec_path) if spec_path is not None else None
@@ -162,7 +165,18 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
         extra = {"ethiplan_version": ethiplan.__version__, "torch_version": str(torch.__version__),
                  "spec": str(spec_path)}
         folder = create_run(folder_path, compiled, cfg, extra=extra, shield=shielded.shield if shielded else None)
+        if spec.automaton is not None:  # the run folder's spec.eth must find its HOA file
+            from ethiplan.automata.imported import copy_automaton
 
+            copy_automaton(spec, folder.path)
+
+    from ethiplan.agent.tensorboard import LoggingFolder, open_writer
+
+    writer, note = open_writer(folder.path, trainer.env_steps + 1 if resume is not None else None)
+    if writer is None:
+        stderr.print(note, markup=False, highlight=False, soft_wrap=True)
+    else:
+        folder = LoggingFolder(folder, writer, trainer, to_yaml(cfg))
     live = not plain and stdout.is_terminal
     display = _Display(cfg, live)
     stop = {"requested": False}
