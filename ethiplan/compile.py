@@ -59,6 +59,26 @@ class Compiled:
         return self._analyses[g]
 
 
+def _translate_located(spec: Spec) -> LDGBA:
+    """:func:`translate_spec`, its refusal (too many propositions or guesses) located at the task.
+
+    The translator sees one formula, ``task & hard``; its limits are about
+    that formula, so the error points at the task (the hint names the norms
+    when there are any).
+    """
+    from ethiplan.automata.translate import TranslationError
+
+    try:
+        return translate_spec(spec)
+    except TranslationError as exc:
+        message = str(exc).removeprefix("translate: ")
+        norms = f" and the {len(spec.hard)} hard norm{'s' if len(spec.hard) != 1 else ''}" if spec.hard else ""
+        raise spec.error(f"the task{norms} cannot be translated to an automaton: {message}",
+                         getattr(spec.task, "span", None),
+                         hint="split the task into fewer propositions (merge labels that play the same role)"
+                         ) from None
+
+
 def compile_spec(spec: Spec) -> Compiled:
     """The :class:`Compiled` form of ``spec``: built on the first call for this spec object, then reused.
 
@@ -67,7 +87,8 @@ def compile_spec(spec: Spec) -> Compiled:
     :data:`_CACHE_SIZE` most recent ones stay.
 
     Raises:
-        Whatever the translation raises for a formula it cannot translate.
+        SpecError: the formula is beyond the translator (too many propositions or guesses),
+            located at the spec's task.
     """
     key = id(spec)
     with _lock:
@@ -75,7 +96,7 @@ def compile_spec(spec: Spec) -> Compiled:
         if hit is not None and hit.spec is spec:
             _cache.move_to_end(key)
             return hit
-    ldgba = translate_spec(spec)
+    ldgba = _translate_located(spec)
     compiled = Compiled(spec, ldgba, build_product(spec, ldgba))
     with _lock:
         _cache[key] = compiled

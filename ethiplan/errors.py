@@ -103,5 +103,13 @@ class RunFolderError(EthiplanError):
     """A run folder is missing, corrupt, or does not match the spec."""
 
 
+class RunFolderLockedError(RunFolderError):
+    """Another process is writing the run folder (it holds the folder's lock); ``pid`` is its process id."""
+
+    def __init__(self, message: str, pid: int | None = None) -> None:
+        super().__init__(message)
+        self.pid = pid
+
+
 class ConfigError(EthiplanError):
     """A training option (from a YAML file or the command line) is unknown or invalid."""

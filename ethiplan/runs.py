@@ -5,13 +5,16 @@
   the spec the user names;
 * :func:`create_run` and :func:`resume_run`: the writer side, for
   ``ethiplan train`` (a fresh folder, or one continued from its checkpoint);
+  both hold the folder's lock until the folder is closed, so a second writer
+  is refused with the first one's PID;
 * :func:`setup_shield`: the belief-support shield of a compiled spec, reused
   from the folder's ``shield.npz`` when it fits.
 
-"Same spec" has one meaning everywhere:
-:func:`ethiplan.spec.compare.spec_differences`. The files themselves are owned
-by :class:`ethiplan.agent.checkpoint.RunFolder`. torch is imported only when a
-policy is loaded.
+"Is this a run folder, and does its spec still match" is answered from the
+manifest ``run.json`` (:func:`trained_spec`, :func:`run_config`). "Same spec"
+has one meaning everywhere: :func:`ethiplan.spec.compare.spec_differences`.
+The files themselves are owned by :class:`ethiplan.agent.checkpoint.RunFolder`.
+torch is imported only when a policy is loaded.
 """
 
 from __future__ import annotations
@@ -22,29 +25,81 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from ethiplan.agent.checkpoint import CONFIG, POLICY, SPEC, RunFolder
+from ethiplan.agent.checkpoint import CHECKPOINT, CONFIG, MANIFEST, POLICY, SPEC, RunFolder, sha256_text
 from ethiplan.compile import Compiled, compile_spec
-from ethiplan.errors import RunFolderError, SpecError
+from ethiplan.errors import ConfigError, RunFolderError, SpecError
 from ethiplan.spec.compare import spec_differences
 from ethiplan.spec.model import Spec
 from ethiplan.spec.options import DEFAULTS, TrainingOptions, check_values, resolve, to_yaml
 
+RUN_INFO_KEYS = ("ethiplan_version", "torch_version", "spec")
+"""The entries of ``config.yaml`` that are not options: what the run was made with (``create_run``'s ``extra``)."""
 
-def _read_spec(folder: RunFolder) -> Spec:
+
+def _parse(source: str, where: str) -> Spec:
     from ethiplan.spec import parse_spec
 
-    source = folder.read_spec_source()
     try:
-        return parse_spec(source, str(folder.path / SPEC))
+        return parse_spec(source, where)
     except SpecError as err:
-        raise RunFolderError(f"{folder.path / SPEC}: corrupt, it does not parse:\n{err}") from None
+        raise RunFolderError(f"{where}: corrupt, it does not parse:\n{err}") from None
 
 
-def _int_option(config: dict, key: str, default: int, where: Path) -> int:
-    value = config.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise RunFolderError(f"{where}: corrupt ({key} must be a positive integer, got {value!r})")
-    return value
+def trained_spec(folder: RunFolder, manifest: dict | None) -> Spec:
+    """The run's ``spec.eth``, checked against the spec ``run.json`` records.
+
+    A ``spec.eth`` whose model differs from the recorded one
+    (:func:`~ethiplan.spec.compare.spec_differences`) was edited after the
+    run started: the run's networks belong to the recorded one, so the folder
+    is refused, naming the sections that differ. An edit of the name, the
+    comments or the training section (the options are in ``config.yaml``)
+    changes no model and is accepted. Without a manifest (a run of an older
+    ethiplan) ``spec.eth`` is taken as it is.
+
+    Raises:
+        RunFolderError: ``spec.eth`` is missing, unreadable, does not parse, or was edited.
+    """
+    source = folder.read_spec_source()
+    where = folder.path / SPEC
+    spec = _parse(source, str(where))
+    if manifest is not None and sha256_text(source) != manifest["spec_sha256"]:
+        recorded = _parse(manifest["spec"], f"{folder.path / MANIFEST} (its spec)")
+        if sha256_text(manifest["spec"]) != manifest["spec_sha256"]:
+            raise RunFolderError(f"{folder.path / MANIFEST}: corrupt (its spec does not match its spec_sha256)")
+        differ = spec_differences(recorded, spec)
+        if differ:
+            raise RunFolderError(
+                f"{where}: edited after the run started: it differs from the spec the run was trained on "
+                f"(recorded in {MANIFEST}) in: {', '.join(differ)}. The networks belong to the recorded spec: "
+                f"restore {SPEC} (the recorded text is the 'spec' entry of {folder.path / MANIFEST}), or train "
+                "the edited spec into another folder (--out)")
+    return spec
+
+
+def run_config(folder: RunFolder, manifest: dict | None) -> dict[str, Any]:
+    """The options of the run's ``config.yaml``, each through the one validator (:func:`~ethiplan.spec.options.check_values`).
+
+    ``config.yaml`` is written once, when the run starts; one whose content
+    differs from the hash ``run.json`` records was changed, and is refused
+    (new options for a resume are given on the command line or with
+    ``--config``). The run information (:data:`RUN_INFO_KEYS`) is left out.
+
+    Raises:
+        RunFolderError: the file is missing, unreadable, not a YAML mapping, was changed,
+            or holds an unknown or invalid option.
+    """
+    where = folder.path / CONFIG
+    text = folder.read_config_text()
+    if manifest is not None and sha256_text(text) != manifest["config_sha256"]:
+        raise RunFolderError(
+            f"{where}: changed after the run started (its content is not the one {MANIFEST} records); a run's "
+            "options are fixed when it starts: give new ones to --resume as flags or with --config")
+    data = folder.read_config(text)
+    options = {str(k): v for k, v in data.items() if str(k) not in RUN_INFO_KEYS}
+    try:
+        return check_values(options, str(where))
+    except ConfigError as err:
+        raise RunFolderError(f"{err} (the run folder is damaged)") from None
 
 
 def _differ_message(path: Path, given: Spec, differ: list[str], advice: str) -> str:
@@ -124,28 +179,29 @@ def open_run(path: str | Path, spec: Spec | None = None) -> RunHandle:
 
     Raises:
         RunFolderError: the folder or one of its files is missing or corrupt,
-            it was trained on another model than ``spec``, or its network does
-            not fit the spec's product.
+            its ``spec.eth`` or ``config.yaml`` was edited after the run started
+            (``run.json``), it was trained on another model than ``spec``, or
+            its network does not fit the spec's product.
     """
     path = Path(path)
     if not path.is_dir():
         raise RunFolderError(f"{path}: no such run folder (train one with `ethiplan train SPEC --out {path}`)")
     folder = RunFolder(path)
-    trained = _read_spec(folder)
+    folder.clean_temp_files()  # only those of writers that are gone
+    manifest = folder.read_manifest()
+    trained = trained_spec(folder, manifest)
     if spec is not None:
         differ = spec_differences(trained, spec)
         if differ:
             raise RunFolderError(_differ_message(path, spec, differ, f"evaluate it with {path / SPEC}, or train on "
                                                                      "this spec"))
     used = spec if spec is not None else trained
-    config = folder.read_config()
-    where = path / CONFIG
-    obs_history = _int_option(config, "obs_history", DEFAULTS.obs_history, where)
-    label_history = _int_option(config, "label_history", DEFAULTS.label_history, where)
+    config = run_config(folder, manifest)
     gamma = config.get("gamma", used.training.get("gamma", DEFAULTS.gamma))
-    if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 < gamma <= 1:
-        raise RunFolderError(f"{where}: corrupt (gamma must lie in (0, 1], got {gamma!r})")
-    handle = RunHandle(path, folder, used, trained, config, obs_history, label_history, float(gamma))
+    if not 0 < gamma <= 1:
+        raise RunFolderError(f"{path / CONFIG}: corrupt (gamma must lie in (0, 1], got {gamma!r})")
+    handle = RunHandle(path, folder, used, trained, config, int(config.get("obs_history", DEFAULTS.obs_history)),
+                       int(config.get("label_history", DEFAULTS.label_history)), float(gamma))
     if spec is not None:
         handle.shape  # noqa: B018 -- a policy that does not fit is an error of opening, not of a later step
     return handle
@@ -153,75 +209,128 @@ def open_run(path: str | Path, spec: Spec | None = None) -> RunHandle:
 
 def create_run(path: str | Path, compiled: Compiled, options: TrainingOptions, *,
                extra: dict[str, Any] | None = None, shield=None) -> RunFolder:
-    """A fresh run folder for training ``compiled.spec`` with ``options``.
+    """A fresh run folder for training ``compiled.spec`` with ``options``, locked until its ``close()``.
 
-    Writes ``spec.eth``, ``config.yaml`` (every option, then ``extra``:
-    versions, the spec's path), the CSV headers, and ``shield.npz`` when a
-    ``shield`` is given.
+    Writes ``run.json`` first, then ``spec.eth``, ``config.yaml`` (every
+    option, then ``extra``: the run information of :data:`RUN_INFO_KEYS`),
+    the CSV headers, and ``shield.npz`` when a ``shield`` is given.
 
     Raises:
-        RunFolderError: the folder already holds a run (its checkpoint), or cannot be created.
+        RunFolderError: the folder already holds a run or files that are not a run's, cannot be
+            created, or another process is writing it.
+        ValueError: ``extra`` holds a key outside :data:`RUN_INFO_KEYS` (readers would refuse it).
     """
+    unknown = sorted(set(extra or {}) - set(RUN_INFO_KEYS))
+    if unknown:
+        raise ValueError(f"create_run: extra keys {unknown} are not run information ({', '.join(RUN_INFO_KEYS)})")
     folder = RunFolder(path)
     folder.create(compiled.spec.source, to_yaml(options, extra))
     if shield is not None:
         from ethiplan.shield.cache import FILENAME, save_shield
 
-        save_shield(shield, folder.path / FILENAME)
+        try:
+            save_shield(shield, folder.path / FILENAME)
+        except BaseException:
+            folder.close()
+            raise
     return folder
 
 
 @dataclass(frozen=True)
 class ResumedRun:
-    """A run folder reopened to continue training (see :func:`resume_run`)."""
+    """A run folder reopened to continue training (see :func:`resume_run`); it holds the folder's lock.
+
+    Attributes:
+        folder: the folder (locked; ``folder.close()`` releases it).
+        compiled: the run's own spec, compiled.
+        options: the resolved options.
+        fresh: True when the run has no checkpoint yet (it was killed before its first):
+            :meth:`restore` then starts it from the beginning.
+    """
 
     folder: RunFolder
     compiled: Compiled
     options: TrainingOptions
+    fresh: bool = False
 
     def restore(self, trainer) -> None:
-        """Load the checkpoint into ``trainer`` and drop the metric rows written after it.
+        """Load the checkpoint into ``trainer`` and drop the log rows written after it.
+
+        ``policy.pt`` is rewritten from the checkpoint's best policy, so the
+        folder's files agree again (a kill may have left a policy selected
+        after the checkpoint). A :attr:`fresh` run keeps ``trainer`` as it is
+        and empties its logs.
 
         Raises:
-            RunFolderError: the checkpoint is missing, corrupt or does not fit ``trainer``.
+            RunFolderError: the checkpoint is missing, corrupt or does not fit ``trainer``;
+                a log is damaged.
         """
+        if self.fresh:
+            self.folder.truncate_metrics(0, 0, 0)
+            (self.folder.path / POLICY).unlink(missing_ok=True)
+            return
         state = self.folder.load_checkpoint()
         try:
             trainer.load_state_dict(state)
-        except (KeyError, RuntimeError, ValueError, TypeError) as exc:
-            raise RunFolderError(f"{self.folder.path}/checkpoint.pt: does not match this run ({type(exc).__name__}: "
-                                 f"{str(exc).splitlines()[0][:200]})") from None
-        self.folder.truncate_metrics(trainer.episodes, trainer.env_steps)
+        except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError) as exc:
+            lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()] or ["no detail"]
+            raise RunFolderError(f"{self.folder.path / CHECKPOINT}: does not match this run ({type(exc).__name__}: "
+                                 f"{lines[0][:200]})") from None
+        self.folder.truncate_metrics(trainer.episodes, trainer.env_steps, trainer.evals)
+        if trainer.best_state is not None or (self.folder.path / POLICY).exists():
+            self.folder.save_policy(trainer)
 
 
 def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | None = None,
                overrides: dict | None = None) -> ResumedRun:
-    """Reopen the run folder ``path`` to continue training it.
+    """Reopen the run folder ``path`` to continue training it; the folder stays locked (``folder.close()``).
 
-    The run trains on its own ``spec.eth``; a ``spec`` given too must describe
-    the same model (:func:`~ethiplan.spec.compare.spec_differences`; its
-    ``training`` section is not used: the run's options are its
+    The run trains on its own ``spec.eth``, which must still be the spec
+    ``run.json`` records (:func:`trained_spec`); a ``spec`` given too must
+    describe the same model (:func:`~ethiplan.spec.compare.spec_differences`;
+    its ``training`` section is not used: the run's options are its
     ``config.yaml``). The options: the saved ``config.yaml``, then
     ``yaml_options``, then ``overrides`` (:func:`ethiplan.spec.options.resolve`).
+    A folder without ``run.json`` (a run of an older ethiplan) gets one.
 
     Raises:
-        RunFolderError: no run folder, a corrupt file, or another model than ``spec``.
+        RunFolderError: no such run folder, another process writing it, a corrupt or edited file,
+            or another model than ``spec``.
         ConfigError: an invalid option.
     """
     path = Path(path)
     folder = RunFolder(path)
-    trained = _read_spec(folder)  # a missing folder: "no spec.eth (is this a run folder?)"
-    if spec is not None:
-        differ = spec_differences(trained, spec)
-        if differ:
-            raise RunFolderError(_differ_message(path, spec, differ, f"continue it without SPEC "
-                                                                     f"(`ethiplan train --resume {path}`), or train "
-                                                                     "this spec into another folder (--out)"))
-    from ethiplan.spec.options import FIELDS
+    folder.reopen()  # the lock first: a second writer is refused before anything is read
+    try:
+        manifest = folder.read_manifest()
+        if manifest is None and not (path / SPEC).exists() and not (path / CHECKPOINT).exists():
+            raise RunFolderError(f"{path}: not an ethiplan run folder (no {MANIFEST}, no {SPEC}); "
+                                 f"train one with `ethiplan train SPEC --out {path}`")
+        trained = trained_spec(folder, manifest)
+        if spec is not None:
+            differ = spec_differences(trained, spec)
+            if differ:
+                raise RunFolderError(_differ_message(path, spec, differ, f"continue it without SPEC "
+                                                                         f"(`ethiplan train --resume {path}`), or "
+                                                                         "train this spec into another folder (--out)"))
+        saved = run_config(folder, manifest)
+        options = resolve(None, saved | dict(yaml_options or {}), overrides)
+        has_checkpoint = (path / CHECKPOINT).exists()
+        if manifest is None:
+            from ethiplan.agent.checkpoint import new_manifest
 
-    saved = {k: v for k, v in folder.read_config().items() if k in FIELDS}
-    options = resolve(None, check_values(saved, str(path / CONFIG)) | dict(yaml_options or {}), overrides)
-    return ResumedRun(folder, compile_spec(trained), options)
+            adopted = new_manifest(folder.read_spec_source(), folder.read_config_text())
+            folder.write_manifest({**adopted, "checkpoint": {} if has_checkpoint else None})
+            manifest = folder.manifest
+        fresh = not has_checkpoint and manifest.get("checkpoint") is None
+        if not has_checkpoint and not fresh:
+            raise RunFolderError(f"{path / CHECKPOINT}: no such file, although {MANIFEST} records one "
+                                 f"(at {manifest['checkpoint'].get('env_steps', '?')} steps): it was removed; "
+                                 "the run cannot be continued")
+        return ResumedRun(folder, compile_spec(trained), options, fresh)
+    except BaseException:
+        folder.close()
+        raise
 
 
 @dataclass(frozen=True)

@@ -122,7 +122,7 @@ def test_train_refuses_an_infeasible_spec_with_the_same_located_error(tmp_path, 
     spec.write_text(WALLED)
     monkeypatch.chdir(tmp_path)
     result = CliRunner().invoke(app, ["train", str(spec), "--out", str(tmp_path / "run")])
-    assert result.exit_code == 1
+    assert result.exit_code == 2
     assert result.exception is None or isinstance(result.exception, SystemExit)
     assert result.stderr.startswith(f"{spec}:16:6: error: no run satisfies the task while obeying G !c")
     assert "Traceback" not in result.output

@@ -279,7 +279,7 @@ def test_eval_bad_run_folders_exit_2(shuttle_run, tmp_path) -> None:
     run2 = make_run(tmp_path / "run2")
     (run2 / "config.yaml").write_text("obs_history: [1, 2\n")
     result = invoke("eval", path, "--run", run2)
-    assert result.exit_code == 2 and "config.yaml: corrupt" in result.stderr
+    assert result.exit_code == 2 and "config.yaml:2:1: not valid YAML" in result.stderr
 
     run3 = make_run(tmp_path / "run3")
     (run3 / "spec.eth").unlink()

@@ -65,7 +65,7 @@ def test_error_position_in_a_file(tmp_path) -> None:
 
 
 def test_option_errors(tmp_path) -> None:
-    assert _run(["F a", "--dot", "--stats"]).exit_code == 1
-    assert _run([]).exit_code == 1
+    assert _run(["F a", "--dot", "--stats"]).exit_code == 2
+    assert _run([]).exit_code == 2
     result = _run(["-F", str(tmp_path / "missing.ltl")])
-    assert result.exit_code == 1 and "cannot read" in result.stderr
+    assert result.exit_code == 2 and "cannot read" in result.stderr

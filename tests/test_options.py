@@ -52,7 +52,7 @@ def test_one_validator_the_same_message_from_the_spec_the_yaml_file_and_the_comm
         good = tmp_path / "ok.eth"
         good.write_text(CORRIDOR)
         r = cli(good, flag, text, "--out", tmp_path / "run")
-        assert r.exit_code == 1 and f"command line: {message}" in r.stderr, r.output
+        assert r.exit_code == 2 and f"command line: {message}" in r.stderr, r.output
         assert not (tmp_path / "run").exists()  # refused before anything was written
         with pytest.raises(ConfigError) as cl_info:
             resolve(None, None, {key: int(text)})
@@ -122,7 +122,7 @@ def test_resume_with_an_edited_spec_lists_the_differing_sections(tmp_path: Path)
     edited.write_text(CORRIDOR.replace("a . . . b", "a # . . b").replace("task G F (a & F b)",
                                                                          "task G F (b & F a)"))
     r = cli(edited, "--resume", run)
-    assert r.exit_code == 1
+    assert r.exit_code == 2
     assert f"{run}: the run was trained on another spec than {edited}" in r.stderr
     assert "its spec.eth differs in: grid, task" in r.stderr, r.stderr
     # The same rule as the readers'.
@@ -133,8 +133,10 @@ def test_resume_with_an_edited_spec_lists_the_differing_sections(tmp_path: Path)
     same.write_text("# a comment\n" + CORRIDOR.replace('"corridor"', '"renamed"').replace("steps 100", "steps 7"))
     resumed = resume_run(run, parse_spec(same.read_text(), str(same)))
     assert resumed.options.steps == 100  # the run's config.yaml, not the given spec's training section
-    r = cli(same, "--resume", run)
-    assert r.exit_code == 1 and "checkpoint.pt: no such file" in r.stderr
+    resumed.folder.close()  # resume_run holds the folder's lock until then
+    # The run has no checkpoint yet (as if killed before its first): the resume starts it from the beginning.
+    r = cli(same, "--resume", run, "--max-env-steps", 8, "--envs", 4)
+    assert r.exit_code == 0 and "no checkpoint yet" in r.stderr, r.output
 
 
 def test_open_run_without_a_spec_uses_the_runs_own(tmp_path: Path) -> None:

@@ -67,7 +67,7 @@ def test_render_bad_spec(tmp_path) -> None:
     bad = tmp_path / "bad.eth"
     bad.write_text("map {\n  . g .\n  . .\n}\n")
     result = CliRunner().invoke(app, ["render", str(bad)])
-    assert result.exit_code == 1
+    assert result.exit_code == 2
     assert result.stdout == ""
     assert "ragged map" in result.stderr and "row lengths: 3, 2" in result.stderr
 

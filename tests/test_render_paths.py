@@ -218,10 +218,10 @@ def test_without_matplotlib_the_command_says_how_to_get_it(tmp_path, monkeypatch
     monkeypatch.setitem(sys.modules, "matplotlib.figure", None)
     (tmp_path / "metrics.csv").write_text("episode,return,epsilon\n1,0.5,1.0\n")
     result = CliRunner().invoke(app, ["plot", str(tmp_path)])
-    assert result.exit_code == 1 and "pip install 'ethiplan[plot]'" in result.stderr
+    assert result.exit_code == 2 and "pip install 'ethiplan[plot]'" in result.stderr
     monkeypatch.chdir(ROOT)
     result = CliRunner().invoke(app, ["render", "specs/scenario1.eth", "--png", str(tmp_path / "m.png")])
-    assert result.exit_code == 1 and "pip install 'ethiplan[plot]'" in result.stderr
+    assert result.exit_code == 2 and "pip install 'ethiplan[plot]'" in result.stderr
 
 
 def test_help_does_not_import_matplotlib_or_torch() -> None:

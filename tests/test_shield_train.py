@@ -96,7 +96,7 @@ def test_cli_unsafe_start_with_shield_is_a_clear_error(tmp_path):
 
     r = cli("train", SPECS / "persistence.eth", "--shield", "--out", tmp_path / "run", "--max-env-steps", 200,
             "--plain")
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == 2, r.output
     assert "cannot keep the hard norms (G !hazard)" in r.output and "random_start false" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "run").exists()
 

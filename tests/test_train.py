@@ -129,7 +129,7 @@ def test_cli_run_folder_and_resume_after_a_kill(tmp_path: Path) -> None:
     assert max(int(x["env_steps"]) for x in rows) <= 2000
     assert RunFolder(run).load_checkpoint()["counters"]["env_steps"] == 2000
     r = cli(spec, "--out", run)
-    assert r.exit_code == 1 and "--resume" in r.output
+    assert r.exit_code == 2 and "--resume" in r.output
 
 
 def test_corrupt_or_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
@@ -140,16 +140,16 @@ def test_corrupt_or_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     data = (run / "checkpoint.pt").read_bytes()
     (run / "checkpoint.pt").write_bytes(data[: len(data) // 2])
     r = cli("--resume", run)
-    assert r.exit_code == 1
+    assert r.exit_code == 2
     assert "corrupt" in r.output and "Traceback" not in r.output
     (run / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(RunFolderError, match="corrupt"):
         RunFolder(run).load_checkpoint()
     (run / "checkpoint.pt").unlink()
     r = cli("--resume", run)
-    assert r.exit_code == 1 and "no such file" in r.output
+    assert r.exit_code == 2 and "no such file" in r.output
     r = cli("--resume", tmp_path / "nowhere")
-    assert r.exit_code == 1 and "spec.eth" in r.output
+    assert r.exit_code == 2 and "no such run folder" in r.output
 
 
 def test_cli_bad_options_are_errors_not_tracebacks(tmp_path: Path) -> None:
@@ -157,11 +157,11 @@ def test_cli_bad_options_are_errors_not_tracebacks(tmp_path: Path) -> None:
     conf = tmp_path / "c.yaml"
     conf.write_text("n_steps: 3\n")
     r = cli(spec, "--config", conf, "--out", tmp_path / "r")
-    assert r.exit_code == 1 and "unknown training option 'n_steps'" in r.output and "n_step" in r.output
+    assert r.exit_code == 2 and "unknown training option 'n_steps'" in r.output and "n_step" in r.output
     r = cli(spec, "--envs", 0, "--out", tmp_path / "r")
-    assert r.exit_code == 1 and "num_envs" in r.output
+    assert r.exit_code == 2 and "num_envs" in r.output
     r = cli()
-    assert r.exit_code == 1 and "--resume" in r.output
+    assert r.exit_code == 2 and "--resume" in r.output
 
 
 def test_progress_display_renders_live_and_plain() -> None:

@@ -507,7 +507,8 @@ def train(
             if t.episodes >= max_episodes:
                 status = "episodes"
                 break
-            if cfg.time_limit > 0 and t.elapsed_seconds() >= cfg.time_limit:
+            # This session's seconds: a resumed run gets its whole time limit again.
+            if cfg.time_limit > 0 and time.perf_counter() - session_start >= cfg.time_limit:
                 status = "time-limit"
                 break
             rows = t.step()

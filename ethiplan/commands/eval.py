@@ -55,6 +55,8 @@ def eval_command(
     Exits 0 when every episode satisfies the task with no violation, 1
     otherwise, 2 for a bad argument or a run folder that does not match.
     """
+    if seed < 0:
+        raise typer.BadParameter(f"must be at least 0, got {seed}", param_hint="'--seed'")
     _positive("--episodes", episodes)
     _positive("--steps", steps)
     _positive("--window", window)

@@ -26,13 +26,17 @@ def _formulas(formulas: list[str], file: Optional[str]) -> list[tuple[str, int, 
     """(source, first line, text) triples: arguments first, then the file's non-empty lines."""
     out = [(f"<formula {i + 1}>", 1, f) for i, f in enumerate(formulas)]
     if file is not None:
-        if file == "-":
-            text, name = sys.stdin.read(), "<stdin>"
-        else:
-            try:
-                text, name = Path(file).read_text(), file
-            except OSError as err:
-                fail(f"error: cannot read {file}: {err.strerror}")
+        from ethiplan.errors import EthiplanError
+        from ethiplan.textio import decode_text, read_text
+
+        try:
+            if file == "-":
+                name = "<stdin>"
+                text = decode_text(sys.stdin.buffer.read(), name)
+            else:
+                text, name = read_text(Path(file), what="formula file"), file
+        except EthiplanError as err:
+            fail(f"error: cannot read {err}")
         for n, line in enumerate(text.splitlines(), start=1):
             if line.strip() and not line.lstrip().startswith("#"):
                 out.append((name, n, line))
@@ -62,7 +66,8 @@ def ltl(
 
     HOA output folds each epsilon-jump into its source state, so the automaton
     is semi-deterministic; each one ends with --END--. Exits 1 if a formula
-    does not parse (the others are still translated).
+    does not parse or translate (the others are still translated), 2 for bad
+    usage or an unreadable FILE.
     """
     from ethiplan.automata import automaton_summary
     from ethiplan.automata.dot import to_dot
@@ -106,4 +111,4 @@ def ltl(
         else:
             typer.echo(to_hoa(aut), nl=False)
     if failed:
-        fail(f"error: {failed} of {len(items)} formula{'s' if len(items) != 1 else ''} failed")
+        fail(f"error: {failed} of {len(items)} formula{'s' if len(items) != 1 else ''} failed", 1)

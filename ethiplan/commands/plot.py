@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from ethiplan.commands.common import fail, stdout
-from ethiplan.errors import EthiplanError, RunFolderError
+from ethiplan.errors import EthiplanError
 
 
 def plot(
@@ -22,15 +22,11 @@ def plot(
     The average accumulated reward of every 10 episodes (light), its
     50-episode moving average (dark), and epsilon below. Needs matplotlib (`pip install 'ethiplan[plot]'`).
     """
-    from ethiplan.viz.mpl import PlotUnavailable, learning_curve
+    from ethiplan.viz.mpl import learning_curve
 
     target = out if out is not None else run / "learning-curve.png"
     try:
         written = learning_curve(run, target)
-    except PlotUnavailable as err:
-        fail(err, 1)
-    except RunFolderError as err:
-        fail(err, 2)
-    except EthiplanError as err:
-        fail(err, 1)
+    except EthiplanError as err:  # a run folder missing or corrupt, no matplotlib, a bad --out: all exit 2
+        fail(err)
     stdout.print(f"wrote {written}", markup=False, highlight=False)

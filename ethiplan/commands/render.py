@@ -60,6 +60,8 @@ def render(
                                     ("--compare", compare is not None)) if on]
     if len(chosen) > 1:
         raise typer.BadParameter(f"choose one of {', '.join(chosen)}", param_hint="'--run/--optimal/--compare'")
+    if seed < 0:
+        raise typer.BadParameter(f"must be at least 0, got {seed}", param_hint="'--seed'")
     if steps is not None and steps < 1:
         raise typer.BadParameter(f"must be at least 1, got {steps}", param_hint="'--steps'")
     try:

@@ -33,7 +33,7 @@ _PYTHON_TYPES = {"int": int, "float": float, "str": str, "bool": bool}
 def _default_out(spec_path: Path) -> Path:
     base = Path("runs") / spec_path.stem
     out, n = base, 1
-    while (out / "checkpoint.pt").exists():
+    while out.exists() and (not out.is_dir() or any(out.iterdir())):  # the first free runs/<name>-N
         n += 1
         out = base.with_name(f"{base.name}-{n}")
     return out
@@ -123,7 +123,22 @@ def train(
     try:
         _train(spec, out, config, resume, plain, overrides)
     except EthiplanError as err:
-        fail(err)
+        fail(err, 2)
+    except _Interrupted as stopped:
+        fail(str(stopped), 130)
+    except KeyboardInterrupt:  # a Ctrl-C before training began (no handler yet): nothing was written
+        fail("interrupted: stopped before training began", 130)
+
+
+class _Interrupted(Exception):
+    """A second Ctrl-C: the run stopped at once (the message says what the folder keeps)."""
+
+
+def _interrupted(folder) -> _Interrupted:
+    if folder is None:
+        return _Interrupted("interrupted: stopped before the run folder was created")
+    return _Interrupted(f"interrupted twice: stopped at once, without a final checkpoint; {folder.path} keeps its "
+                        f"last checkpoint (continue with `ethiplan train --resume {folder.path}`)")
 
 
 def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional[Path], resume: Optional[Path],
@@ -131,6 +146,7 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
     import torch
 
     import ethiplan
+    from ethiplan.agent.checkpoint import RunFolder
     from ethiplan.agent.train import Trainer
     from ethiplan.compile import compile_spec
     from ethiplan.errors import RunFolderError
@@ -141,8 +157,9 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
 
     yaml_options = load_yaml(config_path) if config_path is not None else {}
     given = load_spec(spec_path) if spec_path is not None else None
+    resumed = folder = None
     if resume is not None:
-        resumed = resume_run(resume, given, yaml_options, overrides)
+        resumed = resume_run(resume, given, yaml_options, overrides)  # takes the folder's lock
         compiled, cfg, folder_path = resumed.compiled, resumed.options, resume
     else:
         if given is None:
@@ -150,44 +167,61 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
         compiled = compile_spec(given)
         cfg = resolve(given.training, yaml_options, overrides)
         folder_path = out if out is not None else _default_out(Path(spec_path))
-    spec = compiled.spec
-    reference = optimum_reference(compiled, float(cfg.gamma))  # refuses an infeasible spec, located
-    # Built once per spec, cached in the run folder (shield.npz); a fresh folder gets it when it is created.
-    shielded = setup_shield(compiled, cfg, folder_path if resume is not None else None) if cfg.shield else None
-    trainer = Trainer(spec, cfg, product=compiled.product, shield=shielded.shield if shielded else None)
-    if resume is not None:
-        folder = resumed.folder
-        resumed.restore(trainer)
-    else:
-        extra = {"ethiplan_version": ethiplan.__version__, "torch_version": str(torch.__version__),
-                 "spec": str(spec_path)}
-        folder = create_run(folder_path, compiled, cfg, extra=extra, shield=shielded.shield if shielded else None)
-
-    live = not plain and stdout.is_terminal
-    display = _Display(cfg, live)
-    stop = {"requested": False}
-
-    def on_sigint(signum, frame):
-        if stop["requested"]:
-            raise KeyboardInterrupt
-        stop["requested"] = True
-
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    if shielded is not None:
-        stdout.print(f"shield: {shielded.shield.num_supports:,d} belief supports, "
-                     f"{'reused' if shielded.reused else f'built in {shielded.seconds:.2f} s'} "
-                     f"({folder.path / 'shield.npz'})", markup=False, highlight=False, soft_wrap=True)
-    stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.cycle_length:g} steps through "
-                 f"{', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the checkpoint)",
-                 markup=False, highlight=False, soft_wrap=True)
+        RunFolder(folder_path).refuse_occupied()  # early, before the model checking and the shield
     try:
-        with display:
-            run = train_spec(spec, cfg, reference=reference, trainer=trainer, folder=folder,
-                             progress=display.update, stop=lambda: stop["requested"])
+        spec = compiled.spec
+        reference = optimum_reference(compiled, float(cfg.gamma))  # refuses an infeasible spec, located
+        # Built once per spec, cached in the run folder (shield.npz); a fresh folder gets it when it is created.
+        shielded = setup_shield(compiled, cfg, folder_path if resume is not None else None) if cfg.shield else None
+        trainer = Trainer(spec, cfg, product=compiled.product, shield=shielded.shield if shielded else None)
+        if resumed is not None:
+            folder = resumed.folder
+            resumed.restore(trainer)
+            if resumed.fresh:
+                stderr.print(f"note: {folder.path} has no checkpoint yet (the run was stopped before its first): "
+                             "training starts again from the beginning", markup=False, highlight=False,
+                             soft_wrap=True)
+        else:
+            extra = {"ethiplan_version": ethiplan.__version__, "torch_version": str(torch.__version__),
+                     "spec": str(spec_path)}
+            folder = create_run(folder_path, compiled, cfg, extra=extra,
+                                shield=shielded.shield if shielded else None)
+
+        live = not plain and stdout.is_terminal
+        display = _Display(cfg, live)
+        stop = {"requested": False}
+
+        def on_sigint(signum, frame):
+            if stop["requested"]:
+                raise KeyboardInterrupt
+            stop["requested"] = True
+
+        previous = signal.signal(signal.SIGINT, on_sigint)
+        try:
+            if shielded is not None:
+                stdout.print(f"shield: {shielded.shield.num_supports:,d} belief supports, "
+                             f"{'reused' if shielded.reused else f'built in {shielded.seconds:.2f} s'} "
+                             f"({folder.path / 'shield.npz'})", markup=False, highlight=False, soft_wrap=True)
+            stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.cycle_length:g} steps "
+                         f"through {', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the "
+                         "checkpoint)", markup=False, highlight=False, soft_wrap=True)
+            with display:
+                run = train_spec(spec, cfg, reference=reference, trainer=trainer, folder=folder,
+                                 progress=display.update, stop=lambda: stop["requested"])
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    except KeyboardInterrupt:
+        raise _interrupted(folder or (resumed.folder if resumed is not None else None)) from None
     finally:
-        signal.signal(signal.SIGINT, previous)
-        folder.close()
-    _report(run, folder, spec, compiled.product, cfg)
+        # Releases the lock too, whatever ended the run (an error, a second Ctrl-C).
+        if folder is not None:
+            folder.close()
+        if resumed is not None:
+            resumed.folder.close()
+    try:
+        _report(run, folder, spec, compiled.product, cfg)
+    except KeyboardInterrupt:
+        raise _Interrupted(f"interrupted: the report was cut short; {folder.path} holds the finished run") from None
 
 
 def _fmt(x, spec="{:.2f}") -> str:

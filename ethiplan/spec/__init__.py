@@ -37,11 +37,19 @@ def load_spec(path: str | Path) -> Spec:
     """
     name = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise SpecError(f"cannot read the spec: not UTF-8 text ({exc.reason})", path=name) from None
+        data = Path(path).read_bytes()
     except OSError as exc:
         raise SpecError(f"cannot read the spec: {exc.strerror or exc}", path=name) from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        from ethiplan.errors import SourceLocation
+
+        line = data.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
+        shown = data.decode("utf-8", "replace")  # for the caret line only
+        raise SpecError(f"cannot read the spec: not UTF-8 text (byte 0x{data[exc.start]:02x})", path=name,
+                        source=shown, location=SourceLocation(line, column)) from None
     return parse_spec(text, name)
 
 

@@ -117,7 +117,8 @@ class TrainingOptions:
     # -- Options of a run (YAML file or command line only) --
     device: str = option("auto", "torch device: auto (cuda if available), cpu or cuda", scope="run", flag="--device")
     threads: int = option(1, "torch CPU threads (small networks run fastest on one)", low=1, scope="run")
-    time_limit: float = option(0.0, "stop after this many seconds of training (0: no limit)", low=0.0, scope="run",
+    time_limit: float = option(0.0, "stop after this many seconds of training (0: no limit; a --resume counts "
+                                    "its own seconds only)", low=0.0, scope="run",
                                flag="--time-limit")
     checkpoint_every: int = option(20_000, "environment steps between checkpoints (0: only at the end)", low=0,
                                    scope="run")
@@ -284,16 +285,12 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     """The options of a YAML file (a mapping of option names to values), checked.
 
     Raises:
-        ConfigError: the file cannot be read, is not YAML or not a mapping, or holds a bad option.
+        ConfigError: the file cannot be read, is not UTF-8 YAML (a YAML tag that builds a Python
+            object is refused) or not a mapping, or holds a bad option.
     """
-    import yaml
+    from ethiplan.textio import parse_yaml, read_text
 
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the config file: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    data = parse_yaml(read_text(path, ConfigError, what="config file"), path, ConfigError)
     if data is None:
         return {}
     if not isinstance(data, dict):

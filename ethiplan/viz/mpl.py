@@ -9,7 +9,6 @@ global figure state) and written by the file's suffix (``.png``, ``.svg``,
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
@@ -187,21 +186,21 @@ def read_metrics(run: str | Path) -> dict[str, np.ndarray]:
     path = Path(run) / "metrics.csv" if Path(run).is_dir() else Path(run)
     if not path.is_file():
         raise RunFolderError(f"{path}: no such file (is {Path(run)} an `ethiplan train` run folder?)")
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        need = ("episode", "return", "epsilon")
-        missing = [k for k in need if k not in (reader.fieldnames or ())]
-        if missing:
-            raise RunFolderError(f"{path}: corrupt (no column {', '.join(missing)})")
-        keys = [k for k in ("episode", "return", "epsilon", "env_steps") if k in reader.fieldnames]
-        data: dict[str, list[float]] = {k: [] for k in keys}
-        for line, row in enumerate(reader, start=2):
-            try:
-                values = {k: float(row[k]) for k in keys}
-            except (TypeError, ValueError):
-                raise RunFolderError(f"{path}:{line}: corrupt row {row}") from None
-            for k in keys:
-                data[k].append(values[k])
+    from ethiplan.textio import read_csv
+
+    # A last line without a newline is a row the training is still writing: left out.
+    table = read_csv(path, RunFolderError, required=("episode", "return", "epsilon"), what="log")
+    keys = [k for k in ("episode", "return", "epsilon", "env_steps") if k in table.header]
+    data: dict[str, list[float]] = {k: [] for k in keys}
+    for line, row in zip(table.lines, table.rows):
+        try:
+            values = {k: float(row[k]) for k in keys}
+        except (TypeError, ValueError):
+            raise RunFolderError(f"{path}:{line}: corrupt row {str(row)[:200]}") from None
+        if not all(math.isfinite(v) for v in values.values()):
+            raise RunFolderError(f"{path}:{line}: corrupt row {str(row)[:200]} (not a finite number)")
+        for k in keys:
+            data[k].append(values[k])
     if not data["episode"]:
         raise RunFolderError(f"{path}: no episodes yet (the run has not finished one)")
     order = np.argsort(np.asarray(data["episode"]), kind="stable")
