@@ -177,6 +177,7 @@ def torch_load(path: Path) -> dict:
     if path.stat().st_size == 0:
         raise RunFolderError(f"{path}: empty (0 bytes): the file is corrupt; ethiplan never leaves one "
                              "half-written, so it was damaged or replaced after it was written")
+    _check_zip(path)
     try:
         with warnings.catch_warnings():  # torch warns about pickle protocols of files it did not write
             warnings.simplefilter("ignore")
@@ -198,6 +199,26 @@ def torch_load(path: Path) -> dict:
     if not isinstance(data, dict):
         raise RunFolderError(f"{path}: not an ethiplan checkpoint (expected a dictionary of state dicts)")
     return data
+
+
+def _check_zip(path: Path) -> None:
+    """Check the CRC-32 of every member of a torch zip file (torch.load does not: a flipped byte would load).
+
+    A file that is not a zip archive is left to ``torch.load``.
+    """
+    import zipfile
+
+    try:
+        if not zipfile.is_zipfile(path):
+            return
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, NotImplementedError) as exc:
+        raise RunFolderError(f"{path}: cannot read the checkpoint (corrupt archive: {_first_line(exc)}); the file "
+                             "is damaged or was not written by ethiplan") from None
+    if bad is not None:
+        raise RunFolderError(f"{path}: corrupt: its part {bad[:80]!r} fails its CRC-32 check (the file was damaged "
+                             "after it was written)")
 
 
 def new_manifest(spec_source: str, config_yaml: str) -> dict:
