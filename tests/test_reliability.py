@@ -2,8 +2,9 @@
 
 Every damaged input must give a clear error and the exit code of the README's
 table (0 ok, 1 the result fails its check, 2 bad usage or bad input), never a
-traceback. The 10-kill test is ``slow`` (``make test-all``); a 2-kill version
-runs in the fast suite.
+traceback. The 10-kill and 2-kill tests are ``slow`` (``make test-all``: each
+kill costs a process start, torch's import included); one kill during a
+checkpoint write runs in the fast suite.
 """
 
 from __future__ import annotations
@@ -608,10 +609,10 @@ def _kill_test(tmp_path: Path, kills: int, seed: int) -> dict:
         t = _Training(args, tmp_path)
         assert t.started.wait(180), t.proc.stderr.read()
         assert t.proc.poll() is None, "".join(t.lines) + t.proc.stderr.read()
-        if k == 1:  # while it runs, a second writer is refused, naming it
+        if k == min(1, kills - 1):  # while it runs, a second writer is refused, naming it
             r = invoke("train", "--resume", run, "--plain")
             assert r.exit_code == 2 and f"process {t.proc.pid} is writing this run folder" in r.stderr, r.output
-        if k % 2 == 1:  # kill while a checkpoint is being written
+        if k % 2 == 1 or kills == 1:  # kill while a checkpoint is being written
             deadline = time.monotonic() + 10
             while time.monotonic() < deadline and not any(
                     n.startswith(".checkpoint.pt.tmp-") for n in os.listdir(run)):
@@ -645,6 +646,13 @@ def _kill_test(tmp_path: Path, kills: int, seed: int) -> dict:
             "max_lost": max(lost), "interval": interval}
 
 
+def test_sigkill_during_a_checkpoint_write_is_resumable(tmp_path) -> None:
+    # The fast suite's version (two processes: about 10 s of CPU, most of it importing torch twice).
+    figures = _kill_test(tmp_path, kills=1, seed=1)
+    assert figures["max_lost"] <= figures["interval"] + 4
+
+
+@pytest.mark.slow
 def test_sigkill_twice_during_training_is_always_resumable(tmp_path) -> None:
     figures = _kill_test(tmp_path, kills=2, seed=1)
     assert figures["max_lost"] <= figures["interval"] + 4
