@@ -625,7 +625,8 @@ def _kill_test(tmp_path: Path, kills: int, seed: int) -> dict:
         during_write += seen
         state = RunFolder(run).load_checkpoint() if (run / CHECKPOINT).exists() else None
         done = state["counters"]["env_steps"] if state else 0
-        lost.append(t.logged - done)
+        # A session killed before its first log line logged no progress: nothing of it is known lost.
+        lost.append(max(0, t.logged - done))
         assert t.logged - done <= interval + envs, (k, t.logged, done)
     # The last resume runs to the end of a short budget.
     final = (RunFolder(run).load_checkpoint()["counters"]["env_steps"] if (run / CHECKPOINT).exists() else 0) + 400
