@@ -498,9 +498,11 @@ def _check_damaged(trained, tmp_path, name: str, how: str, command: str) -> None
     r = invoke(*_command(command, spec, run, tmp_path))
     no_traceback(r)
     needed = name in FILES_READ[command]
-    # A cut log keeps its complete rows: plot draws them (the cut row is an append in progress).
-    harmless = command == "plot" and how == "half"
-    if needed and not harmless:
+    if needed and command == "plot" and how == "half":
+        # A cut log keeps its complete rows: plot draws them (the cut row is an append in progress),
+        # or says the log holds no episode yet.
+        assert r.exit_code == 0 or (r.exit_code == 2 and "no episodes yet" in r.stderr), r.output
+    elif needed:
         assert r.exit_code == 2, (name, how, command, r.output)
         assert name in r.stderr, (name, how, command, r.stderr)
         assert len(r.stderr.strip().splitlines()) <= 12  # one clear message, not a dump
