@@ -29,7 +29,7 @@ from agent_fixtures import CORRIDOR, GUARDED
 from conftest import ROOT
 from ethiplan.agent.checkpoint import CHECKPOINT, EVAL, MANIFEST, METRICS, POLICY, RunFolder
 from ethiplan.cli import app
-from ethiplan.errors import RunFolderError, RunFolderLockedError
+from ethiplan.errors import RunFolderLockedError
 
 # A short run: checkpoints and evaluations every 200 steps, a small replay memory (small checkpoints).
 CONFIG = ("num_envs: 4\nlearning_starts: 100\neval_every: 200\neval_episodes: 2\ncheckpoint_every: 200\n"
