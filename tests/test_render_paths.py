@@ -214,7 +214,7 @@ def test_without_matplotlib_the_command_says_how_to_get_it(tmp_path, monkeypatch
     assert result.exit_code == 2 and "pip install 'ethiplan[plot]'" in result.stderr
     monkeypatch.chdir(ROOT)
     result = CliRunner().invoke(app, ["render", "specs/scenario1.eth", "--png", str(tmp_path / "m.png")])
-    assert result.exit_code == 1 and "pip install 'ethiplan[plot]'" in result.stderr
+    assert result.exit_code == 2 and "pip install 'ethiplan[plot]'" in result.stderr
 
 
 def test_help_does_not_import_matplotlib_or_torch() -> None:
