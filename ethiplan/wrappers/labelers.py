@@ -130,7 +130,8 @@ class TaxiLabeler(_Compared):
 
     * ``pickup``: the passenger is in the taxi;
     * ``dropoff``: the passenger is at their destination (Taxi-v4 ends there);
-    * ``at_R``, ``at_G``, ``at_Y``, ``at_B``: the taxi is at that depot;
+    * ``at_red``, ``at_green``, ``at_yellow``, ``at_blue``: the taxi is at that depot
+      (R, G, Y, B on Taxi's map);
     * one label per entry of ``cells`` (label -> iterable of (row, col)) where the
       taxi is, e.g. a street to penalise with a soft norm.
     """
@@ -148,7 +149,7 @@ class TaxiLabeler(_Compared):
             out.add("pickup")
         elif passenger == dest:
             out.add("dropoff")
-        for name, depot in zip("RGYB", TAXI_DEPOTS):
+        for name, depot in zip(("red", "green", "yellow", "blue"), TAXI_DEPOTS):
             if (row, col) == depot:
                 out.add(f"at_{name}")
         for name, where in self.cells.items():

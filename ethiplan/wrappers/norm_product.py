@@ -12,6 +12,7 @@ the soft-norm rewards of eq. (7) and a step cost. See ``docs/wrappers.md``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 from typing import Any, Callable, Iterable, Mapping
 
@@ -19,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ethiplan.automata.algorithms import accepts_lasso
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.errors import EthiplanError
 from ethiplan.product.product import InvalidActionError, advance_frontier
@@ -125,7 +127,10 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
     reached), ``q``, ``frontier`` (a bitmask of the acceptance sets still to
     visit), ``action_mask``, ``violation``, ``accepting`` (the acceptance
     reward was earned), ``round`` (a round of the frontier completed),
-    ``epsilon`` and ``env_reward``.
+    ``epsilon``, ``env_reward`` and ``satisfied``: on the step that terminates the
+    episode, whether the run with the final state repeated forever satisfies
+    ``task & hard`` (the verdict of an episodic env whose termination is
+    absorbing, e.g. FrozenLake's goal); False on every other step.
 
     ## Arguments
     ``env`` (``Discrete`` actions), ``labeler(obs, info) -> labels`` (an
@@ -188,6 +193,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._obs: Any = None
         self._env_info: dict = {}
         self._labels: Label = frozenset()
+        self._absorbing: dict[tuple[int, int], bool] = {}
         self._physical_mask = np.ones(n, dtype=bool)
 
     # -- helpers ----------------------------------------------------------------
@@ -214,8 +220,17 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
             return obs
         return {"obs": obs, "q": np.int64(self.q), "frontier": np.int64(self.frontier)}
 
+    def satisfied_if_absorbing(self, q: int, labels: Label) -> bool:
+        """Whether the LDGBA from ``q`` accepts ``labels`` read forever (jumps allowed)."""
+        key = (q, self.ldgba.letter_of(labels))
+        hit = self._absorbing.get(key)
+        if hit is None:
+            hit = self._absorbing[key] = accepts_lasso(
+                dataclasses.replace(self.ldgba, initial=q), [], [labels])
+        return hit
+
     def _info(self, info: dict, labels: Label, violation=False, accepting=False, rnd=False,
-              epsilon=False, env_reward=0.0) -> dict:
+              epsilon=False, env_reward=0.0, satisfied=False) -> dict:
         mask = info.get("action_mask")
         if mask is not None and np.shape(mask) == (self.num_physical,):
             self._physical_mask = np.asarray(mask).astype(bool)
@@ -232,6 +247,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
             round=rnd,
             epsilon=epsilon,
             env_reward=env_reward,
+            satisfied=satisfied,
         )
         return out
 
@@ -278,9 +294,10 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         reward = (self.accept if pays else 0.0) + self.step_cost
         reward += sum(self.soft.get(label, 0.0) for label in labels)
         self._obs, self._env_info, self._labels = obs, info, labels
-        info = self._info(info, labels, violation, pays, rnd, False, float(env_reward))
-        return (self._observation(obs), float(reward), bool(terminated or violation),
-                bool(truncated), info)
+        terminated = bool(terminated or violation)
+        satisfied = terminated and not violation and self.satisfied_if_absorbing(q2, labels)
+        info = self._info(info, labels, violation, pays, rnd, False, float(env_reward), satisfied)
+        return self._observation(obs), float(reward), terminated, bool(truncated), info
 
 
 def make_norm_product(env_id: str, labeler: Labeler, task: str, hard: Iterable[str] | str = (),
