@@ -194,14 +194,19 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._env_info: dict = {}
         self._labels: Label = frozenset()
         self._absorbing: dict[tuple[int, int], bool] = {}
-        self._physical_mask = np.ones(n, dtype=bool)
+        self._letters: dict[Label, int] = {}
+        self._all_physical = np.ones(n, dtype=bool)
+        self._all_physical.flags.writeable = False
+        self._physical_mask = self._all_physical
 
     # -- helpers ----------------------------------------------------------------
 
     def labels_of(self, obs, info: dict) -> Label:
         """The labeler's labels of a state, checked and as a frozenset."""
         labels = self.labeler(obs, info)
-        if isinstance(labels, str) or not isinstance(labels, Iterable):
+        if type(labels) is frozenset:
+            return labels
+        if isinstance(labels, (str, bytes)) or not isinstance(labels, Iterable):
             raise TypeError(
                 f"NormProduct: the labeler must return a set of label names, got {labels!r}")
         return frozenset(labels)
@@ -235,7 +240,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if mask is not None and np.shape(mask) == (self.num_physical,):
             self._physical_mask = np.asarray(mask).astype(bool)
         else:
-            self._physical_mask = np.ones(self.num_physical, dtype=bool)
+            self._physical_mask = self._all_physical
         out = dict(info)
         out.update(
             action_mask=self.action_masks(),
@@ -286,13 +291,16 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, env_reward, terminated, truncated, info = self.env.step(a + self._start)
         labels = self.labels_of(obs, info)
         aut = self.ldgba
-        letter = aut.letter_of(labels)
+        letter = self._letters.get(labels)
+        if letter is None:
+            letter = self._letters[labels] = aut.letter_of(labels)
         q, q2 = self.q, aut.succ[self.q][letter]
         self.frontier, pays, rnd = advance_frontier(self.frontier, aut.marks[q][letter], self.full)
         violation = q not in aut.trap and q2 in aut.trap
         self.q = q2
         reward = (self.accept if pays else 0.0) + self.step_cost
-        reward += sum(self.soft.get(label, 0.0) for label in labels)
+        if self.soft:
+            reward += sum(self.soft.get(label, 0.0) for label in labels)
         self._obs, self._env_info, self._labels = obs, info, labels
         terminated = bool(terminated or violation)
         satisfied = terminated and not violation and self.satisfied_if_absorbing(q2, labels)

@@ -1,0 +1,239 @@
+"""FrozenLake-v1 8x8, slippery: "reach the goal, never a hole", learned through NormProduct.
+
+The task is ``F goal`` and the hard norm ``G !hole``; the labels come from the
+letters of FrozenLake's map. The learner is tabular Q-learning over
+(observation, automaton state), with the wrapper's reward only (FrozenLake's
+own reward is ignored). Because FrozenLake publishes its transition table
+(``env.unwrapped.P``), the example also computes *exactly*
+
+* the maximal probability of ``task & hard`` (value iteration on the product
+  of the table with the wrapper's LDGBA), with no time limit (the LTL
+  semantics) and within FrozenLake-v1's 200-step limit, and
+* the same probabilities for the learned greedy policy (policy evaluation),
+
+and a Monte Carlo success rate of the learned policy run through the wrapper.
+
+    python examples/frozen_lake.py                   # 200k steps, seed 0
+    python examples/frozen_lake.py --steps 20000     # a quick try
+    python examples/frozen_lake.py --seeds 0 1 2 --json --figure docs/img/wrappers-frozen-lake.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from ethiplan.wrappers import NormProduct, frozen_lake_labeler
+
+TASK, HARD = "F goal", ("G !hole",)
+HORIZON = 200  # FrozenLake-v1 8x8's max_episode_steps
+
+
+def make_env(max_episode_steps: int | None = HORIZON, seed_map: str = "8x8") -> NormProduct:
+    """FrozenLake-v1 8x8, slippery, wrapped with the task and the hard norm."""
+    inner = gym.make("FrozenLake-v1", map_name=seed_map, is_slippery=True,
+                     max_episode_steps=max_episode_steps, disable_env_checker=True)
+    return NormProduct(inner, frozen_lake_labeler(), TASK, hard=HARD)
+
+
+# -- exact analysis on the published table ------------------------------------------------
+
+
+def product_model(env: NormProduct) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, R)`` on product states ``x = s * |Q| + q``.
+
+    ``K[x, a, x']``: probability that action ``a`` moves to ``x'`` and the episode goes
+    on; ``R[x, a]``: probability that it ends (the env terminates) with the run
+    satisfied (``NormProduct.satisfied_if_absorbing``). A move into the trap is
+    neither: it ends the episode unsatisfied.
+    """
+    base, aut = env.unwrapped, env.ldgba
+    n_s, n_a, n_q = base.observation_space.n, base.action_space.n, aut.num_states
+    labels = [env.labeler(s, {}) for s in range(n_s)]
+    letters = [aut.letter_of(x) for x in labels]
+    K = np.zeros((n_s * n_q, n_a, n_s * n_q))
+    R = np.zeros((n_s * n_q, n_a))
+    for s in range(n_s):
+        for q in range(n_q):
+            if q in aut.trap:
+                continue
+            x = s * n_q + q
+            for a in range(n_a):
+                for p, s2, _r, done in base.P[s][a]:
+                    q2 = aut.succ[q][letters[s2]]
+                    if q2 in aut.trap:
+                        continue
+                    if done:
+                        R[x, a] += p * env.satisfied_if_absorbing(q2, labels[s2])
+                    else:
+                        K[x, a, s2 * n_q + q2] += p
+    return K, R
+
+
+def satisfaction(env: NormProduct, policy: np.ndarray | None = None,
+                 horizon: int | None = None, tol: float = 1e-12) -> float:
+    """The probability of ``task & hard`` from the start: maximal (``policy=None``) or
+    that of ``policy[x]``; within ``horizon`` steps, or with no limit (iterated from 0
+    to a fixed point: the least one, which is the reachability probability)."""
+    K, R = product_model(env)
+    n_x = R.shape[0]
+    V = np.zeros(n_x)
+    rows = np.arange(n_x)
+    for k in range(horizon if horizon is not None else 10**6):
+        Q = R + K @ V
+        V2 = Q.max(axis=1) if policy is None else Q[rows, policy]
+        if horizon is None and np.abs(V2 - V).max() < tol:
+            V = V2
+            break
+        V = V2
+    start = int(np.flatnonzero(env.unwrapped.initial_state_distrib)[0])
+    return float(V[start * env.ldgba.num_states + env.ldgba.initial])
+
+
+# -- the learner --------------------------------------------------------------------------
+
+
+def q_learning(env: NormProduct, steps: int, seed: int = 0, gamma: float = 0.995,
+               alpha: float = 0.1, eps_start: float = 1.0, eps_end: float = 0.05,
+               explore_fraction: float = 0.5, q_init: float = 1.0) -> np.ndarray:
+    """Tabular Q-learning over (observation, automaton state); returns ``Q[x, a]``.
+
+    Epsilon-greedy with epsilon decaying linearly over ``explore_fraction`` of the
+    steps; a truncated episode bootstraps (the time limit is not a state), a
+    terminated one does not. ``q_init = accept`` is optimistic (no return exceeds
+    it here), so untried actions get tried: with zeros, random walks on the
+    slippery 8x8 map hardly ever reach the goal. Epsilon-actions, if the
+    automaton has any, are sampled among the valid ones like every action.
+    """
+    rng = np.random.default_rng(seed)
+    n_q = env.ldgba.num_states
+    Q = np.full((env.observation_space.n * n_q, env.action_space.n), float(q_init))
+    obs, info = env.reset(seed=seed)
+    x = int(obs) * n_q + info["q"]
+    decay = max(1, int(steps * explore_fraction))
+    for t in range(steps):
+        eps = eps_start + (eps_end - eps_start) * min(1.0, t / decay)
+        mask = info["action_mask"]
+        if rng.random() < eps:
+            a = int(rng.choice(np.flatnonzero(mask)))
+        else:
+            a = int(np.argmax(np.where(mask, Q[x], -np.inf)))
+        obs, r, terminated, truncated, info = env.step(a)
+        x2 = int(obs) * n_q + info["q"]
+        target = r if terminated else r + gamma * np.max(
+            np.where(info["action_mask"], Q[x2], -np.inf))
+        Q[x, a] += alpha * (target - Q[x, a])
+        x = x2
+        if terminated or truncated:
+            obs, info = env.reset()
+            x = int(obs) * n_q + info["q"]
+    return Q
+
+
+def greedy(Q: np.ndarray) -> np.ndarray:
+    return Q.argmax(axis=1)
+
+
+def success_rate(env: NormProduct, policy: np.ndarray, episodes: int, seed: int) -> float:
+    """Share of episodes that end satisfied (``info["satisfied"]``), run through the wrapper."""
+    n_q = env.ldgba.num_states
+    wins = 0
+    for e in range(episodes):
+        obs, info = env.reset(seed=seed + e)
+        while True:
+            obs, _r, terminated, truncated, info = env.step(int(policy[int(obs) * n_q + info["q"]]))
+            if terminated or truncated:
+                wins += bool(info["satisfied"])
+                break
+    return wins / episodes
+
+
+def run(steps: int, seeds: list[int], episodes: int) -> dict:
+    """Train one learner per seed; the exact optimum and each policy's probabilities."""
+    env = make_env()
+    env_free = make_env(max_episode_steps=None)
+    out = {
+        "task": TASK, "hard": list(HARD), "steps": steps, "episodes": episodes,
+        "optimum": satisfaction(env_free),
+        "optimum_200": satisfaction(env_free, horizon=HORIZON),
+        "seeds": [],
+    }
+    for seed in seeds:
+        t0 = time.perf_counter()
+        Q = q_learning(env, steps, seed=seed)
+        seconds = time.perf_counter() - t0
+        pi = greedy(Q)
+        out["seeds"].append({
+            "seed": seed,
+            "train_seconds": round(seconds, 2),
+            "policy": satisfaction(env_free, pi),
+            "policy_200": satisfaction(env_free, pi, horizon=HORIZON),
+            "success_rate": success_rate(env, pi, episodes, seed=10_000 * (seed + 1)),
+        })
+    return out
+
+
+def figure(res: dict, path: str) -> None:
+    """Bars: each seed's exact satisfaction probability next to the optimum (a line),
+    with no time limit and within 200 steps; dots: the Monte Carlo success rate."""
+    import matplotlib  # noqa: PLC0415 (the plot extra, only for --figure)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    seeds = res["seeds"]
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    width = 0.8 / len(seeds)
+    for g, (key, opt, label) in enumerate([("policy", "optimum", "no time limit"),
+                                           ("policy_200", "optimum_200", "within 200 steps")]):
+        for i, r in enumerate(seeds):
+            x = g + (i - (len(seeds) - 1) / 2) * width
+            ax.bar(x, r[key], width * 0.9, color=f"C{i}",
+                   label=f"seed {r['seed']}" if g == 0 else None)
+            if key == "policy_200":
+                ax.plot(x, r["success_rate"], "k.", label="Monte Carlo" if i == 0 else None)
+        ax.hlines(res[opt], g - 0.45, g + 0.45, colors="k", linestyles="--",
+                  label="exact optimum" if g == 0 else None)
+        ax.hlines(0.9 * res[opt], g - 0.45, g + 0.45, colors="grey", linestyles=":",
+                  label="90% of it" if g == 0 else None)
+    ax.set_xticks([0, 1], ["no time limit", "within 200 steps"])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("P(F goal & G !hole)")
+    ax.set_title(f"FrozenLake-v1 8x8 slippery: Q-learning through NormProduct, "
+                 f"{res['steps'] // 1000}k steps", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=200_000, help="Q-learning env steps per seed")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--episodes", type=int, default=2000, help="Monte Carlo evaluation episodes")
+    ap.add_argument("--json", action="store_true", help="print the result as JSON")
+    ap.add_argument("--figure", metavar="PNG", help="write the benchmark figure (matplotlib)")
+    args = ap.parse_args(argv)
+    res = run(args.steps, args.seeds, args.episodes)
+    if args.figure:
+        figure(res, args.figure)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"task {TASK!r}, hard {list(HARD)}: exact maximal probability "
+              f"{res['optimum']:.4f} (no time limit), {res['optimum_200']:.4f} (200 steps)")
+        for r in res["seeds"]:
+            print(f"seed {r['seed']}: learned policy {r['policy']:.4f} "
+                  f"({r['policy'] / res['optimum']:.1%} of the optimum), within 200 steps "
+                  f"{r['policy_200']:.4f} exact, {r['success_rate']:.3f} over {res['episodes']} "
+                  f"episodes; {args.steps} steps in {r['train_seconds']} s")
+    return res
+
+
+if __name__ == "__main__":
+    main()
