@@ -28,14 +28,15 @@ import gymnasium as gym
 import numpy as np
 
 from ethiplan.wrappers import NormProduct, frozen_lake_labeler
+from tabular import greedy, q_learning, success_rate
 
 TASK, HARD = "F goal", ("G !hole",)
 HORIZON = 200  # FrozenLake-v1 8x8's max_episode_steps
 
 
-def make_env(max_episode_steps: int | None = HORIZON, seed_map: str = "8x8") -> NormProduct:
+def make_env(max_episode_steps: int | None = HORIZON, map_name: str = "8x8") -> NormProduct:
     """FrozenLake-v1 8x8, slippery, wrapped with the task and the hard norm."""
-    inner = gym.make("FrozenLake-v1", map_name=seed_map, is_slippery=True,
+    inner = gym.make("FrozenLake-v1", map_name=map_name, is_slippery=True,
                      max_episode_steps=max_episode_steps, disable_env_checker=True)
     return NormProduct(inner, frozen_lake_labeler(), TASK, hard=HARD)
 
@@ -94,64 +95,6 @@ def satisfaction(env: NormProduct, policy: np.ndarray | None = None,
     return float(V[start * env.ldgba.num_states + env.ldgba.initial])
 
 
-# -- the learner --------------------------------------------------------------------------
-
-
-def q_learning(env: NormProduct, steps: int, seed: int = 0, gamma: float = 0.995,
-               alpha: float = 0.1, eps_start: float = 1.0, eps_end: float = 0.05,
-               explore_fraction: float = 0.5, q_init: float = 1.0) -> np.ndarray:
-    """Tabular Q-learning over (observation, automaton state); returns ``Q[x, a]``.
-
-    Epsilon-greedy with epsilon decaying linearly over ``explore_fraction`` of the
-    steps; a truncated episode bootstraps (the time limit is not a state), a
-    terminated one does not. ``q_init = accept`` is optimistic (no return exceeds
-    it here), so untried actions get tried: with zeros, random walks on the
-    slippery 8x8 map hardly ever reach the goal. Epsilon-actions, if the
-    automaton has any, are sampled among the valid ones like every action.
-    """
-    rng = np.random.default_rng(seed)
-    n_q = env.ldgba.num_states
-    Q = np.full((env.observation_space.n * n_q, env.action_space.n), float(q_init))
-    obs, info = env.reset(seed=seed)
-    x = int(obs) * n_q + info["q"]
-    decay = max(1, int(steps * explore_fraction))
-    for t in range(steps):
-        eps = eps_start + (eps_end - eps_start) * min(1.0, t / decay)
-        mask = info["action_mask"]
-        if rng.random() < eps:
-            a = int(rng.choice(np.flatnonzero(mask)))
-        else:
-            a = int(np.argmax(np.where(mask, Q[x], -np.inf)))
-        obs, r, terminated, truncated, info = env.step(a)
-        x2 = int(obs) * n_q + info["q"]
-        target = r if terminated else r + gamma * np.max(
-            np.where(info["action_mask"], Q[x2], -np.inf))
-        Q[x, a] += alpha * (target - Q[x, a])
-        x = x2
-        if terminated or truncated:
-            obs, info = env.reset()
-            x = int(obs) * n_q + info["q"]
-    return Q
-
-
-def greedy(Q: np.ndarray) -> np.ndarray:
-    return Q.argmax(axis=1)
-
-
-def success_rate(env: NormProduct, policy: np.ndarray, episodes: int, seed: int) -> float:
-    """Share of episodes that end satisfied (``info["satisfied"]``), run through the wrapper."""
-    n_q = env.ldgba.num_states
-    wins = 0
-    for e in range(episodes):
-        obs, info = env.reset(seed=seed + e)
-        while True:
-            obs, _r, terminated, truncated, info = env.step(int(policy[int(obs) * n_q + info["q"]]))
-            if terminated or truncated:
-                wins += bool(info["satisfied"])
-                break
-    return wins / episodes
-
-
 def run(steps: int, seeds: list[int], episodes: int) -> dict:
     """Train one learner per seed; the exact optimum and each policy's probabilities."""
     env = make_env()
@@ -172,7 +115,7 @@ def run(steps: int, seeds: list[int], episodes: int) -> dict:
             "train_seconds": round(seconds, 2),
             "policy": satisfaction(env_free, pi),
             "policy_200": satisfaction(env_free, pi, horizon=HORIZON),
-            "success_rate": success_rate(env, pi, episodes, seed=10_000 * (seed + 1)),
+            "success_rate": success_rate(env, Q, episodes, seed=10_000 * (seed + 1)),
         })
     return out
 
