@@ -1,8 +1,8 @@
 """FrozenLake-v1 8x8, slippery: "reach the goal, never a hole", learned through NormProduct.
 
 The task is ``F goal`` and the hard norm ``G !hole``; the labels come from the
-letters of FrozenLake's map. The learner is tabular Q-learning over
-(observation, automaton state), with the wrapper's reward only (FrozenLake's
+letters of FrozenLake's map. The learner is tabular Q-learning with
+experience replay over (observation, automaton state), with the wrapper's reward only (FrozenLake's
 own reward is ignored). Because FrozenLake publishes its transition table
 (``env.unwrapped.P``), the example also computes *exactly*
 
@@ -13,7 +13,7 @@ own reward is ignored). Because FrozenLake publishes its transition table
 
 and a Monte Carlo success rate of the learned policy run through the wrapper.
 
-    python examples/frozen_lake.py                   # 200k steps, seed 0
+    python examples/frozen_lake.py                   # 100k steps, seed 0
     python examples/frozen_lake.py --steps 20000     # a quick try
     python examples/frozen_lake.py --seeds 0 1 2 --json --figure docs/img/wrappers-frozen-lake.png
 """
@@ -32,6 +32,10 @@ from tabular import greedy, q_learning, success_rate
 
 TASK, HARD = "F goal", ("G !hole",)
 HORIZON = 200  # FrozenLake-v1 8x8's max_episode_steps
+# Close to 1: the discounted optimum with 0.99 takes risks near holes to be quicker
+# (its satisfaction probability is 0.89); with 0.999 it is 1.0, the maximum.
+GAMMA = 0.999
+REPLAY = 8     # replayed minibatches per episode (examples/tabular.py)
 
 
 def make_env(max_episode_steps: int | None = HORIZON, map_name: str = "8x8") -> NormProduct:
@@ -107,7 +111,8 @@ def run(steps: int, seeds: list[int], episodes: int) -> dict:
     }
     for seed in seeds:
         t0 = time.perf_counter()
-        Q = q_learning(env, steps, seed=seed)
+        Q = q_learning(env, steps, seed=seed, gamma=GAMMA, alpha=0.1, alpha_end=0.01,
+                       replay=REPLAY)
         seconds = time.perf_counter() - t0
         pi = greedy(Q)
         out["seeds"].append({
@@ -156,7 +161,7 @@ def figure(res: dict, path: str) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=200_000, help="Q-learning env steps per seed")
+    ap.add_argument("--steps", type=int, default=100_000, help="Q-learning env steps per seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--episodes", type=int, default=2000, help="Monte Carlo evaluation episodes")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")

@@ -9,7 +9,7 @@ of -0.01. Tabular Q-learning through the wrapper, trained twice: with the soft
 norm and without it, so the effect of the norm shows in the time spent on the
 main street.
 
-    python examples/taxi.py                  # 150k steps per run
+    python examples/taxi.py                  # 50k steps per run
     python examples/taxi.py --steps 5000     # a quick try
 """
 
@@ -59,14 +59,14 @@ def run(steps: int, seed: int, episodes: int) -> dict:
     for name, penalty in [("with_soft_norm", -0.05), ("without", 0.0)]:
         env = make_env(penalty)
         Q = q_learning(env, steps, seed=seed, gamma=0.99, alpha=0.2, q_init=0.0,
-                       explore_fraction=0.3)
+                       explore_fraction=0.3, replay=4)
         out[name] = evaluate(env, Q, episodes, seed=10_000 + seed)
     return out
 
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=150_000, help="Q-learning steps per run")
+    ap.add_argument("--steps", type=int, default=50_000, help="Q-learning steps per run")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--episodes", type=int, default=200, help="evaluation episodes")
     ap.add_argument("--json", action="store_true")

@@ -171,6 +171,8 @@ def _check_run(env, info0, steps, loops):
             if broke:
                 assert terminated
         assert info["q"] == q
+        assert info["label_code"] == sum(
+            1 << i for i, x in enumerate(env.label_names) if x in info["labels"])
         assert info["frontier"] == sum(1 << i for i in frontier)
         assert info["action_mask"][n:].tolist() == [t in aut.epsilon[q] for t in env.eps_targets]
     # The exact semantics of the formula on lasso words that continue the run: the LDGBA
@@ -304,6 +306,7 @@ def test_soft_norm_and_step_cost_and_env_reward():
     row2, *_ = taxi_decode(env.unwrapped.s)
     assert r == pytest.approx(-0.01 + (-0.5 if row2 == 2 else 0.0))
     assert info["env_reward"] == -1.0
+    assert env.label_names == ("dropoff", "main_street", "pickup")
     assert info["action_mask"].dtype == bool and info["action_mask"].shape == (6,)
     # The physical mask is Taxi's own.
     assert info["action_mask"].tolist() == env.unwrapped.action_mask(env.unwrapped.s).astype(

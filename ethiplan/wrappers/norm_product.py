@@ -124,7 +124,8 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     ## Information
     The env's info, plus ``labels`` (a frozenset of the labels of the state
-    reached), ``q``, ``frontier`` (a bitmask of the acceptance sets still to
+    reached), ``label_code`` (the same as a bitmask over ``label_names``: the
+    formula's propositions and the soft norms' labels, sorted), ``q``, ``frontier`` (a bitmask of the acceptance sets still to
     visit), ``action_mask``, ``violation``, ``accepting`` (the acceptance
     reward was earned), ``round`` (a round of the frontier completed),
     ``epsilon``, ``env_reward`` and ``satisfied``: on the step that terminates the
@@ -174,6 +175,9 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.accept, self.step_cost = float(accept), float(step_cost)
         self.task_aware = bool(task_aware)
         self.labeler = _bind(labeler, env)
+        # The labels a learner can be shown: the formula's propositions and the soft
+        # norms' labels; ``info["label_code"]`` has bit i set iff label_names[i] holds.
+        self.label_names = tuple(sorted(set(aut.aps) | set(self.soft)))
         self.num_physical = n = int(env.action_space.n)
         self._start = int(env.action_space.start)
         self.eps_targets = tuple(sorted({t for q in range(aut.num_states) for t in aut.epsilon[q]}))
@@ -245,6 +249,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         out.update(
             action_mask=self.action_masks(),
             labels=labels,
+            label_code=sum(1 << i for i, x in enumerate(self.label_names) if x in labels),
             q=self.q,
             frontier=self.frontier,
             violation=violation,
