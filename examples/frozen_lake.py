@@ -134,7 +134,7 @@ def figure(res: dict, path: str) -> None:
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
     seeds = res["seeds"]
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    fig, ax = plt.subplots(figsize=(6.4, 3.9))
     width = 0.8 / len(seeds)
     for g, (key, opt, label) in enumerate([("policy", "optimum", "no time limit"),
                                            ("policy_200", "optimum_200", "within 200 steps")]):
@@ -153,7 +153,7 @@ def figure(res: dict, path: str) -> None:
     ax.set_ylabel("P(F goal & G !hole)")
     ax.set_title(f"FrozenLake-v1 8x8 slippery: Q-learning through NormProduct, "
                  f"{res['steps'] // 1000}k steps", fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=6, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -395,3 +395,13 @@ def test_normal_paths_import_neither_minigrid_nor_stable_baselines3():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
     assert out.stdout.strip() == "[]"
+
+
+def test_vector_env_of_wrappers():
+    envs = gym.vector.SyncVectorEnv([lambda: _frozen_lake(is_slippery=True) for _ in range(3)])
+    obs, info = envs.reset(seed=[1, 2, 3])
+    assert obs.shape == (3,) and info["q"].tolist() == [0, 0, 0]
+    for _ in range(20):
+        obs, r, term, trunc, info = envs.step(envs.action_space.sample())
+        assert info["action_mask"].shape == (3, 4) and info["q"].shape == (3,)
+    envs.close()
