@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import numbers
 from typing import Any, Callable, Iterable, Mapping
 
 import gymnasium as gym
@@ -166,7 +167,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise NormSpecError("NormProduct: labeler must be a callable (obs, info) -> labels")
         soft = dict(soft or {})
         for name, value in soft.items():
-            if not isinstance(name, str) or not isinstance(value, (int, float)):
+            if not isinstance(name, str) or not isinstance(value, numbers.Real):
                 raise NormSpecError(
                     f"NormProduct: soft must map label names to rewards, got {name!r}: {value!r}")
         self.ldgba = aut = compile_norms(task, hard)
