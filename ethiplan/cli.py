@@ -11,7 +11,7 @@ from typing import Annotated, Optional
 import typer
 
 from ethiplan import __version__
-from ethiplan.commands import check, ltl, plot, render, train
+from ethiplan.commands import check, ltl, plot, render, sweep, train
 from ethiplan.commands import eval as evaluate
 
 app = typer.Typer(
@@ -50,6 +50,7 @@ app.command("render")(render.render)
 app.command("train")(train.train)
 app.command("eval")(evaluate.eval_command)
 app.command("plot")(plot.plot)
+app.command("sweep")(sweep.sweep)
 
 
 def main() -> None:

@@ -63,6 +63,9 @@ class SweepEvent:
         running: runs in flight (at most the cluster's capacity at the runs' resources).
         elapsed: seconds since the runs were submitted.
         record: the record of a ``"record"`` event.
+        backend, cpus, startup: where the runs go (``"ray"`` or ``"sequential"``), the CPUs they
+            may use, and the seconds it took to start or join Ray.
+        skipped: planned runs not submitted, as they have a ``finished`` record (``resume``).
     """
 
     kind: str
@@ -73,6 +76,10 @@ class SweepEvent:
     lost: int
     elapsed: float
     record: dict | None = None
+    backend: str = "ray"
+    cpus: float = 1.0
+    startup: float = 0.0
+    skipped: int = 0
 
 
 @dataclass
@@ -197,8 +204,9 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
         root = str(Path(ethiplan.__file__).resolve().parent.parent)
         paths = [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and p != root]
         # The workers are this machine's processes: make them import this ethiplan, not another install.
+        # address="local": a new Ray of its own, even where `ray start` left a cluster running.
         with _environment({"PYTHONPATH": os.pathsep.join(paths)}):
-            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, **quiet)
+            ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **quiet)
         return True
     quiet.pop("include_dashboard")
     try:
@@ -309,7 +317,7 @@ def run_sweep(runs: list[PlannedRun], out: str | Path, *, address: str | None = 
                     counts[record["status"]] += 1
             if progress is not None:
                 progress(SweepEvent(kind, len(todo), len(new), running, counts["failed"], counts["lost"],
-                                    time.perf_counter() - t0, record))
+                                    time.perf_counter() - t0, record, backend, cpus, startup, skipped))
 
         def keep(record: dict) -> None:
             append_record(results, record)
