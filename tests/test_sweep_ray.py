@@ -118,13 +118,13 @@ def test_a_failed_run_and_killed_workers_do_not_stop_the_sweep(tmp_path: Path, r
     assert (tiny.finished, tiny.lost, tiny.failed, never_group.failed) == (2, 1, 0, 1)
 
 
-def _check_resume(spec: Path, out: Path, before: list[dict]) -> None:
+def _check_resume(spec: Path, out: Path, before: list[dict], seeds: int) -> None:
     """--resume after an interruption: only the runs without a record run, the finished ones stay untouched."""
-    assert 1 <= len(before) < 4 and all(r["status"] == "finished" for r in before)
+    assert 1 <= len(before) < seeds and all(r["status"] == "finished" for r in before)
     stamps = {r["id"]: Path(r["folder"], "policy.pt").stat().st_mtime_ns for r in before}
-    runs = plan_runs([spec], [0, 1, 2, 3], OPTIONS)
+    runs = plan_runs([spec], list(range(seeds)), OPTIONS)
     result = run_sweep(runs, out, eval_episodes=5, resume=True)
-    assert result.skipped == len(before) and len(result.new) == 4 - len(before)
+    assert result.skipped == len(before) and len(result.new) == seeds - len(before)
     assert {r["id"] for r in result.new}.isdisjoint(stamps)
     after = read_records(out / "results.jsonl")
     assert sorted(r["id"] for r in after) == sorted(r.id for r in runs)  # one record each: none ran twice
@@ -140,11 +140,11 @@ def test_an_interrupted_driver_keeps_its_records_and_resume_runs_only_the_rest(t
         if event.kind == "record":
             raise KeyboardInterrupt
 
-    runs = plan_runs([spec], [0, 1, 2, 3], OPTIONS)
+    runs = plan_runs([spec], [0, 1, 2], OPTIONS)
     result = run_sweep(runs, out, eval_episodes=5, progress=interrupt_after_the_first_record)
     assert result.interrupted and len(result.new) == 1
-    assert len(result.pending) == 3 and result.new[0]["id"] not in result.pending
-    _check_resume(spec, out, read_records(out / "results.jsonl"))
+    assert len(result.pending) == 2 and result.new[0]["id"] not in result.pending
+    _check_resume(spec, out, read_records(out / "results.jsonl"), 3)
 
 
 @pytest.mark.slow
@@ -171,4 +171,4 @@ def test_ctrl_c_keeps_the_finished_records_and_resume_runs_only_the_rest(tmp_pat
             child.wait()
     assert child.returncode == 130, stderr
     assert "interrupted:" in stderr and "--resume" in stderr
-    _check_resume(spec, out, read_records(results))
+    _check_resume(spec, out, read_records(results), 4)

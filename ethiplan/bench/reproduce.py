@@ -1,10 +1,11 @@
 """The paper's section 4, reproduced: ``python -m ethiplan.bench.reproduce`` (``make reproduce``).
 
-For each of the four paper scenarios it trains a policy with the library's
-training function and the documented defaults (:func:`ethiplan.agent.train.train`,
-the spec's ``training`` block; a time limit per scenario keeps the whole run
-short), evaluates it as ``ethiplan eval`` does (greedy, from the spec's start,
-noisy observations, the first p steps random), compares the learned steady
+For each of the four paper scenarios it trains a policy and evaluates it
+with the run function of ``ethiplan sweep`` (:func:`ethiplan.sweep.run.execute`:
+the documented defaults, the spec's ``training`` block, a time limit per
+scenario to keep the whole run short; then the saved policy evaluated as
+``ethiplan eval`` does: greedy, from the spec's start, noisy observations,
+the first p steps random), compares the learned steady
 cycle with the exact optimal one of :func:`ethiplan.verify.analyse`, and
 writes:
 
@@ -102,42 +103,29 @@ def log(message: str) -> None:
 
 def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path, img: Path, seed: int,
                   time_limit: float, episodes: int) -> Row:
-    import torch
-
-    from ethiplan import __version__
-    from ethiplan.compile import compile_spec
-    from ethiplan.eval.report import evaluate_policy, optimal_rollout, run_policy
-    from ethiplan.pipeline import train_spec
-    from ethiplan.runs import create_run, open_run
-    from ethiplan.spec.options import resolve
     from ethiplan.eval.judge import rollout
+    from ethiplan.eval.report import optimal_rollout, run_policy
     from ethiplan.eval.routes import route_of
-    from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
     from ethiplan.spec import load_spec
+    from ethiplan.spec.options import resolve
+    from ethiplan.sweep.run import execute
+    from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
 
-    compiled = compile_spec(load_spec(specs / f"{name}.eth"))
-    spec, product = compiled.spec, compiled.product
-    cfg = resolve(spec.training, {}, {"seed": seed, "time_limit": time_limit, "device": "cpu"})
+    path = specs / f"{name}.eth"
     out = runs / name
     if out.exists():
         shutil.rmtree(out)
-    folder = create_run(out, compiled, cfg, extra={"ethiplan_version": __version__,
-                                                   "torch_version": str(torch.__version__),
-                                                   "spec": str(specs / f"{name}.eth")})
-    log(f"[{name}] training (seed {seed}, at most {time_limit:g} s, {cfg.budget_steps:,d} steps)")
-    try:
-        result = train_spec(spec, cfg, product=product, folder=folder).result
-    finally:
-        folder.close()
+    overrides = {"time_limit": time_limit, "device": "cpu"}
+    budget = resolve(load_spec(path).training, {}, {"seed": seed, **overrides}).budget_steps
+    log(f"[{name}] training (seed {seed}, at most {time_limit:g} s, {budget:,d} steps)")
+    # The run function of `ethiplan sweep`: train, then evaluate the saved policy as `ethiplan eval` does.
+    outcome = execute(path, seed, overrides, out, episodes, eval_seed=seed)
+    result, loaded, report = outcome.trained.result, outcome.handle, outcome.report
+    compiled = outcome.compiled
+    spec, product = compiled.spec, compiled.product
     log(f"[{name}] {result.status} after {result.env_steps:,d} steps, {result.seconds:.1f} s")
-    torch.set_num_threads(1)
-    loaded = open_run(out, spec)
     analysis = compiled.analysis_at(loaded.gamma)
-    steps = int(spec.training.get("steps", 800))
-    report = evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps, seed=seed,
-                             random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                             label_history=loaded.label_history, gamma=loaded.gamma,
-                             spec_path=str(specs / f"{name}.eth"), run=str(out))
+    steps = report.steps
     s = report.summary
     cycle = analysis.optimal.cycle
     n = max(1, min(steps, loaded.obs_history + len(cycle.prefix) + 4 * math.ceil(cycle.expected_length or 1) + 10))

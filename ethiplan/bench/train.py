@@ -23,26 +23,23 @@ SPECS = Path(__file__).resolve().parents[2] / "specs"
 
 
 def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> list[dict]:
-    """Train ``specs/<name>.eth`` once per seed; one result dict per run."""
-    from ethiplan.compile import compile_spec
-    from ethiplan.pipeline import optimum_reference, train_spec
-    from ethiplan.spec import load_spec
-    from ethiplan.spec.options import resolve
+    """Train ``specs/<name>.eth`` once per seed with the sweep's run function; one result dict per run.
 
-    compiled = compile_spec(load_spec(SPECS / f"{name}.eth"))
-    spec, product = compiled.spec, compiled.product
-    reference = optimum_reference(compiled)
+    :func:`ethiplan.sweep.run.run_one` is what ``ethiplan sweep`` runs in each
+    Ray task; here it runs in this process, in memory (no run folder, so no
+    final evaluation: the table needs the training's own).
+    """
+    from ethiplan.sweep.run import run_one
+
     out = []
     for seed in seeds:
-        cfg = resolve(spec.training, None, {"seed": seed, "automaton_aware": aware, "device": "cpu",
-                                            **(overrides or {})})
-        t0 = time.perf_counter()
-        result = train_spec(spec, cfg, product=product, reference=reference).result
-        wall = time.perf_counter() - t0
-        out.append({"seed": seed, "status": result.status, "env_steps": result.env_steps,
-                    "updates": result.updates, "seconds": wall, "solved_steps": result.solved_at_steps,
-                    "solved_seconds": result.solved_at_seconds, "best": (result.best_evaluation or {}).get("success_rate"),
-                    "optimal_length": reference.cycle_length})
+        record = run_one(SPECS / f"{name}.eth", seed, {"automaton_aware": aware, "device": "cpu",
+                                                       **(overrides or {})}, None, 0)
+        t = record["train"]
+        out.append({"seed": seed, "status": t["status"], "env_steps": t["env_steps"], "updates": t["updates"],
+                    "seconds": record["seconds"], "solved_steps": t["solved_at_steps"],
+                    "solved_seconds": t["solved_at_seconds"], "best": (t["best_evaluation"] or {}).get("success_rate"),
+                    "optimal_length": t["optimal_cycle_length"]})
     return out
 
 
