@@ -172,8 +172,8 @@ class _Progress:
         where = (f"Ray, {e.cpus:g} CPU(s), ready in {e.startup:.1f} s" if e.backend == "ray"
                  else "one after another in this process")
         skipped = f" ({e.skipped} finished before, skipped)" if e.skipped else ""
-        stderr.print(f"sweep: {e.total} run(s){skipped} on {where}", markup=False, highlight=False,
-                     soft_wrap=True)
+        stderr.print(f"sweep: {e.total} run(s){skipped}" + (f" on {where}" if e.total else ""), markup=False,
+                     highlight=False, soft_wrap=True)
         if self.live and e.total:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
                 TimeRemainingColumn
