@@ -101,7 +101,7 @@ def run(quick: bool = False, log=None) -> str:
 
     if importlib.util.find_spec("ray") is None:
         return "## Sweeps (`ethiplan sweep`)\n\nNot measured: ray is not installed (`pip install 'ethiplan[sweep]'`)."
-    runs, steps = (4, 1500) if quick else (8, 3000)
+    runs, steps = (4, 1500) if quick else (8, 8000)
     seeds = f"0-{runs - 1}"
     with tempfile.TemporaryDirectory(prefix="ethiplan-bench-sweep-") as tmp:
         tmp = Path(tmp)
@@ -132,6 +132,11 @@ def run(quick: bool = False, log=None) -> str:
         f"| `ethiplan sweep ... --sequential` | {seq_wall:.1f} | - | {seq['wall_seconds']:.1f} | {seq_train:.1f} | 1.00 |",
         f"| `ethiplan sweep ... --cpus {CPUS}` (Ray, one task per run) | {ray_wall:.1f} | {par['startup_seconds']:.1f} | "
         f"{par['wall_seconds']:.1f} | {ray_train:.1f} | {ratio:.2f} (runs alone: {ratio_warm:.2f}) |",
+        "",
+        f"Each run took {ray_train / seq_train:.2f}x its sequential time when two ran at once (the sums of the runs' "
+        f"own seconds above): on {CPUS} free CPUs that factor is 1, and the sweep would take "
+        f"{(par['startup_seconds'] + seq_train / CPUS + (seq_wall - seq['wall_seconds'])) / seq_wall:.2f}x the "
+        "sequential time (Ray's start-up, then half the runs' seconds).",
         "",
         f"Ray's cost per run, apart from training: {overhead['tasks']} tasks with the sweep's resources that sleep "
         f"{overhead['sleep']:g} s and return a {overhead['record_bytes'] / 1000:.1f} kB record of a real run, collected "

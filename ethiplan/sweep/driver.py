@@ -206,7 +206,11 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
         # The workers are this machine's processes: make them import this ethiplan, not another install.
         # address="local": a new Ray of its own, even where `ray start` left a cluster running.
         with _environment({"PYTHONPATH": os.pathsep.join(paths)}):
-            ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **quiet)
+            try:
+                ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **quiet)
+            except (ConnectionError, RuntimeError, OSError, ValueError) as err:
+                raise SweepError(f"cannot start Ray on this machine ({str(err).splitlines()[0]}); run the sweep "
+                                 "without Ray with --sequential") from None
         return True
     quiet.pop("include_dashboard")
     try:
