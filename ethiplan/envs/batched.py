@@ -223,6 +223,7 @@ class BatchedProductEnv(VectorEnv):
         self._all = np.ones(N, dtype=bool)
         self._all.setflags(write=False)
         self._masks = {"_" + k: self._all for k in INFO_KEYS}
+        self._mask_keys = tuple(self._masks)
         # Flat tables: one integer index per lookup, no per-step reshaping.
         self._A, self._n, self._E = p.num_physical, n, len(p.eps_targets)
         self._move = g.move.reshape(-1).copy()
@@ -457,26 +458,24 @@ class BatchedProductEnv(VectorEnv):
             ended = done.copy()
             ended.setflags(write=False)
             final_info = info
-            final_info.update({"_" + k: ended for k in INFO_KEYS})
+            final_info.update(dict.fromkeys(self._mask_keys, ended))
             self._reset_copies(idx)
-            # The current info equals the step's but in the reset copies, which report the
-            # reset's info (as Gymnasium's SAME_STEP envs do): copy it and patch those rows,
-            # cheaper than gathering every key again.
-            z0 = self.product.initial_z
-            cells = self._cell[idx]
+            # The reset copies report the reset's info (as Gymnasium's SAME_STEP envs do), the
+            # others the step's: the env's state arrays now hold exactly that (the reset patched
+            # its rows in place), so the new info is read off them.
+            z0 = self._z
             going = ~done
-            info = {key: final_info[key].copy() for key in ("action_mask", "cell", "q", "frontier", "elapsed")}
-            info["violation"], info["accepting"] = violation & going, accepting & going
-            info["round"], info["epsilon"] = rnd & going, eps & going
-            info["action_mask"][idx] = self._mask[z0]
-            info["elapsed"][idx] = 0
-            info["cell"][idx] = cells
-            info["q"][idx] = z0 >> self._fbits
-            info["frontier"][idx] = z0 & nF
-            label = label.copy()
-            label[idx] = self._label[cells]
-            info.update(self._masks)
-            info["final_obs"], info["_final_obs"] = final_obs, ended
-            info["final_info"], info["_final_info"] = final_info, ended
+            mask = self._mask_rows(z0)
+            elapsed = self._t.copy()
+            cell = self._cell.copy()
+            q = z0 >> self._fbits
+            frontier = z0 & nF
+            label = self._label[cell]
+            info = {
+                "action_mask": mask, "violation": violation & going, "accepting": accepting & going,
+                "round": rnd & going, "epsilon": eps & going, "cell": cell, "q": q, "frontier": frontier,
+                "elapsed": elapsed, **self._masks,
+                "final_obs": final_obs, "_final_obs": ended, "final_info": final_info, "_final_info": ended,
+            }
         obs = {"observed": self._observed.copy(), "label": label}
         return obs, reward, terminated, truncated, info
