@@ -14,6 +14,7 @@ from sweep_fixtures import INFEASIBLE, OPTIONS, SETS, TINY, write_spec
 from typer.testing import CliRunner
 
 from ethiplan.cli import app
+from ethiplan.commands.sweep import row
 from ethiplan.errors import SpecError
 from ethiplan.eval.stats import wilson_interval
 from ethiplan.sweep import SweepError, parse_grid, parse_seeds, parse_sets, plan_runs
@@ -132,6 +133,9 @@ def test_the_summary_counts_and_spreads_by_group() -> None:
     assert p.satisfaction_mean == pytest.approx(statistics.fmean([0.5, 0.6, 0.7, 0.8, 0.2]))
     assert (p.satisfaction_min, p.violations, p.violation_runs, p.passed) == (0.2, 3, 1, 0)
     assert (q.runs, q.finished, q.lost, q.solved_rate, q.steps.median) == (1, 0, 1, None, None)
+    assert row(p) == ["s", "p", "4/5 (0.38-0.96)", "2,500 (1,750-3,250)", "25.0 (17.5-32.5)", "56% (20%)", "0/5", "3",
+                      "1/0"]
+    assert row(q) == ["s", "q", "-", "-", "-", "-", "0/0", "0", "0/1"]
     lines = to_csv([p, q]).splitlines()
     assert lines[0].startswith("spec,point,runs,finished,failed,lost,solved,solved_rate")
     assert lines[1].startswith("s,p,6,5,1,0,4,0.8,") and ",2500.0,1750.0,3250.0," in lines[1]
@@ -217,6 +221,7 @@ def test_a_sequential_sweep_records_resumes_and_refuses_to_overwrite(tmp_path: P
     assert resumed.exit_code == 0, resumed.output
     assert "1 finished before, skipped" in resumed.stderr
     assert "tiny" in resumed.stdout and "default" in resumed.stdout
+    assert "median (interquartile range)" in " ".join(resumed.stdout.split())
     assert len(read_records(out / "results.jsonl")) == 1
 
     other = CliRunner().invoke(app, [*base, "--resume", "--set", "n_step=2"])

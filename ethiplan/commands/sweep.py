@@ -131,7 +131,7 @@ def _fmt(x, spec: str = "{:,.0f}") -> str:
 def _spread(s, spec: str = "{:,.0f}") -> str:
     if s.median is None:
         return "-"
-    return f"{spec.format(s.median)} [{spec.format(s.q1)}-{spec.format(s.q3)}]"
+    return f"{spec.format(s.median)} ({spec.format(s.q1)}-{spec.format(s.q3)})"
 
 
 def record_line(e) -> str:
@@ -197,24 +197,31 @@ class _Progress:
             stderr.print(record_line(e), markup=False, highlight=False, soft_wrap=True)
 
 
+def row(g) -> list[str]:
+    """The table's row of a :class:`~ethiplan.sweep.summary.Group`."""
+    solved = "-" if g.solved_rate is None else f"{g.solved}/{g.finished} ({g.solved_low:.2f}-{g.solved_high:.2f})"
+    sat = "-" if g.satisfaction_mean is None else f"{g.satisfaction_mean:.0%} ({g.satisfaction_min:.0%})"
+    return [g.spec, g.point, solved, _spread(g.steps), _spread(g.seconds, "{:.1f}"), sat, f"{g.passed}/{g.evaluated}",
+            f"{g.violations}", f"{g.failed}/{g.lost}"]
+
+
 def _table(result) -> None:
     from rich.table import Table
+    from rich.text import Text
 
-    table = Table(title=f"sweep {result.out}: {len(result.records)} run(s)", title_justify="left",
-                  caption="solved: runs whose greedy policy followed the optimal cycle in training, of the finished "
-                          "ones [95% Wilson interval]; steps, seconds: median [interquartile range] over the solved "
-                          "runs; satisfies: the saved policies' final evaluation, mean (lowest); passed: every "
-                          "episode satisfied, no violation",
+    caption = Text("solved: runs whose greedy policy followed the optimal cycle in training, of the finished ones "
+                   "(95% Wilson interval); steps, s: median (interquartile range) over the solved runs; "
+                   "satisfies: the saved policies' final evaluation, mean (lowest); passed: every episode "
+                   "satisfied, no violation; viol.: hard-norm violations", style="dim")
+    table = Table(title=Text(f"sweep {result.out}: {len(result.records)} run(s)"), title_justify="left", caption=caption,
                   caption_justify="left")
     table.add_column("spec", no_wrap=True)
     table.add_column("grid point", overflow="fold")
-    for name in ("solved", "steps", "seconds", "satisfies", "passed", "violations", "failed/lost"):
-        table.add_column(name, justify="right")
+    for name in ("solved", "steps", "s", "satisfies", "passed", "viol.", "failed/lost"):
+        table.add_column(name, justify="right", overflow="fold")
     for g in result.groups:
-        solved = "-" if g.solved_rate is None else f"{g.solved}/{g.finished} [{g.solved_low:.2f}, {g.solved_high:.2f}]"
-        sat = "-" if g.satisfaction_mean is None else f"{g.satisfaction_mean:.0%} ({g.satisfaction_min:.0%})"
-        table.add_row(g.spec, g.point, solved, _spread(g.steps), _spread(g.seconds, "{:.1f}"), sat,
-                      f"{g.passed}/{g.evaluated}", f"{g.violations}", f"{g.failed}/{g.lost}")
+        spec, point, *values = row(g)
+        table.add_row(Text(spec), Text(point), *values)
     stdout.print(table)
     stdout.print(f"records: {result.out / 'results.jsonl'}; summary: {result.out / 'summary.csv'}",
                  markup=False, highlight=False, soft_wrap=True)
