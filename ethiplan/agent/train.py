@@ -41,7 +41,6 @@ import torch.nn.functional as F
 from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
-from ethiplan.agent.policy import NetworkPolicy
 from ethiplan.agent.replay import Batch, Replay
 from ethiplan.envs.batched import step_end
 from ethiplan.envs.rollout import random_valid_actions

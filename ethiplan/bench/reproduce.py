@@ -131,6 +131,7 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     cycle = analysis.optimal.cycle
     n = max(1, min(steps, loaded.obs_history + len(cycle.prefix) + 4 * math.ceil(cycle.expected_length or 1) + 10))
     k = report.reference.rounds
+    policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
     best = route_of(spec, product, rollout_spec(spec, product, OptimalPolicy(analysis), episodes=1, steps=n,
                                                 seed=seed), 0, k)
     short = route_of(spec, product, rollout_spec(spec, product, policy, episodes=1, steps=n,

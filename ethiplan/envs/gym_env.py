@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 from gymnasium import spaces
 
 from ethiplan.automata.ldgba import LDGBA

@@ -356,6 +356,10 @@ def run_sweep(runs: list[PlannedRun], out: str | Path, *, address: str | None = 
                 except BaseException:
                     for ref in refs:
                         ray.cancel(ref, force=True)
+                    # Wait (briefly) for the killed workers to be gone: a worker still writing its run
+                    # folder would hold that folder's lock when a --resume starts the run again.
+                    if refs:
+                        ray.wait(list(refs), num_returns=len(refs), timeout=10)
                     raise
         except KeyboardInterrupt:
             interrupted = True
