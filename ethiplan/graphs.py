@@ -54,3 +54,133 @@ def strongly_connected_components(
                             break
                     out.append(comp)
     return out
+
+
+# Array versions for large graphs (the model checker's product MDPs): a graph is
+# a CSR pair ``(indptr, indices)``; node v's successors are
+# ``indices[indptr[v]:indptr[v + 1]]``. Searches expand a whole frontier per
+# numpy call, so their Python overhead grows with the graph's depth, not its size.
+
+
+def csr(src, dst, n: int):
+    """The CSR ``(indptr, indices)`` of the edges ``src[i] -> dst[i]`` on nodes ``0..n-1``."""
+    import numpy as np  # noqa: PLC0415
+
+    src = np.asarray(src, dtype=np.int64)
+    dst = np.asarray(dst, dtype=np.int64)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+    if len(src) > 1 and not (src[1:] >= src[:-1]).all():
+        dst = dst[np.argsort(src, kind="stable")]
+    return indptr, dst
+
+
+def distinct(values, stamp):
+    """``values`` without repeats (in no particular order), in O(len(values)).
+
+    ``stamp`` is a scratch integer array as long as the node count; its
+    contents are overwritten.
+    """
+    import numpy as np  # noqa: PLC0415
+
+    pos = np.arange(len(values))
+    stamp[values] = pos
+    return values[stamp[values] == pos]
+
+
+def expand(graph, frontier):
+    """The successors of every node in ``frontier`` (with repeats)."""
+    import numpy as np  # noqa: PLC0415
+
+    indptr, indices = graph
+    starts, ends = indptr[frontier], indptr[frontier + 1]
+    counts = ends - starts
+    total = int(counts.sum())
+    if total == 0:
+        return indices[:0]
+    offset = np.repeat(starts - (np.cumsum(counts) - counts), counts)
+    return indices[offset + np.arange(total)]
+
+
+def reach(graph, starts, allowed=None):
+    """A bool mask of the nodes reachable from ``starts`` (within the mask ``allowed``)."""
+    import numpy as np  # noqa: PLC0415
+
+    n = len(graph[0]) - 1
+    seen = np.zeros(n, dtype=bool)
+    stamp = np.empty(n, dtype=np.int64)
+    frontier = distinct(np.asarray(starts, dtype=np.int64), stamp)
+    if allowed is not None:
+        frontier = frontier[allowed[frontier]]
+    seen[frontier] = True
+    while len(frontier):
+        nxt = expand(graph, frontier)
+        nxt = nxt[~seen[nxt]]
+        if allowed is not None:
+            nxt = nxt[allowed[nxt]]
+        nxt = distinct(nxt, stamp)
+        seen[nxt] = True
+        frontier = nxt
+    return seen
+
+
+def scc_labels(forward, backward, nodes=None):
+    """Strongly connected components of a CSR graph: a label per node (-1 outside ``nodes``).
+
+    Forward-backward decomposition (Fleischer, Hendrickson and Pinar, 2000)
+    with trimming: nodes without an edge in from, or out to, another node of
+    their part are components on their own; otherwise the forward and
+    backward reach of a pivot meet in its component, and the three rest
+    parts are decomposed in turn. Product MDPs have a few large components
+    and many trivial ones, which suits it.
+    """
+    import numpy as np  # noqa: PLC0415
+
+    n = len(forward[0]) - 1
+    label = np.full(n, -1, dtype=np.int64)
+    inside = np.ones(n, dtype=bool) if nodes is None else np.asarray(nodes, dtype=bool).copy()
+    part = np.full(n, -1, dtype=np.int64)
+    todo = [np.flatnonzero(inside)]
+    src_f = np.repeat(np.arange(n), np.diff(forward[0]))
+    next_label = 0
+    next_part = 0
+    while todo:
+        S = todo.pop()
+        if len(S) == 0:
+            continue
+        part[S] = next_part
+        pid = next_part
+        next_part += 1
+        # trimming: a few rounds of removing nodes with no in- or out-edge inside the part
+        for _ in range(8):
+            e_src = expand((forward[0], np.arange(len(forward[1]))), S)
+            u, v = src_f[e_src], forward[1][e_src]
+            keep = (part[v] == pid) & (u != v)
+            out_deg = np.bincount(u[keep], minlength=n)[S]
+            in_deg = np.bincount(v[keep], minlength=n)[S]
+            trivial = (out_deg == 0) | (in_deg == 0)
+            if not trivial.any():
+                break
+            t = S[trivial]
+            label[t] = np.arange(next_label, next_label + len(t))
+            next_label += len(t)
+            part[t] = -1
+            S = S[~trivial]
+            if len(S) == 0:
+                break
+        if len(S) == 0:
+            continue
+        allowed = part == pid
+        pivot = S[:1]
+        F = reach(forward, pivot, allowed)
+        B = reach(backward, pivot, allowed)
+        comp = F & B
+        label[comp] = next_label
+        next_label += 1
+        part[comp] = -1
+        for rest in (F & ~B, B & ~F, allowed & ~F & ~B):
+            idx = np.flatnonzero(rest)
+            if len(idx):
+                part[idx] = -2  # queued; relabelled when popped
+                todo.append(idx)
+    return label

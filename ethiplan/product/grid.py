@@ -24,7 +24,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from ethiplan.spec.model import Cell, Spec
+from ethiplan.spec.model import OBSTACLE, Cell, Spec
 
 
 class Move(IntEnum):
@@ -135,41 +135,107 @@ class GridPOMDP:
         return out
 
 
-def _neighbours(spec: Spec, cell: Cell, count: int) -> list[Cell]:
-    r, c = cell
-    moves = list(Move)[:count]
-    return [(r + DELTAS[m][0], c + DELTAS[m][1]) for m in moves
-            if spec.grid.is_free((r + DELTAS[m][0], c + DELTAS[m][1]))]
+@dataclass(frozen=True, eq=False)
+class TransitionTable:
+    """T(s, a, .) of every state and action in CSR form (row ``s * A + a``).
+
+    Row ``i``'s successors are ``succ[start[i]:start[i + 1]]`` in increasing
+    order, with probabilities ``prob`` (the floats of the exact fractions
+    :meth:`GridPOMDP.transition` gives) and ``code``: ``exact[code[t]]`` is
+    the exact fraction of transition ``t``.
+    """
+
+    start: np.ndarray
+    succ: np.ndarray
+    prob: np.ndarray
+    code: np.ndarray
+    exact: tuple[Fraction, ...]
+
+
+def transition_table(g: GridPOMDP) -> TransitionTable:
+    """The :class:`TransitionTable` of ``g``, built with array operations."""
+    n, A = g.num_states, g.num_actions
+    rows = n * A
+    slip = exact(g.slip)
+    k = np.repeat(g.slip_count, A)
+    target = g.move.reshape(-1)
+    if slip == 0 or not (k > 0).any():
+        return TransitionTable(np.arange(rows + 1, dtype=np.int64), target.astype(np.int64),
+                               np.ones(rows), np.zeros(rows, dtype=np.int64), (Fraction(1),))
+    # Candidates: the intended move of every row, and each slip neighbour of rows that slip.
+    nb = np.repeat(g.slip_nb, A, axis=0)  # (rows, 8)
+    slot = np.arange(8)[None, :] < k[:, None]
+    row_of = np.concatenate([np.arange(rows), np.nonzero(slot)[0]])
+    cand = np.concatenate([target, nb[slot]])
+    is_move = np.concatenate([np.ones(rows, dtype=bool), np.zeros(int(slot.sum()), dtype=bool)])
+    key = row_of.astype(np.int64) * n + cand
+    uniq, inv = np.unique(key, return_inverse=True)
+    has_move = np.zeros(len(uniq), dtype=bool)
+    has_move[inv[is_move]] = True
+    slips = np.bincount(inv[~is_move], minlength=len(uniq))
+    row = uniq // n
+    kk = k[row]
+    # One exact value per (intended?, slip hits, neighbours), as transition() sums it.
+    combo = (has_move.astype(np.int64) * 2 + slips) * 9 + kk
+    combos, code = np.unique(combo, return_inverse=True)
+    values = []
+    for c in combos.tolist():
+        hm, hits, nk = (c // 9) // 2, (c // 9) % 2, c % 9
+        if nk == 0:
+            values.append(Fraction(1))
+        else:
+            values.append((1 - slip if hm else Fraction(0)) + hits * (slip / nk))
+    start = np.zeros(rows + 1, dtype=np.int64)
+    np.cumsum(np.bincount(row, minlength=rows), out=start[1:])
+    prob = np.array([float(v) for v in values])[code]
+    return TransitionTable(start, (uniq % n).astype(np.int64), prob, code.astype(np.int64), tuple(values))
 
 
 def build_pomdp(spec: Spec) -> GridPOMDP:
-    """The tables of the spec's POMDP (see the module docstring)."""
-    cells = spec.grid.free_cells
+    """The tables of the spec's POMDP (see the module docstring), with array operations."""
+    grid = spec.grid
+    H, W = grid.height, grid.width
+    sym = np.array(grid.rows, dtype=object).reshape(H, W) if H and W else np.empty((H, W), dtype=object)
+    free = sym != OBSTACLE
+    rr, cc = np.nonzero(free)
+    cells = tuple(zip(rr.tolist(), cc.tolist()))
     index = {cell: i for i, cell in enumerate(cells)}
     n, A = len(cells), int(spec.actions)
+    number = np.full((H + 2, W + 2), -1, dtype=np.int64)  # padded: off-grid is -1
+    number[1:-1, 1:-1][free] = np.arange(n)
+
+    def toward(m: Move) -> np.ndarray:
+        dr, dc = DELTAS[m]
+        return number[rr + 1 + dr, cc + 1 + dc]
+
+    own = np.arange(n, dtype=np.int64)
     move = np.empty((n, A), dtype=np.int64)
-    slip_nb = np.empty((n, 8), dtype=np.int64)
-    slip_count = np.zeros(n, dtype=np.int64)
-    obs_nb = np.empty((n, 8), dtype=np.int64)
-    obs_count = np.zeros(n, dtype=np.int64)
+    for a in range(A):
+        t = toward(Move(a))
+        move[:, a] = np.where(t >= 0, t, own)
+
+    def neighbour_table(count: int) -> tuple[np.ndarray, np.ndarray]:
+        table = np.repeat(own[:, None], 8, axis=1)
+        counts = np.zeros(n, dtype=np.int64)
+        for m in list(Move)[:count]:
+            t = toward(m)
+            ok = t >= 0
+            table[ok, counts[ok]] = t[ok]
+            counts += ok
+        return table, counts
+
+    slip_nb, slip_count = neighbour_table(A)
+    obs_nb, obs_count = neighbour_table(int(spec.observation.neighbours))
     names = spec.label_names
-    label_code = np.zeros(n, dtype=np.int64)
-    soft = np.zeros(n, dtype=np.float64)
-    for i, cell in enumerate(cells):
-        r, c = cell
-        for a in range(A):
-            dr, dc = DELTAS[Move(a)]
-            target = (r + dr, c + dc)
-            move[i, a] = index[target] if spec.grid.is_free(target) else i
-        for table, counts, k in ((slip_nb, slip_count, A),
-                                 (obs_nb, obs_count, int(spec.observation.neighbours))):
-            nbs = [index[x] for x in _neighbours(spec, cell, k)]
-            counts[i] = len(nbs)
-            table[i, :] = i
-            table[i, : len(nbs)] = nbs
-        labels = spec.labels_of(cell)
-        label_code[i] = sum(1 << j for j, name in enumerate(names) if name in labels)
-        soft[i] = sum(norm.reward for norm in spec.soft if norm.label in labels)
+    region = tuple(sym[rr, cc].tolist())
+    code_of: dict[str, int] = {}
+    soft_of: dict[str, float] = {}
+    for symbol in set(region):
+        labels = frozenset(label.name for label in spec.labels if symbol in label.regions)
+        code_of[symbol] = sum(1 << j for j, name in enumerate(names) if name in labels)
+        soft_of[symbol] = sum(norm.reward for norm in spec.soft if norm.label in labels)
+    label_code = np.array([code_of[x] for x in region], dtype=np.int64)
+    soft = np.array([soft_of[x] for x in region], dtype=np.float64)
     return GridPOMDP(
         spec=spec,
         cells=cells,
@@ -184,5 +250,5 @@ def build_pomdp(spec: Spec) -> GridPOMDP:
         obs_count=obs_count,
         label_code=label_code,
         soft=soft,
-        region=tuple(spec.grid.symbol(cell) for cell in cells),
+        region=region,
     )

@@ -163,21 +163,24 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
     nF = 1 << f
     full = nF - 1
     nz = nq * nF
-    letter = np.array([ldgba.letter_of(spec.labels_of(cell)) for cell in pomdp.cells],
-                      dtype=np.int64)
+    # The LDGBA letter of each cell, through its label code (cells share few codes).
+    codes, code_index = np.unique(pomdp.label_code, return_inverse=True)
+    letter_of_code = np.array([ldgba.letter_of(pomdp.labels_of_code(int(c))) for c in codes],
+                              dtype=np.int64)
+    letter = letter_of_code[code_index].reshape(-1) if n else np.zeros(0, dtype=np.int64)
     eps_targets = tuple(sorted({t for q in range(nq) for t in ldgba.epsilon[q]}))
     E = len(eps_targets)
-    next_z = np.empty((nz, n), dtype=np.int64)
-    accept = np.zeros((nz, n), dtype=bool)
-    round_end = np.zeros((nz, n), dtype=bool)
-    violation = np.zeros((nz, n), dtype=bool)
-    reward = np.empty((nz, n), dtype=np.float64)
     eps_next = np.full((nz, max(E, 1)), -1, dtype=np.int64)[:, :E]
     mask = np.zeros((nz, A + E), dtype=bool)
     mask[:, :A] = True
     trap_z = np.zeros(nz, dtype=bool)
     r_acc, r_step = float(spec.rewards.accept), float(spec.rewards.step)
-    # Each (q, letter) pair is evaluated once; cells share it through `letter`.
+    # Each (z, letter) pair is evaluated once; cells read it through `letter`.
+    L = ldgba.num_letters
+    next_zl = np.empty((nz, L), dtype=np.int64)
+    accept_l = np.zeros((nz, L), dtype=bool)
+    round_l = np.zeros((nz, L), dtype=bool)
+    violation_l = np.zeros((nz, L), dtype=bool)
     for q in range(nq):
         for F in range(nF):
             z = q * nF + F
@@ -186,15 +189,18 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
                 if t in ldgba.epsilon[q]:
                     eps_next[z, k] = t * nF + F
                     mask[z, A + k] = True
-            for s2 in range(n):
-                lt = int(letter[s2])
+            for lt in range(L):
                 q2 = ldgba.succ[q][lt]
                 F2, pays, over = advance_frontier(F, ldgba.marks[q][lt], full)
-                next_z[z, s2] = q2 * nF + F2
-                accept[z, s2] = pays
-                round_end[z, s2] = over
-                violation[z, s2] = q not in ldgba.trap and q2 in ldgba.trap
-                reward[z, s2] = (r_acc if pays else 0.0) + pomdp.soft[s2] + r_step
+                next_zl[z, lt] = q2 * nF + F2
+                accept_l[z, lt] = pays
+                round_l[z, lt] = over
+                violation_l[z, lt] = q not in ldgba.trap and q2 in ldgba.trap
+    next_z = next_zl[:, letter]
+    accept = accept_l[:, letter]
+    round_end = round_l[:, letter]
+    violation = violation_l[:, letter]
+    reward = (np.where(accept, r_acc, 0.0) + pomdp.soft[None, :]) + r_step
     starts = () if spec.start == "random" else tuple(pomdp.index[c] for c in spec.start)
     return Product(
         pomdp=pomdp,

@@ -70,8 +70,7 @@ def preserving_choices(value_mdp: ExplicitMDP, sat: Satisfaction, slack: float =
     """
     n = value_mdp.num_cells
     plain = sat.mdp
-    q_of_state = np.array([value_mdp.q_of(x) for x in range(value_mdp.num_states)])
-    pm = sat.probability[q_of_state * n + np.arange(value_mdp.num_states) % n]
+    pm = sat.probability[value_mdp.q_of_states() * n + np.arange(value_mdp.num_states) % n]
     succ_pm = pm[value_mdp.succ]
     expected = np.add.reduceat(value_mdp.prob * succ_pm, value_mdp.trans_start[:-1])
     keep = expected >= pm[value_mdp.choice_state] - slack
@@ -88,7 +87,9 @@ def satisfiable_cells(product: Product, sat: Satisfaction | None = None) -> tupl
     cell's label is not read, Definition 3).
     """
     sat = sat or satisfaction(product)
-    return tuple(s for s in range(product.num_cells) if sat.at_start(s) > 0)
+    n = product.num_cells
+    p0 = sat.probability[product.ldgba.initial * n + np.arange(n)]
+    return tuple(np.flatnonzero(p0 > 0).tolist())
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from ethiplan.product.grid import transition_table
 from ethiplan.product.product import Product
 
 STOP = -1
@@ -32,7 +33,12 @@ STOP = -1
 
 @dataclass(frozen=True, eq=False)
 class ExplicitMDP:
-    """An explicit MDP over product states (see the module docstring)."""
+    """An explicit MDP over product states (see the module docstring).
+
+    ``prob`` holds the transition probabilities as floats; :meth:`exact_prob`
+    gives the exact fraction (from ``prob_exact`` when the MDP was built with
+    one, else from ``prob_code`` into ``prob_values``).
+    """
 
     product: Product
     frontier: bool
@@ -43,11 +49,13 @@ class ExplicitMDP:
     trans_start: np.ndarray
     succ: np.ndarray
     prob: np.ndarray
-    prob_exact: tuple[Fraction, ...]
     reward: np.ndarray
     marks: np.ndarray
     round_end: np.ndarray
     trans_choice: np.ndarray
+    prob_exact: tuple[Fraction, ...] | None = None
+    prob_code: np.ndarray | None = None
+    prob_values: tuple[Fraction, ...] = (Fraction(1),)
 
     @property
     def num_choices(self) -> int:
@@ -56,6 +64,19 @@ class ExplicitMDP:
     @property
     def num_cells(self) -> int:
         return self.product.num_cells
+
+    @property
+    def deterministic(self) -> bool:
+        """Whether every choice has a single successor."""
+        return len(self.succ) == self.num_choices
+
+    def exact_prob(self, t: int) -> Fraction:
+        """The exact probability of transition ``t``."""
+        if self.prob_exact is not None:
+            return self.prob_exact[t]
+        if self.prob_code is None:
+            return Fraction(float(self.prob[t]))
+        return self.prob_values[int(self.prob_code[t])]
 
     def cell_of(self, x: int) -> int:
         return x % self.num_cells
@@ -67,6 +88,11 @@ class ExplicitMDP:
     def q_of(self, x: int) -> int:
         a = self.auto_of(x)
         return self.product.q_of(a) if self.frontier else a
+
+    def q_of_states(self) -> np.ndarray:
+        """``q`` of every state, as an array."""
+        auto = np.arange(self.num_states) // self.num_cells
+        return auto // self.product.num_frontiers if self.frontier else auto
 
     def state(self, cell: int, q: int, frontier: int | None = None) -> int:
         """The state number of (cell, q[, frontier]); a fresh round by default."""
@@ -85,90 +111,113 @@ class ExplicitMDP:
     def transitions(self, c: int) -> range:
         return range(int(self.trans_start[c]), int(self.trans_start[c + 1]))
 
+    def state_graph(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every transition as an edge ``(source state, successor)``."""
+        return self.choice_state[self.trans_choice], self.succ
+
     def reachable(self, starts) -> np.ndarray:
         """A bool mask of the states reachable from ``starts``."""
-        seen = np.zeros(self.num_states, dtype=bool)
-        stack = list(starts)
-        seen[stack] = True
-        while stack:
-            x = stack.pop()
-            for c in self.choices(x):
-                for t in self.transitions(c):
-                    y = int(self.succ[t])
-                    if not seen[y]:
-                        seen[y] = True
-                        stack.append(y)
-        return seen
+        from ethiplan.graphs import csr, reach  # noqa: PLC0415
+
+        src, dst = self.state_graph()
+        return reach(csr(src, dst, self.num_states), np.asarray(list(starts), dtype=np.int64))
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The concatenation of ``arange(s, s + k)`` for each pair, without a Python loop."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    ends = np.cumsum(counts)
+    offset = np.repeat(starts - (ends - counts), counts)
+    return offset + np.arange(total)
 
 
 def build_mdp(product: Product, *, frontier: bool, absorbing_trap: bool = True) -> ExplicitMDP:
-    """The product MDP (see the module docstring)."""
-    p, g, ldgba = product, product.pomdp, product.ldgba
-    n, A, nF = p.num_cells, p.num_physical, p.num_frontiers
+    """The product MDP (see the module docstring), with array operations.
+
+    One block of states per automaton part (``z`` or ``q``); within a block the
+    cell transitions come from the grid's :func:`~ethiplan.product.grid.transition_table`
+    and the automaton part only relabels them.
+    """
+    p, ldgba = product, product.ldgba
+    n, A = p.num_cells, p.num_physical
     autos = p.num_z if frontier else ldgba.num_states
-    # T(s, a, .) once per (cell, action); the automaton part only relabels it.
-    moves = [[sorted(g.transition(s, a).items()) for a in range(A)] for s in range(n)]
-    choice_start = [0]
-    choice_state: list[int] = []
-    choice_action: list[int] = []
-    trans_start = [0]
-    succ: list[int] = []
-    prob_exact: list[Fraction] = []
-    reward: list[float] = []
-    marks: list[int] = []
-    round_end: list[int] = []
-
-    def add(x: int, action: int, rows) -> None:
-        choice_state.append(x)
-        choice_action.append(action)
-        for y, pr, r, m, e in rows:
-            succ.append(y)
-            prob_exact.append(pr)
-            reward.append(r)
-            marks.append(m)
-            round_end.append(e)
-        trans_start.append(len(succ))
-
+    table = transition_table(p.pomdp)
+    tt_count = np.diff(table.start).reshape(n, A) if n else np.zeros((0, A), dtype=np.int64)
+    tt_total = len(table.succ)
+    # physical transitions of cell s start at table.start[s * A]; which cell each row is
+    tt_cell = np.repeat(np.arange(n), tt_count.sum(axis=1)) if n else np.zeros(0, dtype=np.int64)
+    marks_table = np.array(ldgba.marks, dtype=np.int64).reshape(ldgba.num_states, -1)
+    cells = np.arange(n, dtype=np.int64)
+    blocks = []
     for auto in range(autos):
         z = auto if frontier else p.z_of(auto, p.full)
         q = p.q_of(z)
-        trap = q in ldgba.trap
-        for s in range(n):
-            x = auto * n + s
-            if trap and absorbing_trap:
-                add(x, STOP, [(x, Fraction(1), 0.0, 0, 0)])
-            else:
-                for a in range(A):
-                    rows = []
-                    for s2, pr in moves[s][a]:
-                        z2 = int(p.next_z[z, s2])
-                        y = (z2 if frontier else p.q_of(z2)) * n + s2
-                        m = ldgba.marks[q][int(p.letter[s2])]
-                        rows.append((y, pr, float(p.reward[z, s2]), m, int(p.round_end[z, s2])))
-                    add(x, a, rows)
-                for k in range(len(p.eps_targets)):
-                    z2 = int(p.eps_next[z, k])
-                    if z2 >= 0:
-                        y = (z2 if frontier else p.q_of(z2)) * n + s
-                        add(x, A + k, [(y, Fraction(1), 0.0, 0, 0)])
-            choice_start.append(len(choice_state))
-    trans_start_arr = np.asarray(trans_start, dtype=np.int64)
-    counts = np.diff(trans_start_arr)
+        base = auto * n
+        if q in ldgba.trap and absorbing_trap:
+            x = base + cells
+            blocks.append(dict(
+                per_state=1, action=np.full(n, STOP, dtype=np.int64), counts=np.ones(n, dtype=np.int64),
+                succ=x, code=np.zeros(n, dtype=np.int64), reward=np.zeros(n), marks=np.zeros(n, dtype=np.int64),
+                round_end=np.zeros(n, dtype=bool)))
+            continue
+        eps = [k for k in range(len(p.eps_targets)) if int(p.eps_next[z, k]) >= 0]
+        e = len(eps)
+        m = A + e
+        action = np.tile(np.array(list(range(A)) + [A + k for k in eps], dtype=np.int64), n)
+        counts = np.concatenate([tt_count, np.ones((n, e), dtype=np.int64)], axis=1).reshape(-1)
+        total = tt_total + n * e
+        succ = np.empty(total, dtype=np.int64)
+        code = np.zeros(total, dtype=np.int64)
+        reward = np.zeros(total)
+        marks = np.zeros(total, dtype=np.int64)
+        round_end = np.zeros(total, dtype=bool)
+        # physical transition t of cell s lands at t + s * e; cell s's epsilon ones after them
+        phys = np.arange(tt_total) + tt_cell * e
+        s2 = table.succ
+        z2 = p.next_z[z, s2]
+        succ[phys] = (z2 if frontier else z2 // p.num_frontiers) * n + s2
+        code[phys] = table.code + 1  # code 0 is the probability 1 of STOP and epsilon choices
+        reward[phys] = p.reward[z, s2]
+        marks[phys] = marks_table[q, p.letter[s2]]
+        round_end[phys] = p.round_end[z, s2]
+        if e:
+            first = table.start[(cells + 1) * A] + cells * e
+            for j, k in enumerate(eps):
+                z2 = int(p.eps_next[z, k])
+                succ[first + j] = (z2 if frontier else p.q_of(z2)) * n + cells
+        blocks.append(dict(per_state=m, action=action, counts=counts, succ=succ, code=code,
+                           reward=reward, marks=marks, round_end=round_end))
+
+    def cat(key, dtype):
+        parts = [b[key] for b in blocks]
+        return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype=dtype)
+
+    per_state = np.repeat(np.array([b["per_state"] for b in blocks], dtype=np.int64), n)
+    choice_start = np.zeros(autos * n + 1, dtype=np.int64)
+    np.cumsum(per_state, out=choice_start[1:])
+    counts = cat("counts", np.int64)
+    trans_start = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=trans_start[1:])
+    code = cat("code", np.int64)
+    values = (Fraction(1),) + table.exact
     return ExplicitMDP(
         product=product,
         frontier=frontier,
         num_states=autos * n,
-        choice_start=np.asarray(choice_start, dtype=np.int64),
-        choice_state=np.asarray(choice_state, dtype=np.int64),
-        choice_action=np.asarray(choice_action, dtype=np.int64),
-        trans_start=trans_start_arr,
-        succ=np.asarray(succ, dtype=np.int64),
-        prob=np.asarray([float(x) for x in prob_exact], dtype=np.float64),
-        prob_exact=tuple(prob_exact),
-        reward=np.asarray(reward, dtype=np.float64),
-        marks=np.asarray(marks, dtype=np.int64),
-        round_end=np.asarray(round_end, dtype=bool),
-        trans_choice=np.repeat(np.arange(len(choice_state)), counts),
+        choice_start=choice_start,
+        choice_state=np.repeat(np.arange(autos * n, dtype=np.int64), per_state),
+        choice_action=cat("action", np.int64),
+        trans_start=trans_start,
+        succ=cat("succ", np.int64),
+        prob=np.array([float(v) for v in values])[code],
+        reward=cat("reward", np.float64),
+        marks=cat("marks", np.int64),
+        round_end=cat("round_end", bool),
+        trans_choice=np.repeat(np.arange(len(counts), dtype=np.int64), counts),
+        prob_code=code,
+        prob_values=values,
     )
 
 
@@ -178,7 +227,7 @@ def restrict(mdp: ExplicitMDP, keep: np.ndarray) -> ExplicitMDP:
     assert (per_state > 0).all(), "restrict() would leave a state without a choice"
     choices = np.flatnonzero(keep)
     counts = np.diff(mdp.trans_start)[choices]
-    trans = np.concatenate([np.arange(mdp.trans_start[c], mdp.trans_start[c + 1]) for c in choices])
+    trans = _ranges(mdp.trans_start[choices], counts)
     return ExplicitMDP(
         product=mdp.product,
         frontier=mdp.frontier,
@@ -189,9 +238,11 @@ def restrict(mdp: ExplicitMDP, keep: np.ndarray) -> ExplicitMDP:
         trans_start=np.concatenate([[0], np.cumsum(counts)]),
         succ=mdp.succ[trans],
         prob=mdp.prob[trans],
-        prob_exact=tuple(mdp.prob_exact[t] for t in trans),
         reward=mdp.reward[trans],
         marks=mdp.marks[trans],
         round_end=mdp.round_end[trans],
         trans_choice=np.repeat(np.arange(len(choices)), counts),
+        prob_exact=None if mdp.prob_exact is None else tuple(mdp.prob_exact[t] for t in trans),
+        prob_code=None if mdp.prob_code is None else mdp.prob_code[trans],
+        prob_values=mdp.prob_values,
     )

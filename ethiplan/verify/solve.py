@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ethiplan.graphs import strongly_connected_components
 from ethiplan.verify.mdp import ExplicitMDP
 
 
@@ -32,49 +31,92 @@ class EndComponent:
     choices: dict[int, tuple[int, ...]]
 
 
+def _any_per_choice(mdp: ExplicitMDP, bad_trans: np.ndarray) -> np.ndarray:
+    """Per choice: whether any of its transitions is flagged."""
+    return np.bincount(mdp.trans_choice, weights=bad_trans, minlength=mdp.num_choices) > 0
+
+
+def end_component_arrays(mdp: ExplicitMDP, states=None) -> tuple[np.ndarray, np.ndarray]:
+    """The MECs as arrays: ``(mec, inside)``.
+
+    ``mec[x]`` numbers the MEC of state ``x`` (-1 if in none); ``inside[c]``
+    says whether choice ``c`` belongs to its state's MEC (all its successors
+    in it). The refinement of BK08 Alg. 47 on the whole graph at once: drop
+    choices that leave the candidate set and states left without a choice,
+    split into SCCs, drop choices that leave their SCC, and repeat until no
+    choice is dropped.
+    """
+    from ethiplan.graphs import csr, scc_labels  # noqa: PLC0415
+
+    N = mdp.num_states
+    alive = np.ones(N, dtype=bool)
+    if states is not None:
+        alive[:] = False
+        alive[np.asarray(list(states), dtype=np.int64)] = True
+    src = mdp.choice_state[mdp.trans_choice]
+    ok = alive[mdp.choice_state] & ~_any_per_choice(mdp, ~alive[mdp.succ])
+    comp = np.zeros(N, dtype=np.int64)
+    while True:
+        # states without a choice die, and so do the choices that can enter them
+        while True:
+            count = np.bincount(mdp.choice_state[ok], minlength=N)
+            dead = alive & (count == 0)
+            if not dead.any():
+                break
+            alive &= ~dead
+            ok &= ~_any_per_choice(mdp, dead[mdp.succ])
+        t_ok = ok[mdp.trans_choice]
+        fwd = csr(src[t_ok], mdp.succ[t_ok], N)
+        bwd = csr(mdp.succ[t_ok], src[t_ok], N)
+        comp = scc_labels(fwd, bwd, alive)
+        leaves = _any_per_choice(mdp, comp[mdp.succ] != comp[src]) & ok
+        if not leaves.any():
+            break
+        ok &= ~leaves
+    mec = np.full(N, -1, dtype=np.int64)
+    if alive.any():
+        _, mec[alive] = np.unique(comp[alive], return_inverse=True)
+    return mec, ok
+
+
 def maximal_end_components(mdp: ExplicitMDP, states=None) -> list[EndComponent]:
     """The MECs of ``mdp`` (restricted to ``states`` if given)."""
-    succs = [mdp.succ[mdp.trans_start[c]:mdp.trans_start[c + 1]].tolist()
-             for c in range(mdp.num_choices)]
-    universe = set(range(mdp.num_states)) if states is None else set(states)
-    queue = [universe]
-    result: list[EndComponent] = []
-    while queue:
-        T = queue.pop()
-        while True:
-            act = {x: [c for c in mdp.choices(x) if all(y in T for y in succs[c])] for x in T}
-            dead = {x for x, cs in act.items() if not cs}
-            if not dead:
-                break
-            T = T - dead
-        if not T:
-            continue
-        edges = {x: sorted({y for c in act[x] for y in succs[c]}) for x in T}
-        comps = strongly_connected_components(sorted(T), edges.__getitem__)
-        if len(comps) == 1:
-            result.append(EndComponent(frozenset(T), {x: tuple(act[x]) for x in T}))
-        else:
-            queue.extend(set(comp) for comp in comps)
-    return result
+    mec, inside = end_component_arrays(mdp, states)
+    out: dict[int, dict[int, list[int]]] = {}
+    for x in np.flatnonzero(mec >= 0).tolist():
+        out.setdefault(int(mec[x]), {})[x] = [c for c in mdp.choices(x) if inside[c]]
+    return [EndComponent(frozenset(ch), {x: tuple(cs) for x, cs in ch.items()}) for ch in out.values()]
 
 
 def accepting_states(mdp: ExplicitMDP, mecs: list[EndComponent] | None = None) -> np.ndarray:
     """A bool mask of the states of accepting MECs (see the module docstring)."""
     ldgba = mdp.product.ldgba
     full = (1 << ldgba.num_sets) - 1
-    target = np.zeros(mdp.num_states, dtype=bool)
-    for mec in mecs if mecs is not None else maximal_end_components(mdp):
-        qs = {mdp.q_of(x) for x in mec.states}
-        if qs & ldgba.trap or not qs <= ldgba.deterministic:
-            continue
-        seen = 0
-        for cs in mec.choices.values():
-            for c in cs:
-                for t in mdp.transitions(c):
-                    seen |= int(mdp.marks[t])
-        if seen & full == full:
-            target[list(mec.states)] = True
-    return target
+    if mecs is not None:
+        mec = np.full(mdp.num_states, -1, dtype=np.int64)
+        inside = np.zeros(mdp.num_choices, dtype=bool)
+        for i, m in enumerate(mecs):
+            mec[list(m.states)] = i
+            for cs in m.choices.values():
+                inside[list(cs)] = True
+    else:
+        mec, inside = end_component_arrays(mdp)
+    k = int(mec.max()) + 1 if len(mec) else 0
+    if k == 0:
+        return np.zeros(mdp.num_states, dtype=bool)
+    q = mdp.q_of_states()
+    nq = ldgba.num_states
+    bad_q = np.array([i in ldgba.trap or i not in ldgba.deterministic for i in range(nq)])
+    member = mec >= 0
+    bad = np.bincount(mec[member], weights=bad_q[q[member]], minlength=k) > 0
+    t_in = inside[mdp.trans_choice]
+    owner = mec[mdp.choice_state[mdp.trans_choice[t_in]]]
+    marks = mdp.marks[t_in]
+    good = ~bad
+    for i in range(ldgba.num_sets):
+        if full >> i & 1:
+            good &= np.bincount(owner, weights=(marks >> i) & 1, minlength=k) > 0
+    return member & good[np.maximum(mec, 0)]
 
 
 def _can_reach(mdp: ExplicitMDP, target: np.ndarray, allowed: np.ndarray | None = None) -> np.ndarray:
@@ -82,20 +124,14 @@ def _can_reach(mdp: ExplicitMDP, target: np.ndarray, allowed: np.ndarray | None 
 
     With ``allowed`` (a choice mask) only those choices count.
     """
-    preds: list[list[int]] = [[] for _ in range(mdp.num_states)]
-    for t in range(len(mdp.succ)):
-        c = int(mdp.trans_choice[t])
-        if allowed is None or allowed[c]:
-            preds[int(mdp.succ[t])].append(int(mdp.choice_state[c]))
-    seen = target.copy()
-    stack = list(np.flatnonzero(target))
-    while stack:
-        y = stack.pop()
-        for x in preds[y]:
-            if not seen[x]:
-                seen[x] = True
-                stack.append(x)
-    return seen
+    from ethiplan.graphs import csr, reach  # noqa: PLC0415
+
+    src = mdp.choice_state[mdp.trans_choice]
+    dst = mdp.succ
+    if allowed is not None:
+        keep = allowed[mdp.trans_choice]
+        src, dst = src[keep], dst[keep]
+    return reach(csr(dst, src, mdp.num_states), np.flatnonzero(target)) | target
 
 
 def prob1_max(mdp: ExplicitMDP, target: np.ndarray) -> np.ndarray:
@@ -103,8 +139,7 @@ def prob1_max(mdp: ExplicitMDP, target: np.ndarray) -> np.ndarray:
     U = _can_reach(mdp, target)
     while True:
         # choices whose every successor stays in U
-        inside = np.ones(mdp.num_choices, dtype=bool)
-        np.logical_and.at(inside, mdp.trans_choice, U[mdp.succ])
+        inside = ~_any_per_choice(mdp, ~U[mdp.succ])
         R = _can_reach(mdp, target, allowed=inside & U[mdp.choice_state])
         R &= U
         if (R == U).all():
@@ -165,14 +200,19 @@ def _bellman(mdp: ExplicitMDP, v: np.ndarray, gamma: float) -> tuple[np.ndarray,
 
 def discounted_value_iteration(mdp: ExplicitMDP, gamma: float, tol: float = 1e-9,
                                max_iter: int = 1_000_000) -> DiscountedSolution:
-    """Value iteration to ``tol`` (sup norm of the error), then exact policy evaluation.
+    """The optimal discounted value and a greedy optimal policy with its exact value.
 
-    Stops once ``|V_k+1 - V_k| <= tol (1 - gamma) / gamma``, which bounds
-    ``|V_k+1 - V*|`` by ``tol``; the greedy policy's value is then computed
-    exactly by a linear solve, and its Bellman residual is reported.
+    With deterministic motion (one successor per choice) by policy iteration
+    (:func:`deterministic_policy_iteration`); otherwise by value iteration to
+    ``tol`` (sup norm of the error): it stops once ``|V_k+1 - V_k| <= tol (1 -
+    gamma) / gamma``, which bounds ``|V_k+1 - V*|`` by ``tol``. Either way the
+    policy is the greedy one (lowest action within 1e-9 of the best), its value
+    is computed exactly, and its Bellman residual is reported.
     """
     if not 0 <= gamma < 1:
         raise ValueError(f"the discount must lie in [0, 1), got {gamma}")
+    if mdp.deterministic:
+        return deterministic_policy_iteration(mdp, gamma)
     v = np.zeros(mdp.num_states)
     stop = tol * (1 - gamma) / max(gamma, 1e-12)
     it = 0
@@ -191,14 +231,101 @@ def discounted_value_iteration(mdp: ExplicitMDP, gamma: float, tol: float = 1e-9
                               residual=residual)
 
 
+def evaluate_deterministic(mdp: ExplicitMDP, policy: np.ndarray, gamma: float) -> np.ndarray:
+    """The discounted value of ``policy`` on a deterministic MDP, by pointer doubling.
+
+    The policy's chain is a functional graph ``x -> succ(policy[x])``. After
+    ``k`` doublings ``V(x) = acc(x) + gamma**(2**k) V(jump(x))``, where ``acc``
+    sums the first ``2**k`` discounted rewards; the remainder is dropped once
+    ``gamma**(2**k)`` is below 1e-18 of the value's bound. O(n log(1 / (1 - gamma))).
+    """
+    jump = mdp.succ[policy].astype(np.int64)
+    acc = mdp.reward[policy].astype(np.float64)
+    g = gamma
+    while g > 1e-18:
+        acc = acc + g * acc[jump]
+        jump = jump[jump]
+        g = g * g
+    return acc
+
+
+def deterministic_policy_iteration(mdp: ExplicitMDP, gamma: float, eps: float | None = None,
+                                   max_rounds: int = 10_000_000) -> DiscountedSolution:
+    """Policy iteration for a deterministic MDP, seeded by asynchronous value iteration.
+
+    Values start at a lower bound of V* with ``V <= T V`` (a self-loop
+    forever where the first choice is one, else the worst reward forever). Bellman backups are then applied only to the choices whose
+    successor rose by more than ``eps`` in the previous round, so a change
+    spreads as a wave at a cost per round proportional to the wave; values
+    only rise and stay lower bounds. The greedy policy of the result is
+    evaluated exactly (:func:`evaluate_deterministic`); where a choice still
+    improves on it, the wave restarts there. Every policy evaluated is at
+    least as good as the last, so this ends with a policy whose exact value
+    admits no improving choice: V*. ``iterations`` counts the rounds of backups.
+    """
+    from ethiplan.graphs import csr, distinct, expand  # noqa: PLC0415
+
+    N = mdp.num_states
+    if N == 0:
+        e = np.zeros(0)
+        return DiscountedSolution(e, np.zeros(0, dtype=np.int64), e, 0, gamma, 0.0)
+    r, y, owner = mdp.reward, mdp.succ, mdp.choice_state
+    scale = max(1.0, float(np.max(np.abs(r)))) / (1 - gamma)
+    eps = 1e-7 * scale if eps is None else eps
+    first = mdp.choice_start[:-1]
+    preds = csr(y, np.arange(len(y)), N)  # state -> the choices that enter it
+    stamp = np.empty(N, dtype=np.int64)
+    # a lower bound with V <= T V: a state whose first choice loops on itself
+    # is worth at least that loop forever, any other at least the worst reward forever
+    loops = y[first] == np.arange(N)
+    v = np.where(loops, r[first] / (1 - gamma), float(np.min(r)) / (1 - gamma))
+    ch = np.arange(len(y))
+    rounds = 0
+    policy = None
+    while True:
+        while len(ch) and rounds < max_rounds:
+            rounds += 1
+            q = r[ch] + gamma * v[y[ch]]
+            st = owner[ch]
+            old = v[st]
+            np.maximum.at(v, st, q)
+            moved = distinct(st[v[st] - old > eps], stamp)
+            ch = expand(preds, moved)
+        q = r + gamma * v[y]
+        best = np.maximum.reduceat(q, first)
+        candidate = greedy_policy(mdp, q, best, slack=0.0)
+        if policy is not None and np.array_equal(candidate, policy):
+            break
+        policy = candidate
+        v = evaluate_deterministic(mdp, policy, gamma)
+        q = r + gamma * v[y]
+        best = np.maximum.reduceat(q, first)
+        improving = best > v + 1e-12 * scale
+        if not improving.any() or rounds >= max_rounds:
+            break
+        # restart the wave where a choice beats the policy; values stay lower bounds
+        better = np.flatnonzero(improving)
+        v[better] = best[better]
+        ch = expand(preds, better)
+    final = greedy_policy(mdp, q, best)
+    value = v if np.array_equal(final, policy) else evaluate_deterministic(mdp, final, gamma)
+    check = np.maximum.reduceat(r + gamma * value[y], first)
+    residual = float(np.max(np.abs(check - value)))
+    return DiscountedSolution(value=value, policy=final, q=q, iterations=rounds, gamma=gamma,
+                              residual=residual)
+
+
 def greedy_policy(mdp: ExplicitMDP, q: np.ndarray, v: np.ndarray, slack: float = 1e-9) -> np.ndarray:
     """Per state the first choice (lowest action) within ``slack`` of the best."""
     good = q >= v[mdp.choice_state] - slack
     idx = np.flatnonzero(good)
-    states, first = np.unique(mdp.choice_state[idx], return_index=True)
+    # choices are sorted by state: the first good one of each state starts a run
+    owner = mdp.choice_state[idx]
+    head = np.ones(len(idx), dtype=bool)
+    head[1:] = owner[1:] != owner[:-1]
+    assert int(head.sum()) == mdp.num_states
     policy = np.empty(mdp.num_states, dtype=np.int64)
-    policy[states] = idx[first]
-    assert len(states) == mdp.num_states
+    policy[owner[head]] = idx[head]
     return policy
 
 

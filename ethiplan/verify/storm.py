@@ -57,11 +57,11 @@ def dumps_drn(
             name = "stop" if a == STOP else str(a)
             ts = list(mdp.transitions(c))
             if rewards:
-                exp = sum((mdp.prob_exact[t] * Fraction(float(mdp.reward[t])) for t in ts),
+                exp = sum((mdp.exact_prob(t) * Fraction(float(mdp.reward[t])) for t in ts),
                           Fraction(0))
                 out.append(f"\taction {name} [{repr(float(exp))}]")
             else:
                 out.append(f"\taction {name}")
             for t in ts:
-                out.append(f"\t\t{int(mdp.succ[t])} : {_number(mdp.prob_exact[t])}")
+                out.append(f"\t\t{int(mdp.succ[t])} : {_number(mdp.exact_prob(t))}")
     return "\n".join(out) + "\n"
