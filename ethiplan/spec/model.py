@@ -8,6 +8,8 @@ problem (an unknown proposition, an infeasible hard norm).
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -63,9 +65,9 @@ class Grid:
     def is_free(self, cell: Cell) -> bool:
         return self.in_bounds(cell) and self.symbol(cell) != OBSTACLE
 
-    @property
+    @functools.cached_property
     def free_cells(self) -> tuple[Cell, ...]:
-        """Free cells in row-major order: the POMDP's state numbering."""
+        """Free cells in row-major order: the POMDP's state numbering (computed once)."""
         return tuple(
             (r, c)
             for r in range(self.height)
@@ -73,9 +75,9 @@ class Grid:
             if self.rows[r][c] != OBSTACLE
         )
 
-    @property
+    @functools.cached_property
     def regions(self) -> tuple[str, ...]:
-        """Region symbols in order of first appearance (row-major)."""
+        """Region symbols in order of first appearance (row-major; computed once)."""
         seen: dict[str, None] = {}
         for row in self.rows:
             for sym in row:

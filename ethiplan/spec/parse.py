@@ -9,6 +9,8 @@ sees a Lark token, tree or exception.
 
 from __future__ import annotations
 
+import re
+
 import difflib
 import functools
 from dataclasses import dataclass
@@ -121,43 +123,31 @@ def _unquote(text: str) -> str:
     return "".join(out)
 
 
+_WORD = re.compile(r"\S+")
+
+
 def _map_rows(tok: Token, path: str, source: str) -> tuple[tuple[Tok, ...], ...]:
-    """Split a MAP_BODY token into rows of located cell tokens."""
+    """Split a MAP_BODY token into rows of located cell tokens (a line at a time)."""
     text = str(tok)
-    rows: list[list[Tok]] = []
-    current: list[Tok] = []
-    i = 1  # past the opening brace
-    line, col = tok.line, tok.column + 1
-    end = len(text) - 1  # the closing brace
-    while i < end:
-        ch = text[i]
-        if ch == "\n":
-            if current:
-                rows.append(current)
-                current = []
-            line, col, i = line + 1, 1, i + 1
-        elif ch in " \t\r\f\v":
-            i, col = i + 1, col + 1
-        else:
-            j = i
-            while j < end and not text[j].isspace():
-                j += 1
-            word = text[i:j]
+    rows: list[tuple[Tok, ...]] = []
+    for k, body in enumerate(text[1:-1].split("\n")):
+        line = tok.line + k
+        base = tok.column + 1 if k == 0 else 1  # the column of the line's first character
+        current = []
+        for m in _WORD.finditer(body):
+            word, col = m.group(), base + m.start()
             if "{" in word:
-                k = word.index("{")
                 raise SpecError(
                     "the map block is not closed before this '{'",
                     path=path,
                     source=source,
-                    location=SourceLocation(line, col + k),
+                    location=SourceLocation(line, col + word.index("{")),
                     hint="end the map with '}' on its own line before the next section",
                 )
             current.append(Tok(word, Span(line, col, line, col + len(word)), "CELL"))
-            col += j - i
-            i = j
-    if current:
-        rows.append(current)
-    return tuple(tuple(row) for row in rows)
+        if current:
+            rows.append(tuple(current))
+    return tuple(rows)
 
 
 @v_args(meta=True)

@@ -55,7 +55,8 @@ def end_component_arrays(mdp: ExplicitMDP, states=None) -> tuple[np.ndarray, np.
         alive[np.asarray(list(states), dtype=np.int64)] = True
     src = mdp.choice_state[mdp.trans_choice]
     ok = alive[mdp.choice_state] & ~_any_per_choice(mdp, ~alive[mdp.succ])
-    comp = np.zeros(N, dtype=np.int64)
+    comp = np.full(N, -1, dtype=np.int64)
+    redo = alive.copy()  # the states whose SCCs are to be (re)computed
     while True:
         # states without a choice die, and so do the choices that can enter them
         while True:
@@ -64,15 +65,25 @@ def end_component_arrays(mdp: ExplicitMDP, states=None) -> tuple[np.ndarray, np.
             if not dead.any():
                 break
             alive &= ~dead
+            if (comp[dead] >= 0).any():
+                redo |= alive & np.isin(comp, np.unique(comp[dead & (comp >= 0)]))
             ok &= ~_any_per_choice(mdp, dead[mdp.succ])
+        redo &= alive
+        if not redo.any():
+            break
         t_ok = ok[mdp.trans_choice]
         fwd = csr(src[t_ok], mdp.succ[t_ok], N)
         bwd = csr(mdp.succ[t_ok], src[t_ok], N)
-        comp = scc_labels(fwd, bwd, alive)
-        leaves = _any_per_choice(mdp, comp[mdp.succ] != comp[src]) & ok
-        if not leaves.any():
-            break
+        comp[redo] = scc_labels(fwd, bwd, redo)[redo] + int(comp.max()) + 1
+        out = comp[mdp.succ] != comp[src]
+        leaves = _any_per_choice(mdp, out) & ok
         ok &= ~leaves
+        # Dropping a choice whose transitions all leave keeps its SCC strongly
+        # connected; one with a transition inside (slip) may not: redo that SCC.
+        inner = leaves[mdp.trans_choice] & ~out
+        redo = np.zeros(N, dtype=bool)
+        if inner.any():
+            redo = alive & np.isin(comp, np.unique(comp[src[inner]]))
     mec = np.full(N, -1, dtype=np.int64)
     if alive.any():
         _, mec[alive] = np.unique(comp[alive], return_inverse=True)
