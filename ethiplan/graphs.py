@@ -66,8 +66,7 @@ def csr(src, dst, n: int):
     """The CSR ``(indptr, indices)`` of the edges ``src[i] -> dst[i]`` on nodes ``0..n-1``."""
     import numpy as np  # noqa: PLC0415
 
-    src = np.asarray(src, dtype=np.int64)
-    dst = np.asarray(dst, dtype=np.int64)
+    src, dst = np.asarray(src), np.asarray(dst)
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
     if len(src) > 1 and not (src[1:] >= src[:-1]).all():

@@ -246,7 +246,10 @@ def analyse(
             "(the motion's slip can force a violation)")
     free = discounted_value_iteration(value_mdp, gamma, tol=tol)
     free_value = float(np.mean([free.value[x] for x in init]))
-    lawful = restrict(value_mdp, preserving_choices(value_mdp, sat))
+    del free
+    # the unrestricted model is not kept: on large maps the two are most of the memory
+    lawful = restrict(value_mdp, preserving_choices(value_mdp, sat), consume=True)
+    del value_mdp
     solution = discounted_value_iteration(lawful, gamma, tol=tol)
     value = float(np.mean([solution.value[x] for x in init]))
     cycle = extract_cycle(lawful, solution.policy, init[0])

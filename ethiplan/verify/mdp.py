@@ -133,6 +133,13 @@ def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return offset + np.arange(total)
 
 
+def _probabilities(values: tuple[Fraction, ...], code: np.ndarray) -> np.ndarray:
+    """The float probability of each transition; a read-only broadcast 1.0 when all are 1."""
+    if all(v == 1 for v in values):
+        return np.broadcast_to(np.float64(1.0), code.shape)
+    return np.array([float(v) for v in values])[code]
+
+
 def build_mdp(product: Product, *, frontier: bool, absorbing_trap: bool = True) -> ExplicitMDP:
     """The product MDP (see the module docstring), with array operations.
 
@@ -150,31 +157,47 @@ def build_mdp(product: Product, *, frontier: bool, absorbing_trap: bool = True) 
     tt_cell = np.repeat(np.arange(n), tt_count.sum(axis=1)) if n else np.zeros(0, dtype=np.int64)
     marks_table = np.array(ldgba.marks, dtype=np.int64).reshape(ldgba.num_states, -1)
     cells = np.arange(n, dtype=np.int64)
-    blocks = []
+    # Per automaton part: None (an absorbing trap block) or its valid epsilon-actions.
+    plan = []
     for auto in range(autos):
         z = auto if frontier else p.z_of(auto, p.full)
+        if p.q_of(z) in ldgba.trap and absorbing_trap:
+            plan.append(None)
+        else:
+            plan.append([k for k in range(len(p.eps_targets)) if int(p.eps_next[z, k]) >= 0])
+    per_auto = np.array([1 if eps is None else A + len(eps) for eps in plan], dtype=np.int64)
+    trans_auto = np.array([n if eps is None else tt_total + n * len(eps) for eps in plan], dtype=np.int64)
+    C, T, N = int(per_auto.sum()) * n, int(trans_auto.sum()), autos * n
+    values = (Fraction(1),) + table.exact
+    # narrow dtypes: the arrays of a 300 x 300 map's product hold millions of entries
+    index = np.int32 if max(N, C, T) < 2**31 - 1 else np.int64
+    choice_start = np.zeros(N + 1, dtype=np.int64)
+    np.cumsum(np.repeat(per_auto, n), out=choice_start[1:])
+    choice_action = np.empty(C, dtype=np.int16)
+    counts = np.empty(C, dtype=np.int64)
+    succ = np.empty(T, dtype=index)
+    code = np.zeros(T, dtype=np.int8 if len(values) < 128 else np.int32)
+    reward = np.zeros(T)
+    marks = np.zeros(T, dtype=np.int32)
+    round_end = np.zeros(T, dtype=bool)
+    c0 = t0 = 0
+    for auto, eps in enumerate(plan):
+        z = auto if frontier else p.z_of(auto, p.full)
         q = p.q_of(z)
-        base = auto * n
-        if q in ldgba.trap and absorbing_trap:
-            x = base + cells
-            blocks.append(dict(
-                per_state=1, action=np.full(n, STOP, dtype=np.int64), counts=np.ones(n, dtype=np.int64),
-                succ=x, code=np.zeros(n, dtype=np.int64), reward=np.zeros(n), marks=np.zeros(n, dtype=np.int64),
-                round_end=np.zeros(n, dtype=bool)))
+        c1, t1 = c0 + int(per_auto[auto]) * n, t0 + int(trans_auto[auto])
+        if eps is None:
+            choice_action[c0:c1] = STOP
+            counts[c0:c1] = 1
+            succ[t0:t1] = auto * n + cells
+            c0, t0 = c1, t1
             continue
-        eps = [k for k in range(len(p.eps_targets)) if int(p.eps_next[z, k]) >= 0]
         e = len(eps)
-        m = A + e
-        action = np.tile(np.array(list(range(A)) + [A + k for k in eps], dtype=np.int64), n)
-        counts = np.concatenate([tt_count, np.ones((n, e), dtype=np.int64)], axis=1).reshape(-1)
-        total = tt_total + n * e
-        succ = np.empty(total, dtype=np.int64)
-        code = np.zeros(total, dtype=np.int64)
-        reward = np.zeros(total)
-        marks = np.zeros(total, dtype=np.int64)
-        round_end = np.zeros(total, dtype=bool)
+        choice_action[c0:c1] = np.tile(np.array(list(range(A)) + [A + k for k in eps]), n)
+        cview = counts[c0:c1].reshape(n, A + e)
+        cview[:, :A] = tt_count
+        cview[:, A:] = 1
         # physical transition t of cell s lands at t + s * e; cell s's epsilon ones after them
-        phys = np.arange(tt_total) + tt_cell * e
+        phys = t0 + np.arange(tt_total) + tt_cell * e
         s2 = table.succ
         z2 = p.next_z[z, s2]
         succ[phys] = (z2 if frontier else z2 // p.num_frontiers) * n + s2
@@ -183,66 +206,71 @@ def build_mdp(product: Product, *, frontier: bool, absorbing_trap: bool = True) 
         marks[phys] = marks_table[q, p.letter[s2]]
         round_end[phys] = p.round_end[z, s2]
         if e:
-            first = table.start[(cells + 1) * A] + cells * e
+            first = t0 + table.start[(cells + 1) * A] + cells * e
             for j, k in enumerate(eps):
                 z2 = int(p.eps_next[z, k])
                 succ[first + j] = (z2 if frontier else p.q_of(z2)) * n + cells
-        blocks.append(dict(per_state=m, action=action, counts=counts, succ=succ, code=code,
-                           reward=reward, marks=marks, round_end=round_end))
-
-    def cat(key, dtype):
-        parts = [b[key] for b in blocks]
-        return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype=dtype)
-
-    per_state = np.repeat(np.array([b["per_state"] for b in blocks], dtype=np.int64), n)
-    choice_start = np.zeros(autos * n + 1, dtype=np.int64)
-    np.cumsum(per_state, out=choice_start[1:])
-    counts = cat("counts", np.int64)
-    trans_start = np.zeros(len(counts) + 1, dtype=np.int64)
+        c0, t0 = c1, t1
+    trans_start = np.zeros(C + 1, dtype=np.int64)
     np.cumsum(counts, out=trans_start[1:])
-    code = cat("code", np.int64)
-    values = (Fraction(1),) + table.exact
     return ExplicitMDP(
         product=product,
         frontier=frontier,
-        num_states=autos * n,
+        num_states=N,
         choice_start=choice_start,
-        choice_state=np.repeat(np.arange(autos * n, dtype=np.int64), per_state),
-        choice_action=cat("action", np.int64),
+        choice_state=np.repeat(np.arange(N, dtype=index), np.diff(choice_start)),
+        choice_action=choice_action,
         trans_start=trans_start,
-        succ=cat("succ", np.int64),
-        prob=np.array([float(v) for v in values])[code],
-        reward=cat("reward", np.float64),
-        marks=cat("marks", np.int64),
-        round_end=cat("round_end", bool),
-        trans_choice=np.repeat(np.arange(len(counts), dtype=np.int64), counts),
+        succ=succ,
+        prob=_probabilities(values, code),
+        reward=reward,
+        marks=marks,
+        round_end=round_end,
+        trans_choice=np.repeat(np.arange(C, dtype=index), counts),
         prob_code=code,
         prob_values=values,
     )
 
 
-def restrict(mdp: ExplicitMDP, keep: np.ndarray) -> ExplicitMDP:
-    """The sub-MDP with only the choices where ``keep`` is True (each state keeps one)."""
+def restrict(mdp: ExplicitMDP, keep: np.ndarray, *, consume: bool = False) -> ExplicitMDP:
+    """The sub-MDP with only the choices where ``keep`` is True (each state keeps one).
+
+    With ``consume`` the arrays of ``mdp`` are released one by one as their
+    restricted copies are made (``mdp`` is unusable afterwards), so that the
+    two models are never held in full at once.
+    """
     per_state = np.add.reduceat(keep.astype(np.int64), mdp.choice_start[:-1])
     assert (per_state > 0).all(), "restrict() would leave a state without a choice"
     choices = np.flatnonzero(keep)
     counts = np.diff(mdp.trans_start)[choices]
-    trans = _ranges(mdp.trans_start[choices], counts)
+    trans = choices if mdp.deterministic else _ranges(mdp.trans_start[choices], counts)
+
+    def take(name: str, rows: np.ndarray):
+        old = getattr(mdp, name)
+        if old is None:
+            return None
+        if old.ndim == 1 and len(old) and old.strides[0] == 0:  # a broadcast constant
+            new = np.broadcast_to(old[:1], rows.shape)
+        else:
+            new = old[rows]
+        if consume:
+            object.__setattr__(mdp, name, None)
+        return new
+
+    index = mdp.trans_choice.dtype
+    if consume:
+        for name in ("trans_start", "trans_choice", "choice_start"):
+            object.__setattr__(mdp, name, None)
+    fields = {name: take(name, choices) for name in ("choice_state", "choice_action")}
+    fields |= {name: take(name, trans) for name in ("succ", "prob", "reward", "marks", "round_end", "prob_code")}
     return ExplicitMDP(
         product=mdp.product,
         frontier=mdp.frontier,
         num_states=mdp.num_states,
         choice_start=np.concatenate([[0], np.cumsum(per_state)]),
-        choice_state=mdp.choice_state[choices],
-        choice_action=mdp.choice_action[choices],
         trans_start=np.concatenate([[0], np.cumsum(counts)]),
-        succ=mdp.succ[trans],
-        prob=mdp.prob[trans],
-        reward=mdp.reward[trans],
-        marks=mdp.marks[trans],
-        round_end=mdp.round_end[trans],
-        trans_choice=np.repeat(np.arange(len(choices)), counts),
+        trans_choice=np.repeat(np.arange(len(choices), dtype=index), counts),
         prob_exact=None if mdp.prob_exact is None else tuple(mdp.prob_exact[t] for t in trans),
-        prob_code=None if mdp.prob_code is None else mdp.prob_code[trans],
         prob_values=mdp.prob_values,
+        **fields,
     )

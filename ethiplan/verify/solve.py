@@ -260,6 +260,10 @@ def evaluate_deterministic(mdp: ExplicitMDP, policy: np.ndarray, gamma: float) -
     return acc
 
 
+_SLICE = 1 << 18
+"""Choices per slice of a backup round (bounds the round's temporary arrays)."""
+
+
 def deterministic_policy_iteration(mdp: ExplicitMDP, gamma: float, eps: float | None = None,
                                    max_rounds: int = 10_000_000) -> DiscountedSolution:
     """Policy iteration for a deterministic MDP, seeded by asynchronous value iteration.
@@ -284,33 +288,47 @@ def deterministic_policy_iteration(mdp: ExplicitMDP, gamma: float, eps: float | 
     scale = max(1.0, float(np.max(np.abs(r)))) / (1 - gamma)
     eps = 1e-7 * scale if eps is None else eps
     first = mdp.choice_start[:-1]
-    preds = csr(y, np.arange(len(y)), N)  # state -> the choices that enter it
+    index = np.int32 if len(y) < 2**31 - 1 else np.int64
+    preds = csr(y, np.arange(len(y), dtype=index), N)  # state -> the choices that enter it
+
+    def backup(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q = values[y]
+        q *= gamma
+        q += r
+        return q, np.maximum.reduceat(q, first)
+
     stamp = np.empty(N, dtype=np.int64)
     # a lower bound with V <= T V: a state whose first choice loops on itself
     # is worth at least that loop forever, any other at least the worst reward forever
     loops = y[first] == np.arange(N)
     v = np.where(loops, r[first] / (1 - gamma), float(np.min(r)) / (1 - gamma))
-    ch = np.arange(len(y))
+    ch = np.arange(len(y), dtype=index)
     rounds = 0
     policy = None
     while True:
         while len(ch) and rounds < max_rounds:
             rounds += 1
-            q = r[ch] + gamma * v[y[ch]]
-            st = owner[ch]
-            old = v[st]
-            np.maximum.at(v, st, q)
-            moved = distinct(st[v[st] - old > eps], stamp)
+            moved = []
+            # in slices, so that a round over every choice needs little memory
+            for lo in range(0, len(ch), _SLICE):
+                c = ch[lo:lo + _SLICE]
+                q = v[y[c]]
+                q *= gamma
+                q += r[c]
+                st = owner[c]
+                old = v[st]
+                np.maximum.at(v, st, q)
+                moved.append(st[v[st] - old > eps])
+            moved = distinct(np.concatenate(moved), stamp)
             ch = expand(preds, moved)
-        q = r + gamma * v[y]
-        best = np.maximum.reduceat(q, first)
+        q, best = backup(v)
         candidate = greedy_policy(mdp, q, best, slack=0.0)
         if policy is not None and np.array_equal(candidate, policy):
             break
         policy = candidate
+        del q
         v = evaluate_deterministic(mdp, policy, gamma)
-        q = r + gamma * v[y]
-        best = np.maximum.reduceat(q, first)
+        q, best = backup(v)
         improving = best > v + 1e-12 * scale
         if not improving.any() or rounds >= max_rounds:
             break
@@ -320,16 +338,14 @@ def deterministic_policy_iteration(mdp: ExplicitMDP, gamma: float, eps: float | 
         ch = expand(preds, better)
     final = greedy_policy(mdp, q, best)
     value = v if np.array_equal(final, policy) else evaluate_deterministic(mdp, final, gamma)
-    check = np.maximum.reduceat(r + gamma * value[y], first)
-    residual = float(np.max(np.abs(check - value)))
+    residual = float(np.max(np.abs(backup(value)[1] - value)))
     return DiscountedSolution(value=value, policy=final, q=q, iterations=rounds, gamma=gamma,
                               residual=residual)
 
 
 def greedy_policy(mdp: ExplicitMDP, q: np.ndarray, v: np.ndarray, slack: float = 1e-9) -> np.ndarray:
     """Per state the first choice (lowest action) within ``slack`` of the best."""
-    good = q >= v[mdp.choice_state] - slack
-    idx = np.flatnonzero(good)
+    idx = np.flatnonzero(q >= v[mdp.choice_state] - slack)
     # choices are sorted by state: the first good one of each state starts a run
     owner = mdp.choice_state[idx]
     head = np.ones(len(idx), dtype=bool)
