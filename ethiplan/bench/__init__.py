@@ -11,4 +11,5 @@ TOPICS = (
     "ethiplan.bench.env",
     "ethiplan.bench.train",
     "ethiplan.bench.shield",
+    "ethiplan.bench.scale",
 )

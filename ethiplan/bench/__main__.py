@@ -26,7 +26,7 @@ def machine() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ethiplan.bench", description=__doc__)
-    parser.add_argument("topics", nargs="*", help="topics to run (ltl, env, train, shield); default all")
+    parser.add_argument("topics", nargs="*", help="topics to run (ltl, env, train, shield, scale); default all")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, for a smoke run")
     parser.add_argument("--write", action="store_true", help="write docs/benchmarks.md")
     args = parser.parse_args(argv)

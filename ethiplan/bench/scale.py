@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -67,20 +66,139 @@ def spec_of(kind: str, n: int) -> str:
     return open_spec(n) if kind == "open" else street_spec(n)
 
 
-def measure_check(path: str, python: str = sys.executable, env: dict | None = None) -> dict:
-    """``ethiplan check --json PATH`` in a child: wall seconds, max RSS (MB), the optimum."""
-    t0 = time.perf_counter()
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    proc = subprocess.run([python, "-m", "ethiplan.cli", "check", "--json", path],
-                          capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - t0
-    rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    out: dict = {"seconds": wall, "max_rss_mb": rss / 1024 if rss > before else None, "rc": proc.returncode}
+def _optimum(out_text: str, err_text: str) -> dict:
     try:
-        summary = json.loads(proc.stdout)[0]
-        opt = summary.get("optimal") or {}
-        out.update(product_states=summary.get("product_states"), value=opt.get("value"),
-                   cycle=(opt.get("cycle") or {}).get("length"))
-    except (ValueError, IndexError, KeyError):
-        out["error"] = proc.stderr[-500:]
-    return out
+        summary = json.loads(out_text)[0]
+    except (ValueError, IndexError):
+        return {"error": err_text[-500:]}
+    opt = summary.get("optimal") or {}
+    return {"product_states": summary.get("product_states"), "value": opt.get("value"),
+            "cycle": (opt.get("cycle") or {}).get("length")}
+
+
+def measure(path: str, python: str = sys.executable) -> dict:
+    """``ethiplan check --json PATH`` in a child: wall and CPU seconds, peak memory (MiB), the optimum.
+
+    The child's own CPU time and peak resident memory come from ``wait4``.
+    """
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen([python, "-m", "ethiplan.cli", "check", "--json", path], stdout=out, stderr=err)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        out.seek(0)
+        err.seek(0)
+        result = _optimum(out.read(), err.read())
+    return {"seconds": wall, "cpu": usage.ru_utime + usage.ru_stime, "max_rss_mb": usage.ru_maxrss / 1024,
+            "rc": proc.returncode, **result}
+
+
+def check_rows(sizes=CHECK_SIZES, folder: Path | None = None) -> list[dict]:
+    """:func:`measure` of each ``(kind, n)`` map, written to ``folder`` (a temporary one by default)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(folder or tmp)
+        for kind, n in sizes:
+            path = base / f"{kind}{n}.eth"
+            path.write_text(spec_of(kind, n))
+            rows.append({"map": kind, "n": n, **measure(str(path))})
+    return rows
+
+
+def train_rows(sizes=TRAIN_SIZES, seed: int = 0) -> list[dict]:
+    """Train on each street grid with the default options; when the greedy policy first followed the optimum."""
+    from ethiplan.compile import compile_spec  # noqa: PLC0415
+    from ethiplan.pipeline import optimum_reference, train_spec  # noqa: PLC0415
+    from ethiplan.spec import parse_spec  # noqa: PLC0415
+    from ethiplan.spec.options import resolve  # noqa: PLC0415
+
+    rows = []
+    for n in sizes:
+        compiled = compile_spec(parse_spec(street_spec(n), f"street{n}.eth"))
+        reference = optimum_reference(compiled)
+        cfg = resolve(compiled.spec.training, None, {"seed": seed, "device": "cpu"})
+        t0 = time.perf_counter()
+        result = train_spec(compiled.spec, cfg, product=compiled.product, reference=reference).result
+        rows.append({"n": n, "status": result.status, "env_steps": result.env_steps,
+                     "seconds": time.perf_counter() - t0, "solved_steps": result.solved_at_steps,
+                     "solved_seconds": result.solved_at_seconds, "optimal_length": reference.cycle_length,
+                     "best": (result.best_evaluation or {}).get("success_rate")})
+    return rows
+
+
+# ``ethiplan check`` before the array-based verifier (commit 92f6809), measured
+# once on the machine of docs/bench-scale.md with the same maps; kept for the comparison.
+BEFORE = {
+    ("street", 10): {"seconds": 1.83, "cpu": 1.26, "max_rss_mb": 52.1},
+    ("street", 20): {"seconds": 2.82, "cpu": 1.79, "max_rss_mb": 53.1},
+    ("street", 30): {"seconds": 3.00, "cpu": 1.96, "max_rss_mb": 55.7},
+    ("open", 100): {"seconds": 67.77, "cpu": 30.50, "max_rss_mb": 129.3},
+    ("open", 300): {"seconds": 1517.3, "cpu": 280.37, "max_rss_mb": 721.0},
+}
+
+
+def render(rows: list[dict], train: list[dict] | None = None, load: float | None = None) -> str:
+    lines = ["## Scale: `ethiplan check` and training against the map size", "",
+             "`ethiplan check --json` in a fresh interpreter (parse, translate, product, model check, "
+             "cycle): wall seconds, CPU seconds (user + system) and peak resident memory. Maps from "
+             "`ethiplan.bench.scale` (street grids of 3 x 3 blocks, or open; `G F (a & F b)`, "
+             "`hard G !h`, gamma 0.99). *Before* is the verifier at commit 92f6809 (recorded figures, "
+             "measured the same way on the same machine on the same day).", ""]
+    if load is not None:
+        lines += [f"Load average when the run started: {load:.1f} on {os.cpu_count()} cores; wall seconds "
+                  "grow with the load of other processes, CPU seconds much less.", ""]
+    lines += [
+             "| map | product states (reachable) | optimal cycle | wall s | CPU s | peak MiB | before: wall s | before: CPU s | before: peak MiB |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        b = BEFORE.get((r["map"], r["n"]), {})
+        fmt = lambda x, f: format(x, f) if x is not None else "-"  # noqa: E731
+        lines.append(f"| {r['map']} {r['n']} x {r['n']} | {fmt(r.get('product_states'), ',')} | "
+                     f"{fmt(r.get('cycle'), 'd')} | {r['seconds']:.2f} | {r['cpu']:.2f} | {r['max_rss_mb']:.0f} | "
+                     f"{fmt(b.get('seconds'), '.2f')} | {fmt(b.get('cpu'), '.2f')} | {fmt(b.get('max_rss_mb'), '.0f')} |")
+    if train:
+        lines += ["", "Training (`ethiplan train` defaults, seed 0) on the street grids: env steps and "
+                  "seconds until the greedy policy first followed the optimal cycle.", "",
+                  "| street grid | optimal cycle | solved at (env steps) | solved at (s) | run: env steps | run: s | status |",
+                  "|---|---:|---:|---:|---:|---:|---|"]
+        for r in train:
+            solved = r["solved_steps"] is not None
+            lines.append(f"| {r['n']} x {r['n']} | {r['optimal_length']} | "
+                         f"{format(r['solved_steps'], ',') if solved else 'not solved'} | "
+                         f"{format(r['solved_seconds'], '.0f') if solved else '-'} | {r['env_steps']:,} | "
+                         f"{r['seconds']:.0f} | {r['status']} |")
+    lines += ["", "Reproduce: `python -m ethiplan.bench scale` (`--quick`: the street grids only); "
+              "`python -m ethiplan.bench.scale --train` adds training on the street grids (minutes each)."]
+    return "\n".join(lines)
+
+
+def run(quick: bool = False) -> str:
+    """The Markdown section (``python -m ethiplan.bench scale``)."""
+    sizes = [x for x in CHECK_SIZES if x[0] == "street"] if quick else CHECK_SIZES
+    load = os.getloadavg()[0]
+    return render(check_rows(sizes), load=load)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ethiplan.bench.scale", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="the street grids only")
+    parser.add_argument("--train", action="store_true", help="also train on the street grids")
+    parser.add_argument("--train-sizes", type=int, nargs="+", default=list(TRAIN_SIZES), metavar="N")
+    parser.add_argument("--write-maps", type=Path, metavar="DIR", help="only write the maps' specs to DIR")
+    args = parser.parse_args(argv)
+    if args.write_maps:
+        args.write_maps.mkdir(parents=True, exist_ok=True)
+        for kind, n in CHECK_SIZES:
+            (args.write_maps / f"{kind}{n}.eth").write_text(spec_of(kind, n))
+        return 0
+    sizes = [x for x in CHECK_SIZES if x[0] == "street"] if args.quick else CHECK_SIZES
+    load = os.getloadavg()[0]
+    rows = check_rows(sizes)
+    train = train_rows(args.train_sizes) if args.train else None
+    print(render(rows, train, load))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
