@@ -131,32 +131,49 @@ def scc_labels(forward, backward, nodes=None):
     their part are components on their own; otherwise the forward and
     backward reach of a pivot meet in its component, and the three rest
     parts are decomposed in turn. Product MDPs have a few large components
-    and many trivial ones, which suits it.
+    and many trivial ones, which suits it. Scratch arrays are shared by all
+    parts, so a part costs time in its own size, not the graph's.
     """
     import numpy as np  # noqa: PLC0415
 
     n = len(forward[0]) - 1
     label = np.full(n, -1, dtype=np.int64)
-    inside = np.ones(n, dtype=bool) if nodes is None else np.asarray(nodes, dtype=bool).copy()
+    inside = np.ones(n, dtype=bool) if nodes is None else np.asarray(nodes, dtype=bool)
     part = np.full(n, -1, dtype=np.int64)
-    todo = [np.flatnonzero(inside)]
+    local = np.zeros(n, dtype=np.int64)
+    stamp = np.empty(n, dtype=np.int64)
+    mark_f = np.full(n, -1, dtype=np.int64)
+    mark_b = np.full(n, -1, dtype=np.int64)
+    edge_ids = (forward[0], np.arange(len(forward[1])))
     src_f = np.repeat(np.arange(n), np.diff(forward[0]))
-    next_label = 0
-    next_part = 0
+
+    def search(graph, pivot, pid, mark):
+        mark[pivot] = pid
+        frontier, found = pivot, [pivot]
+        while len(frontier):
+            nxt = expand(graph, frontier)
+            nxt = nxt[(part[nxt] == pid) & (mark[nxt] != pid)]
+            nxt = distinct(nxt, stamp)
+            mark[nxt] = pid
+            found.append(nxt)
+            frontier = nxt
+        return np.concatenate(found)
+
+    todo = [np.flatnonzero(inside)]
+    next_label = next_part = 0
     while todo:
         S = todo.pop()
-        if len(S) == 0:
-            continue
-        part[S] = next_part
         pid = next_part
         next_part += 1
+        part[S] = pid
         # trimming: a few rounds of removing nodes with no in- or out-edge inside the part
         for _ in range(8):
-            e_src = expand((forward[0], np.arange(len(forward[1]))), S)
-            u, v = src_f[e_src], forward[1][e_src]
+            local[S] = np.arange(len(S))
+            e = expand(edge_ids, S)
+            u, v = src_f[e], forward[1][e]
             keep = (part[v] == pid) & (u != v)
-            out_deg = np.bincount(u[keep], minlength=n)[S]
-            in_deg = np.bincount(v[keep], minlength=n)[S]
+            out_deg = np.bincount(local[u[keep]], minlength=len(S))
+            in_deg = np.bincount(local[v[keep]], minlength=len(S))
             trivial = (out_deg == 0) | (in_deg == 0)
             if not trivial.any():
                 break
@@ -169,17 +186,14 @@ def scc_labels(forward, backward, nodes=None):
                 break
         if len(S) == 0:
             continue
-        allowed = part == pid
-        pivot = S[:1]
-        F = reach(forward, pivot, allowed)
-        B = reach(backward, pivot, allowed)
-        comp = F & B
+        F = search(forward, S[:1], pid, mark_f)
+        B = search(backward, S[:1], pid, mark_b)
+        comp = B[mark_f[B] == pid]
         label[comp] = next_label
         next_label += 1
         part[comp] = -1
-        for rest in (F & ~B, B & ~F, allowed & ~F & ~B):
-            idx = np.flatnonzero(rest)
-            if len(idx):
-                part[idx] = -2  # queued; relabelled when popped
-                todo.append(idx)
+        for rest in (F[mark_b[F] != pid], B[mark_f[B] != pid], S[(mark_f[S] != pid) & (mark_b[S] != pid)]):
+            if len(rest):
+                part[rest] = -2  # queued; renumbered when its turn comes
+                todo.append(rest)
     return label

@@ -146,8 +146,9 @@ def render(rows: list[dict], train: list[dict] | None = None, load: float | None
              "`hard G !h`, gamma 0.99). *Before* is the verifier at commit 92f6809 (recorded figures, "
              "measured the same way on the same machine on the same day).", ""]
     if load is not None:
-        lines += [f"Load average when the run started: {load:.1f} on {os.cpu_count()} cores; wall seconds "
-                  "grow with the load of other processes, CPU seconds much less.", ""]
+        shared = " (a shared machine: other jobs were running)" if load > (os.cpu_count() or 1) else ""
+        lines += [f"Load average when the run started: {load:.1f} on {os.cpu_count()} cores{shared}; wall "
+                  "seconds grow with the load of other processes, CPU seconds much less.", ""]
     lines += [
              "| map | product states (reachable) | optimal cycle | wall s | CPU s | peak MiB | before: wall s | before: CPU s | before: peak MiB |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -157,6 +158,11 @@ def render(rows: list[dict], train: list[dict] | None = None, load: float | None
         lines.append(f"| {r['map']} {r['n']} x {r['n']} | {fmt(r.get('product_states'), ',')} | "
                      f"{fmt(r.get('cycle'), 'd')} | {r['seconds']:.2f} | {r['cpu']:.2f} | {r['max_rss_mb']:.0f} | "
                      f"{fmt(b.get('seconds'), '.2f')} | {fmt(b.get('cpu'), '.2f')} | {fmt(b.get('max_rss_mb'), '.0f')} |")
+    lines += ["", "How it grows: every stage is a pass of array operations over the product's states and "
+              "choices (linear), plus Python overhead per round of the graph searches and of the value "
+              "waves, whose number of rounds grows with the map's diameter and the optimal cycle's length, "
+              "not with its area. Below about 30 x 30 the interpreter's start and imports dominate. "
+              "Slip (not in this table) still solves by value iteration, a few thousand sweeps at gamma 0.99."]
     if train:
         lines += ["", "Training (`ethiplan train` defaults, seed 0) on the street grids: env steps and "
                   "seconds until the greedy policy first followed the optimal cycle.", "",
@@ -185,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="the street grids only")
     parser.add_argument("--train", action="store_true", help="also train on the street grids")
     parser.add_argument("--train-sizes", type=int, nargs="+", default=list(TRAIN_SIZES), metavar="N")
+    parser.add_argument("--write", action="store_true", help="write docs/bench-scale.md")
     parser.add_argument("--write-maps", type=Path, metavar="DIR", help="only write the maps' specs to DIR")
     args = parser.parse_args(argv)
     if args.write_maps:
@@ -196,7 +203,16 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()[0]
     rows = check_rows(sizes)
     train = train_rows(args.train_sizes) if args.train else None
-    print(render(rows, train, load))
+    section = render(rows, train, load)
+    print(section)
+    if args.write:
+        from ethiplan.bench.__main__ import machine  # noqa: PLC0415
+
+        docs = Path(__file__).resolve().parents[2] / "docs"
+        flags = " ".join(a for a in (argv if argv is not None else sys.argv[1:]) if a != "--write")
+        (docs / "bench-scale.md").write_text(
+            f"<!-- written by `python -m ethiplan.bench.scale --write {flags}` -->\n"
+            f"Machine: {machine()}\n\n{section}\n")
     return 0
 
 
