@@ -170,7 +170,7 @@ def render(rows: list[dict], train: list[dict] | None = None, load: float | None
                   "|---|---:|---:|---:|---:|---:|---|"]
         for r in train:
             solved = r["solved_steps"] is not None
-            lines.append(f"| {r['n']} x {r['n']} | {r['optimal_length']} | "
+            lines.append(f"| {r['n']} x {r['n']} | {r['optimal_length']:g} | "
                          f"{format(r['solved_steps'], ',') if solved else 'not solved'} | "
                          f"{format(r['solved_seconds'], '.0f') if solved else '-'} | {r['env_steps']:,} | "
                          f"{r['seconds']:.0f} | {r['status']} |")
@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         docs = Path(__file__).resolve().parents[2] / "docs"
         flags = " ".join(a for a in (argv if argv is not None else sys.argv[1:]) if a != "--write")
         (docs / "bench-scale.md").write_text(
-            f"<!-- written by `python -m ethiplan.bench.scale --write {flags}` -->\n"
+            f"<!-- written by `python -m ethiplan.bench.scale --write{(' ' + flags) if flags else ''}` -->\n"
             f"Machine: {machine()}\n\n{section}\n")
     return 0
 
