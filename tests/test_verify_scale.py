@@ -51,7 +51,9 @@ def reference_value_iteration(mdp: ExplicitMDP, gamma: float, tol: float = 1e-13
     while True:
         q = np.add.reduceat(mdp.prob * (mdp.reward + gamma * v[mdp.succ]), mdp.trans_start[:-1])
         new = np.maximum.reduceat(q, mdp.choice_start[:-1])
-        if np.max(np.abs(new - v)) <= tol * (1 - gamma):
+        # the error is below diff / (1 - gamma); values of size 100 move by an ulp of 1e-14 at most
+        floor = 8 * np.finfo(float).eps * max(1.0, float(np.max(np.abs(new))))
+        if np.max(np.abs(new - v)) <= max(tol * (1 - gamma), floor):
             return new
         v = new
 

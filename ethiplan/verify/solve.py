@@ -269,8 +269,9 @@ def deterministic_policy_iteration(mdp: ExplicitMDP, gamma: float, eps: float | 
     """Policy iteration for a deterministic MDP, seeded by asynchronous value iteration.
 
     Values start at a lower bound of V* with ``V <= T V`` (a self-loop
-    forever where the first choice is one, else the worst reward forever). Bellman backups are then applied only to the choices whose
-    successor rose by more than ``eps`` in the previous round, so a change
+    forever where the first choice is one, else the worst reward forever).
+    Bellman backups are then applied only to the choices whose successor
+    rose by more than ``eps`` in the previous round, so a change
     spreads as a wave at a cost per round proportional to the wave; values
     only rise and stay lower bounds. The greedy policy of the result is
     evaluated exactly (:func:`evaluate_deterministic`); where a choice still
@@ -303,7 +304,7 @@ def deterministic_policy_iteration(mdp: ExplicitMDP, gamma: float, eps: float | 
     loops = y[first] == np.arange(N)
     v = np.where(loops, r[first] / (1 - gamma), float(np.min(r)) / (1 - gamma))
     ch = np.arange(len(y), dtype=index)
-    rounds = 0
+    rounds = evaluations = 0
     policy = None
     while True:
         while len(ch) and rounds < max_rounds:
@@ -324,13 +325,17 @@ def deterministic_policy_iteration(mdp: ExplicitMDP, gamma: float, eps: float | 
         q, best = backup(v)
         candidate = greedy_policy(mdp, q, best, slack=0.0)
         if policy is not None and np.array_equal(candidate, policy):
+            # the wave changed no decision: end with the policy's exact value
+            v = evaluate_deterministic(mdp, policy, gamma)
+            q, best = backup(v)
             break
         policy = candidate
         del q
         v = evaluate_deterministic(mdp, policy, gamma)
         q, best = backup(v)
         improving = best > v + 1e-12 * scale
-        if not improving.any() or rounds >= max_rounds:
+        evaluations += 1
+        if not improving.any() or rounds >= max_rounds or evaluations >= 10_000:
             break
         # restart the wave where a choice beats the policy; values stay lower bounds
         better = np.flatnonzero(improving)
