@@ -12,4 +12,5 @@ TOPICS = (
     "ethiplan.bench.train",
     "ethiplan.bench.shield",
     "ethiplan.bench.sweep",
+    "ethiplan.bench.scale",
 )
