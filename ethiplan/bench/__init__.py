@@ -11,4 +11,8 @@ TOPICS = (
     "ethiplan.bench.env",
     "ethiplan.bench.train",
     "ethiplan.bench.shield",
+    "ethiplan.bench.peers",
 )
+
+SLOW_TOPICS = ("ethiplan.bench.peers",)
+"""Topics run only when named (``python -m ethiplan.bench peers``): hours at the full budget."""

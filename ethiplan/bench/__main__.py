@@ -9,7 +9,10 @@ import platform
 import sys
 from pathlib import Path
 
-from ethiplan.bench import TOPICS
+from ethiplan.bench import SLOW_TOPICS, TOPICS
+
+# Benchmark-only extras (`pip install ethiplan[peers]`): a topic that needs a missing one is skipped.
+OPTIONAL = ("stable_baselines3", "sb3_contrib")
 
 
 def machine() -> str:
@@ -26,11 +29,11 @@ def machine() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ethiplan.bench", description=__doc__)
-    parser.add_argument("topics", nargs="*", help="topics to run (ltl, env, train, shield); default all")
+    parser.add_argument("topics", nargs="*", help="topics to run (ltl, env, train, shield, peers); default all but peers")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, for a smoke run")
     parser.add_argument("--write", action="store_true", help="write docs/benchmarks.md")
     args = parser.parse_args(argv)
-    wanted = [f"ethiplan.bench.{t}" for t in args.topics] or list(TOPICS)
+    wanted = [f"ethiplan.bench.{t}" for t in args.topics] or [t for t in TOPICS if t not in SLOW_TOPICS]
     sections = []
     for name in wanted:
         try:
@@ -40,7 +43,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"(skipping {name}: not written yet)", file=sys.stderr)
                 continue
             raise
-        section = module.run(quick=args.quick)
+        try:
+            section = module.run(quick=args.quick)
+        except ModuleNotFoundError as err:
+            if err.name in OPTIONAL:  # a benchmark-only extra that is not installed
+                print(f"(skipping {name}: {err})", file=sys.stderr)
+                continue
+            raise
         print(section, flush=True)
         sections.append((name.rsplit(".", 1)[1], section))
     if args.write:

@@ -409,16 +409,25 @@ def _run_ethiplan(spec, product, reference, cfg, judge: Judge, budget: Budget) -
         if p.event == "eval" and not solved_cpu and judge.solved(ev):
             solved_cpu.append(time.process_time() - c0)
 
-    result = train_spec(spec, cfg, product=product, reference=reference, progress=progress,
-                        stop=lambda: time.process_time() - c0 >= budget.cpu_seconds).result
+    t0 = time.perf_counter()
+    trained = train_spec(spec, cfg, product=product, reference=reference, progress=progress,
+                         stop=lambda: time.process_time() - c0 >= budget.cpu_seconds)
+    result, trainer = trained.result, trained.trainer
+    solved_at = (result.solved_at_steps, result.solved_at_seconds) if result.solved_at_steps is not None else None
+    last = trainer.last_eval or {}
+    if solved_at is None and last.get("env_steps", -1) < trainer.env_steps:
+        # The final policy, judged like the peers' final one.
+        row = trained.evaluation.run_evaluation(trainer)
+        if judge.solved(row):
+            solved_at = (trainer.env_steps, time.perf_counter() - t0)
+            solved_cpu.append(time.process_time() - c0)
+    best_row = trainer.best_row or {}
     cpu = time.process_time() - c0
-    best = (result.best_evaluation or {}).get("success_rate")
-    solved = result.solved_at_steps is not None
     return {"status": "time-limit" if result.status == "interrupted" else result.status,
-            "env_steps": result.env_steps, "seconds": result.seconds, "cpu": cpu,
-            "solved_steps": result.solved_at_steps, "solved_seconds": result.solved_at_seconds,
-            "solved_cpu": solved_cpu[0] if solved and solved_cpu else None,
-            "best": best, "settings": dict(ALGORITHM1) if cfg.num_envs == 1 else {}}
+            "env_steps": result.env_steps, "seconds": time.perf_counter() - t0, "cpu": cpu,
+            "solved_steps": solved_at[0] if solved_at else None, "solved_seconds": solved_at[1] if solved_at else None,
+            "solved_cpu": solved_cpu[0] if solved_at and solved_cpu else None,
+            "best": best_row.get("success_rate"), "settings": dict(ALGORITHM1) if cfg.num_envs == 1 else {}}
 
 
 def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) -> dict:
@@ -452,6 +461,20 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
     state = {"solved": None, "status": "budget", "best": None}
     t0, c0 = time.perf_counter(), time.process_time()
 
+    def evaluate(steps: int) -> bool:
+        """One judged evaluation at ``steps`` env steps; whether it met the criterion."""
+        rates = judge.rates(make_policy(), len(evals))
+        secs, cpu = time.perf_counter() - t0, time.process_time() - c0
+        evals.append({"env_steps": steps, "seconds": round(secs, 3), "cpu": round(cpu, 3),
+                      "success_rate": rates["success_rate"]})
+        if state["best"] is None or rates["success_rate"] > state["best"]:
+            state["best"] = rates["success_rate"]
+        if judge.solved(rates):
+            state["solved"] = (steps, secs, cpu)
+            state["status"] = "solved"
+            return True
+        return False
+
     class JudgeCallback(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
@@ -464,19 +487,11 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
             if self.num_timesteps - self.last < budget.eval_every:
                 return True
             self.last = self.num_timesteps
-            rates = judge.rates(make_policy(), len(evals))
-            secs, cpu = time.perf_counter() - t0, time.process_time() - c0
-            evals.append({"env_steps": self.num_timesteps, "seconds": round(secs, 3), "cpu": round(cpu, 3),
-                          "success_rate": rates["success_rate"]})
-            if state["best"] is None or rates["success_rate"] > state["best"]:
-                state["best"] = rates["success_rate"]
-            if judge.solved(rates):
-                state["solved"] = (self.num_timesteps, secs, cpu)
-                state["status"] = "solved"
-                return False
-            return True
+            return not evaluate(self.num_timesteps)
 
     model.learn(total_timesteps=int(budget.steps), callback=JudgeCallback())
+    if state["solved"] is None and (not evals or evals[-1]["env_steps"] < model.num_timesteps):
+        evaluate(int(model.num_timesteps))  # the final policy, as ethiplan's runs end with one
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     solved = state["solved"]
     full = {"policy": policy_name, **common, **settings}

@@ -1,0 +1,121 @@
+"""The peers benchmark's harness (ethiplan/bench/peers.py): its inputs, its judge, one row per contender.
+
+The smoke run trains every contender for a few hundred steps in this process;
+it checks the harness, not who wins. The package's normal paths never import
+stable-baselines3 or sb3-contrib.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ethiplan
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("sb3_contrib")
+
+from ethiplan.bench import peers  # noqa: E402
+
+PACKAGE = Path(ethiplan.__file__).resolve().parent
+SB3 = ("stable_baselines3", "sb3_contrib")
+
+
+def test_window_features_layout():
+    # two copies, p = 2 over 3 cells (+ padding 3), k = 2 over 2 labels, 3 actions
+    obs = np.array([[3, 1], [0, 2]])
+    labels = np.array([[0, 1], [2, 3]])
+    mask = np.array([[True, True, False], [True, False, True]])
+    x = peers.window_features(obs, labels, mask, num_cells=3, num_labels=2)
+    assert x.dtype == np.uint8 and x.shape == (2, 2 * 4 + 2 * 2 + 3)
+    assert x[0].tolist() == [0, 0, 0, 1, 0, 1, 0, 0] + [0, 0, 1, 0] + [1, 1, 0]
+    assert x[1].tolist() == [1, 0, 0, 0, 0, 0, 1, 0] + [0, 1, 1, 1] + [1, 0, 1]
+
+
+def test_step_features_and_fallback():
+    x = peers.step_features(np.array([2]), np.array([1]), np.array([[True, False]]), num_cells=3, num_labels=2)
+    assert x.tolist() == [[0, 0, 1, 1, 0, 1, 0]]
+    mask = np.array([[True, True, False], [True, True, True]])
+    assert peers.valid_or_fallback([2, 2], mask).tolist() == [peers.FALLBACK_ACTION, 2]
+
+
+class _Recorder:
+    """A stand-in SB3 model: records what it is asked and answers a fixed action sequence."""
+
+    def __init__(self, actions):
+        self.inputs, self.actions = [], list(actions)
+
+    def predict(self, x, deterministic=True, **_):
+        self.inputs.append(np.array(x))
+        return np.array([self.actions[len(self.inputs) - 1]] * len(x)), None
+
+
+def test_training_and_evaluation_inputs_agree():
+    """The training wrapper and the evaluation policy build the same input from the same steps."""
+    import gymnasium as gym
+
+    import ethiplan.envs.gym_env  # noqa: F401
+
+    spec, product, _ = peers.load("scenario1")
+    WindowObservation, _ = peers._wrappers()
+    env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3)
+    actions = [3, 3, 1, 1, 2, 0, 3, 1, 1, 1, 2, 2]
+    policy = peers.WindowPolicy(_Recorder(actions), 5, 3, product)
+    x, info = env.reset(seed=4)
+    raw = env.unwrapped._obs()
+    policy.reset({k: np.array([v]) for k, v in raw.items()}, {"action_mask": info["action_mask"][None]})
+    seen = [x]
+    for a in actions[:-1]:
+        policy.act(None, {"action_mask": info["action_mask"][None]})
+        x, _, term, trunc, info = env.step(a)
+        raw = env.unwrapped._obs()
+        policy.observe(np.array([a]), {k: np.array([v]) for k, v in raw.items()},
+                       {"epsilon": np.array([info["epsilon"]])}, np.array([term]), np.array([trunc]))
+        seen.append(x)
+    assert len(policy.model.inputs) == len(actions) - 1
+    for t, inp in enumerate(policy.model.inputs):
+        np.testing.assert_array_equal(inp[0], seen[t])
+    assert len({s.tobytes() for s in seen}) > 3  # the walk moved: the windows changed
+
+
+def test_smoke_every_contender_gives_a_row():
+    budget = peers.Budget(steps=400, cpu_seconds=6, eval_every=200)
+    records = peers.benchmark(["scenario1"], [0], budget=budget, isolate=False)
+    assert [r["contender"] for r in records] == list(peers.CONTENDERS)
+    for r in records:
+        assert r["status"] in ("budget", "time-limit", "solved"), r
+        assert r["best"] is not None, f"{r['contender']} was never judged"
+        assert 0 < r["env_steps"] <= budget.steps + 16
+    page = peers.render(records, budget)
+    for contender in peers.CONTENDERS:
+        assert f"| scenario1 | {contender} | 0/1 |" in page or f"| scenario1 | {contender} | 1/1 |" in page
+
+
+def test_no_normal_path_imports_sb3():
+    allowed = {PACKAGE / "bench" / "peers.py"}
+    offenders = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path in allowed:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{path.relative_to(PACKAGE.parent)}:{node.lineno}" for n in names
+                          if n.split(".")[0] in SB3]
+    assert not offenders, offenders
+    code = ("import sys, ethiplan, ethiplan.cli, ethiplan.pipeline, ethiplan.bench, ethiplan.bench.__main__\n"
+            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {SB3!r}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=PACKAGE.parent)
+    assert out.stdout.strip() == "[]"
+
+
+def test_unknown_contender_is_a_clear_error(capsys):
+    with pytest.raises(SystemExit):
+        peers.main(["--one", "scenario1", "ppo", "0"])
+    assert "unknown contender 'ppo'" in capsys.readouterr().err
