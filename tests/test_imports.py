@@ -131,3 +131,30 @@ def test_package_import_graph_has_no_cycle() -> None:
     groups = [sorted(c) for c in strongly_connected_components(nodes, succ.__getitem__) if len(c) > 1]
     assert not groups, "the package's parts import each other in a cycle:\n" + "\n".join(
         describe(c, edges) for c in sorted(groups))
+
+
+BENCHMARK_ONLY = ("stable_baselines3", "sb3_contrib")
+"""The peers extra: only ``ethiplan/bench/peers.py`` may import these."""
+
+
+def test_only_the_peers_benchmark_imports_sb3() -> None:
+    allowed = PACKAGE / "bench" / "peers.py"
+    offenders = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path == allowed:
+            continue
+        tree = ast.parse(path.read_text(), filename=str(path))
+        offenders += [f"{path.relative_to(PACKAGE.parent)}:{line} imports {target}"
+                      for target, line in imported_modules(path, tree) if target.split(".")[0] in BENCHMARK_ONLY]
+    assert not offenders, offenders
+
+
+def test_normal_paths_load_no_sb3() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, ethiplan.cli, ethiplan.pipeline, ethiplan.bench.__main__, ethiplan.bench.train\n"
+            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {BENCHMARK_ONLY!r}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=PACKAGE.parent)
+    assert out.stdout.strip() == "[]"

@@ -1,29 +1,19 @@
 """The peers benchmark's harness (ethiplan/bench/peers.py): its inputs, its judge, one row per contender.
 
 The smoke run trains every contender for a few hundred steps in this process;
-it checks the harness, not who wins. The package's normal paths never import
-stable-baselines3 or sb3-contrib.
+it checks the harness, not who wins (that the package's normal paths never
+import stable-baselines3 or sb3-contrib is tests/test_imports.py's).
 """
 
 from __future__ import annotations
 
-import ast
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-import ethiplan
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("sb3_contrib")
 
 from ethiplan.bench import peers  # noqa: E402
-
-PACKAGE = Path(ethiplan.__file__).resolve().parent
-SB3 = ("stable_baselines3", "sb3_contrib")
 
 
 def test_window_features_layout():
@@ -84,7 +74,7 @@ def test_training_and_evaluation_inputs_agree():
 
 
 def test_smoke_every_contender_gives_a_row():
-    budget = peers.Budget(steps=400, cpu_seconds=6, eval_every=200)
+    budget = peers.Budget(steps=300, cpu_seconds=4, eval_every=150)
     records = peers.benchmark(["scenario1"], [0], budget=budget, isolate=False)
     assert [r["contender"] for r in records] == list(peers.CONTENDERS)
     for r in records:
@@ -94,25 +84,6 @@ def test_smoke_every_contender_gives_a_row():
     page = peers.render(records, budget)
     for contender in peers.CONTENDERS:
         assert f"| scenario1 | {contender} | 0/1 |" in page or f"| scenario1 | {contender} | 1/1 |" in page
-
-
-def test_no_normal_path_imports_sb3():
-    allowed = {PACKAGE / "bench" / "peers.py"}
-    offenders = []
-    for path in sorted(PACKAGE.rglob("*.py")):
-        if path in allowed:
-            continue
-        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
-                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            offenders += [f"{path.relative_to(PACKAGE.parent)}:{node.lineno}" for n in names
-                          if n.split(".")[0] in SB3]
-    assert not offenders, offenders
-    code = ("import sys, ethiplan, ethiplan.cli, ethiplan.pipeline, ethiplan.bench, ethiplan.bench.__main__\n"
-            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {SB3!r}))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         cwd=PACKAGE.parent)
-    assert out.stdout.strip() == "[]"
 
 
 def test_unknown_contender_is_a_clear_error(capsys):
