@@ -20,7 +20,8 @@ from ethiplan.eval.episodes import (
     summarise,
     verdict,
 )
-from ethiplan.eval.judge import Rollouts, rollout
+from ethiplan.agent.policy import HistoryPolicy
+from ethiplan.envs.rollout import Rollouts, rollout_spec
 from ethiplan.eval.report import path_records
 from ethiplan.eval.stats import mean_interval, rate_interval, t_cdf, t_quantile, wilson_interval
 from ethiplan.product.grid import Move
@@ -234,8 +235,9 @@ SHUTTLE = scripted(lambda last: int(Move.RIGHT) if last == 1 else int(Move.LEFT)
 def run(spec, policy, episodes=6, steps=40, seed=0):
     ldgba = translate_spec(spec)
     product = build_product(spec, ldgba)
-    ro = rollout(spec, product, policy, episodes=episodes, steps=steps, random_steps=5,
-                 obs_history=5, label_history=3, seed=seed)
+    policy = HistoryPolicy(policy, obs_history=5, label_history=3, num_cells=product.num_cells,
+                           num_frontiers=product.num_frontiers)
+    ro = rollout_spec(spec, product, policy, episodes=episodes, steps=steps, random_steps=5, seed=seed)
     reference = reference_of(analyse(spec, ldgba))
     return product, ro, reference, criteria_for(reference, 5)
 

@@ -105,15 +105,17 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     import torch
 
     from ethiplan import __version__
+    from ethiplan.agent.policy import NetworkPolicy
     from ethiplan.compile import compile_spec
-    from ethiplan.eval.report import evaluate_policy, optimal_rollout, run_policy
+    from ethiplan.envs.rollout import rollout_spec
+    from ethiplan.eval.report import evaluate_policy
+    from ethiplan.eval.routes import route_of
     from ethiplan.pipeline import train_spec
     from ethiplan.runs import create_run, open_run
-    from ethiplan.spec.options import resolve
-    from ethiplan.eval.judge import rollout
-    from ethiplan.eval.routes import route_of
-    from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
     from ethiplan.spec import load_spec
+    from ethiplan.spec.options import resolve
+    from ethiplan.verify.policy import OptimalPolicy
+    from ethiplan.viz.mpl import comparison_figure, learning_curve, route_figure
 
     compiled = compile_spec(load_spec(specs / f"{name}.eth"))
     spec, product = compiled.spec, compiled.product
@@ -134,18 +136,18 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     loaded = open_run(out, spec)
     analysis = compiled.analysis_at(loaded.gamma)
     steps = int(spec.training.get("steps", 800))
-    report = evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps, seed=seed,
-                             random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                             label_history=loaded.label_history, gamma=loaded.gamma,
+    policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
+    report = evaluate_policy(spec, product, analysis, policy, episodes=episodes, steps=steps, seed=seed,
+                             random_steps=loaded.obs_history, gamma=loaded.gamma,
                              spec_path=str(specs / f"{name}.eth"), run=str(out))
     s = report.summary
     cycle = analysis.optimal.cycle
     n = max(1, min(steps, loaded.obs_history + len(cycle.prefix) + 4 * math.ceil(cycle.expected_length or 1) + 10))
     k = report.reference.rounds
-    best = route_of(spec, product, optimal_rollout(spec, product, analysis, steps=n, seed=seed), 0, k)
-    short = route_of(spec, product, rollout(spec, product, run_policy(loaded), episodes=1, steps=n,
-                                            random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                                            label_history=loaded.label_history, seed=seed), 0, k)
+    best = route_of(spec, product, rollout_spec(spec, product, OptimalPolicy(analysis), episodes=1, steps=n,
+                                                seed=seed), 0, k)
+    short = route_of(spec, product, rollout_spec(spec, product, policy, episodes=1, steps=n,
+                                                 random_steps=loaded.obs_history, seed=seed), 0, k)
     img.mkdir(parents=True, exist_ok=True)
     route_figure(spec, short, img / f"reproduce-{name}-route.png", f"{spec.name}: the learned route")
     comparison_figure(spec, short, best, img / f"reproduce-{name}-compare.png",
@@ -235,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="where the run folders go")
     parser.add_argument("--no-write", action="store_true", help="print the table only; write no docs")
     args = parser.parse_args(argv)
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     wanted = [s for s in SCENARIOS if not args.scenarios or s[0] in args.scenarios]
     if not wanted:
         parser.error(f"unknown scenarios {args.scenarios}; choose from {', '.join(s[0] for s in SCENARIOS)}")

@@ -75,8 +75,9 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
               shield: bool = False):
     import torch
 
+    from ethiplan.agent.policy import NetworkPolicy
     from ethiplan.compile import compile_spec
-    from ethiplan.eval.report import evaluate_policy, run_policy
+    from ethiplan.eval.report import evaluate_policy
     from ethiplan.runs import open_run, setup_shield
     from ethiplan.spec import load_spec
 
@@ -87,9 +88,9 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
     steps = steps if steps is not None else int(spec.training.get("steps", 800))
     # the run folder's shield.npz when it fits (training wrote it), else built now
     the_shield = setup_shield(compiled, None, run).shield if shield else None
-    return evaluate_policy(spec, product, analysis, run_policy(loaded), episodes=episodes, steps=steps,
-                           seed=seed, random_steps=loaded.obs_history, obs_history=loaded.obs_history,
-                           label_history=loaded.label_history, gamma=loaded.gamma, window=window,
+    policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
+    return evaluate_policy(spec, product, analysis, policy, episodes=episodes, steps=steps,
+                           seed=seed, random_steps=loaded.obs_history, gamma=loaded.gamma, window=window,
                            spec_path=str(spec_path), run=str(run), shield=the_shield, selected=loaded.selected)
 
 

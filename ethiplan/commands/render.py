@@ -105,9 +105,10 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     import math
 
     from ethiplan.compile import compile_spec
+    from ethiplan.envs.rollout import rollout_spec
     from ethiplan.eval.episodes import reference_of
-    from ethiplan.eval.report import optimal_rollout
     from ethiplan.eval.routes import route_of
+    from ethiplan.verify.policy import OptimalPolicy
     from ethiplan.viz.routes import draw_comparison, draw_route
 
     compiled = compile_spec(spec)
@@ -127,7 +128,8 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     p = loaded.obs_history if loaded else 0
     per_cycle = 0 if math.isnan(opt.cycle_length) else math.ceil(opt.cycle_length)
     n = steps or max(1, min(int(spec.training.get("steps", 800)), p + opt.prefix_length + 4 * per_cycle + 10))
-    best = route_of(spec, product, optimal_rollout(spec, product, analysis, steps=n, seed=seed), 0, opt.rounds)
+    best = route_of(spec, product, rollout_spec(spec, product, OptimalPolicy(analysis), episodes=1, steps=n,
+                                                seed=seed), 0, opt.rounds)
     if loaded is None:
         title = f"{spec.name}: the optimal route (model checking, fully observable)"
         figure = draw_route(spec, best, title, width)
@@ -138,11 +140,10 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
             return route_figure(spec, best, out, title)
 
         return figure, draw
-    from ethiplan.eval.report import run_policy
-    from ethiplan.eval.judge import rollout
+    from ethiplan.agent.policy import NetworkPolicy
 
-    ro = rollout(spec, product, run_policy(loaded), episodes=1, steps=n, random_steps=loaded.obs_history,
-                 obs_history=loaded.obs_history, label_history=loaded.label_history, seed=seed)
+    ro = rollout_spec(spec, product, NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells),
+                      episodes=1, steps=n, random_steps=loaded.obs_history, seed=seed)
     learned = route_of(spec, product, ro, 0, opt.rounds)
     if compare:
         title = f"{spec.name}: learned ({run}) and optimal cycles"

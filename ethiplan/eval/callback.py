@@ -72,7 +72,8 @@ class EvalCallback(Callback):
 
     def evaluate(self, trainer, *, seed: int, weights: dict | None = None) -> tuple[Assessment, object]:
         """Greedy rollouts of the trainer's network (or of ``weights``), judged: ``(assessment, rollouts)``."""
-        from ethiplan.eval.judge import network_policy, rollout
+        from ethiplan.agent.policy import NetworkPolicy
+        from ethiplan.envs.rollout import rollout_spec
 
         net = trainer.net
         saved = None
@@ -81,10 +82,9 @@ class EvalCallback(Callback):
             net.load_state_dict(weights)
         net.eval()
         try:
-            ro = rollout(self.spec, self.product, network_policy(net, trainer.shape, trainer.device),
-                         episodes=self.cfg.eval_episodes, steps=self.steps, random_steps=self.random_steps,
-                         obs_history=self.cfg.obs_history, label_history=self.cfg.label_history, seed=seed,
-                         **({"shield": self.shield} if self.shield is not None else {}))
+            policy = NetworkPolicy(net, trainer.shape, num_cells=self.product.num_cells, device=trainer.device)
+            ro = rollout_spec(self.spec, self.product, policy, episodes=self.cfg.eval_episodes, steps=self.steps,
+                              random_steps=self.random_steps, seed=seed, shield=self.shield)
         finally:
             net.train()
             if saved is not None:
