@@ -55,20 +55,23 @@ def test_training_and_evaluation_inputs_agree():
     WindowObservation, _ = peers._wrappers()
     env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3)
     actions = [3, 3, 1, 1, 2, 0, 3, 1, 1, 1, 2, 2]
-    policy = peers.WindowPolicy(_Recorder(actions), 5, 3, product)
+    model = _Recorder(actions)
+    policy = peers.window_policy(model, 5, 3, product)
+
+    def batch(d):
+        return {k: np.array([v]) for k, v in d.items() if k != "cell"}
+
     x, info = env.reset(seed=4)
-    raw = env.unwrapped._obs()
-    policy.reset({k: np.array([v]) for k, v in raw.items()}, {"action_mask": info["action_mask"][None]})
+    policy.reset(batch(env.unwrapped._obs()), batch(info))
     seen = [x]
     for a in actions[:-1]:
-        policy.act(None, {"action_mask": info["action_mask"][None]})
+        policy.act(None, batch(info))
         x, _, term, trunc, info = env.step(a)
-        raw = env.unwrapped._obs()
-        policy.observe(np.array([a]), {k: np.array([v]) for k, v in raw.items()},
-                       {"epsilon": np.array([info["epsilon"]])}, np.array([term]), np.array([trunc]))
+        policy.observe(np.array([a]), batch(env.unwrapped._obs()), batch(info), np.array([term]),
+                       np.array([trunc]))
         seen.append(x)
-    assert len(policy.model.inputs) == len(actions) - 1
-    for t, inp in enumerate(policy.model.inputs):
+    assert len(model.inputs) == len(actions) - 1
+    for t, inp in enumerate(model.inputs):
         np.testing.assert_array_equal(inp[0], seen[t])
     assert len({s.tobytes() for s in seen}) > 3  # the walk moved: the windows changed
 

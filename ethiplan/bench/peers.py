@@ -203,37 +203,24 @@ def _wrappers():
 # -- the peers as policies of the rollout loop ------------------------------------
 
 
-class WindowPolicy:
-    """A feed-forward SB3 model (DQN, QRDQN) on stacked inputs, as a rollout policy (greedy).
+def window_policy(model, obs_history: int, label_history: int, product):
+    """A feed-forward SB3 model (DQN, QRDQN) on stacked inputs as a greedy rollout policy.
 
-    The windows are kept here (:class:`~ethiplan.agent.history.Histories`), as
-    :class:`WindowObservation` keeps them in training.
+    The windows are :class:`~ethiplan.agent.policy.HistoryPolicy`'s, advanced as
+    ethiplan's own greedy policy advances them and as :class:`WindowObservation`
+    does in training; the model sees :func:`window_features` of them.
     """
+    from ethiplan.agent.policy import HistoryPolicy
 
-    def __init__(self, model, obs_history: int, label_history: int, product) -> None:
-        self.model, self.p, self.k = model, obs_history, label_history
-        self.num_cells, self.num_labels = _sizes(product)
-        self.hist = None
+    num_cells, num_labels = _sizes(product)
 
-    def reset(self, obs: dict, info: dict) -> None:
-        from ethiplan.agent.history import Histories
-
-        observed = np.asarray(obs["observed"])
-        self.hist = Histories(observed.shape[0], self.p, self.k, self.num_cells)
-        self.hist.reset(observed)
-
-    def act(self, obs: dict, info: dict) -> np.ndarray:
-        mask = info["action_mask"]
-        x = window_features(self.hist.obs, self.hist.labels, mask, self.num_cells, self.num_labels)
-        actions, _ = self.model.predict(x, deterministic=True)
+    def choose(obs_win, lab_win, z, mask):
+        actions, _ = model.predict(window_features(obs_win, lab_win, mask, num_cells, num_labels),
+                                   deterministic=True)
         return valid_or_fallback(actions, mask)
 
-    def observe(self, actions, obs: dict, info: dict, terminated, truncated) -> None:
-        self.hist.obs, self.hist.labels = self.hist.advance(np.asarray(obs["observed"]), np.asarray(obs["label"]),
-                                                            np.asarray(info["epsilon"]))
-        ended = np.flatnonzero(np.asarray(terminated) | np.asarray(truncated))
-        if ended.size:  # the env reset these copies: obs is the new episode's
-            self.hist.restart(ended, np.asarray(obs["observed"]))
+    return HistoryPolicy(choose, obs_history=obs_history, label_history=label_history, num_cells=num_cells,
+                         num_frontiers=product.num_frontiers)
 
 
 class RecurrentPolicy:
@@ -275,55 +262,6 @@ class RecurrentPolicy:
 # -- the judge --------------------------------------------------------------------
 
 
-def rollout_policy(spec, product, policy, *, episodes: int, steps: int, random_steps: int, seed: int):
-    """Greedy rollouts of a policy with ``reset``/``act``/``observe`` from the spec's start.
-
-    :func:`ethiplan.envs.rollout.rollout_spec` where it exists; else the same
-    loop on the same env and seeds as :func:`ethiplan.eval.judge.rollout`.
-    """
-    try:
-        from ethiplan.envs.rollout import rollout_spec
-    except ImportError:
-        rollout_spec = None
-    if rollout_spec is not None:
-        return rollout_spec(spec, product, policy, episodes=episodes, steps=steps, random_steps=random_steps,
-                            seed=seed)
-    from ethiplan.envs.batched import BatchedProductEnv
-    from ethiplan.eval.judge import Rollouts
-
-    env = BatchedProductEnv(spec, num_envs=episodes, seed=seed, random_start=False, steps=steps + 1,
-                            product=product)
-    rng = np.random.default_rng([seed, 1])
-    obs, info = env.reset()
-    policy.reset(obs, info)
-    E = episodes
-    cell, observed, q = (np.zeros((steps + 1, E), dtype=np.int64) for _ in range(3))
-    action = np.zeros((steps, E), dtype=np.int64)
-    reward = np.zeros((steps, E), dtype=np.float64)
-    flags = {k: np.zeros((steps, E), dtype=bool) for k in ("round", "accepting", "violation", "epsilon")}
-    length = np.full(E, steps, dtype=np.int64)
-    alive = np.ones(E, dtype=bool)
-    cell[0], observed[0], q[0] = info["cell"], obs["observed"], info["q"]
-    for t in range(steps):
-        mask = info["action_mask"]
-        if t < random_steps:
-            a = np.argmax(np.where(mask, rng.random(mask.shape), -1.0), axis=1)
-        else:
-            a = np.asarray(policy.act(obs, info), dtype=np.int64)
-        obs, r, term, trunc, info = env.step(a)
-        policy.observe(a, obs, info, term, trunc)
-        ended = term | trunc
-        action[t], reward[t] = a, np.where(alive, r, 0.0)
-        for k in flags:
-            flags[k][t] = info[k] & alive
-        cell[t + 1], observed[t + 1], q[t + 1] = info["final_cell"], info["final_observed"], info["final_q"]
-        length[ended & alive] = t + 1
-        alive &= ~ended
-        if not alive.any():
-            break
-    return Rollouts(cell=cell, observed=observed, q=q, action=action, reward=reward, length=length, **flags)
-
-
 class Judge:
     """Training's early-stop criterion for any policy: the criteria, steps and seeds of
     :class:`~ethiplan.eval.callback.EvalCallback` for ``options``."""
@@ -336,11 +274,12 @@ class Judge:
 
     def rates(self, policy, evaluation: int) -> dict:
         """The rates of the ``evaluation``-th (0-based) evaluation of ``policy``."""
+        from ethiplan.envs.rollout import rollout_spec
         from ethiplan.eval.episodes import assess
 
         cb = self.callback
-        ro = rollout_policy(self.spec, self.product, policy, episodes=int(self.cfg.eval_episodes), steps=cb.steps,
-                            random_steps=cb.random_steps, seed=cb.seed_of(evaluation))
+        ro = rollout_spec(self.spec, self.product, policy, episodes=int(self.cfg.eval_episodes), steps=cb.steps,
+                          random_steps=cb.random_steps, seed=cb.seed_of(evaluation))
         return assess(self.spec, self.product, ro, self.reference, cb.criteria, gamma=float(self.cfg.gamma)
                       ).summary.rates()
 
@@ -456,7 +395,7 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
             from sb3_contrib import QRDQN as Algo
         settings.setdefault("buffer_size", int(budget.steps))
         model = Algo(policy_name, WindowObservation(env, p, k), **common, **settings)
-        make_policy = lambda: WindowPolicy(model, p, k, product)  # noqa: E731
+        make_policy = lambda: window_policy(model, p, k, product)  # noqa: E731
     evals: list[dict] = []
     state = {"solved": None, "status": "budget", "best": None}
     t0, c0 = time.perf_counter(), time.process_time()
