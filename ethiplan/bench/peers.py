@@ -328,6 +328,7 @@ def run_one(spec_id: str, contender: str, seed: int, budget: Budget) -> dict:
     judge = Judge(spec, product, reference, cfg)
     if contender in ("ethiplan", "algorithm1"):
         record = _run_ethiplan(spec, product, reference, cfg, judge, budget)
+        record["settings"] = dict(ALGORITHM1) if contender == "algorithm1" else {}
     else:
         record = _run_peer(contender, spec, product, cfg, judge, budget)
     record.update(spec=spec_id, contender=contender, seed=seed, budget=asdict(budget),
@@ -366,7 +367,7 @@ def _run_ethiplan(spec, product, reference, cfg, judge: Judge, budget: Budget) -
             "env_steps": result.env_steps, "seconds": time.perf_counter() - t0, "cpu": cpu,
             "solved_steps": solved_at[0] if solved_at else None, "solved_seconds": solved_at[1] if solved_at else None,
             "solved_cpu": solved_cpu[0] if solved_at and solved_cpu else None,
-            "best": best_row.get("success_rate"), "settings": dict(ALGORITHM1) if cfg.num_envs == 1 else {}}
+            "best": best_row.get("success_rate")}
 
 
 def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) -> dict:
