@@ -13,4 +13,8 @@ TOPICS = (
     "ethiplan.bench.shield",
     "ethiplan.bench.sweep",
     "ethiplan.bench.scale",
+    "ethiplan.bench.peers",
 )
+
+SLOW_TOPICS = ("ethiplan.bench.peers",)
+"""Topics run only when named (``python -m ethiplan.bench peers``): hours at the full budget."""
