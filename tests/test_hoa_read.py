@@ -391,3 +391,30 @@ def test_run_folder_gets_a_copy_of_the_automaton(tmp_path: Path) -> None:
     again = parse_spec(spec.source, str(run / "spec.eth"))
     assert again.automaton == str(run / "tasks" / "t.hoa") and (run / "tasks" / "t.hoa").read_text() == hoa
     assert copy_automaton(load_spec(SPECS / "scenario1.eth"), run) is None
+
+
+def test_train_automaton_option_records_the_task_in_the_run_folder(tmp_path: Path) -> None:
+    """`train SPEC --automaton FILE`: the run's spec.eth names the automaton, the folder holds its copy."""
+    from agent_fixtures import CORRIDOR
+    from ethiplan.automata.imported import spec_with_automaton_file
+    from ethiplan.spec import parse_spec
+
+    spec_path = tmp_path / "corridor.eth"
+    spec_path.write_text(CORRIDOR)
+    elsewhere = tmp_path / "automata"
+    elsewhere.mkdir()
+    hoa = elsewhere / "gfab.hoa"
+    hoa.write_text(to_hoa(translate("G F (a & F b)")))
+    swapped = spec_with_automaton_file(load_spec(spec_path), hoa)
+    assert swapped.automaton == str(hoa.resolve()) and 'task automaton "gfab.hoa"' in swapped.source
+    assert swapped.grid == load_spec(spec_path).grid
+    run = tmp_path / "run"
+    res = CliRunner().invoke(app, ["train", str(spec_path), "--automaton", str(hoa), "--out", str(run),
+                                   "--max-env-steps", "200", "--envs", "4", "--plain"])
+    assert res.exit_code == 0, res.output
+    stored = (run / "spec.eth").read_text()
+    assert 'task automaton "gfab.hoa"' in stored and (run / "gfab.hoa").read_text() == hoa.read_text()
+    assert parse_spec(stored, str(run / "spec.eth")).automaton == str(run / "gfab.hoa")
+    res = CliRunner().invoke(app, ["train", str(spec_path), "--automaton", str(tmp_path / "nope.hoa"),
+                                   "--out", str(tmp_path / "run2")])
+    assert res.exit_code == 2 and "no such file" in res.stderr

@@ -35,6 +35,35 @@ def with_automaton(spec: Spec, path: str | Path) -> Spec:
     return replace(spec, automaton=str(path), task=LtlText(f'automaton "{path}"', spec.task.span))
 
 
+def spec_with_automaton_file(spec: Spec, path: str | Path) -> Spec:
+    """The spec re-read with its task line replaced by ``task automaton "NAME"`` (``train --automaton``).
+
+    Unlike :func:`with_automaton`, the spec's *text* changes too, so the run
+    folder's ``spec.eth`` records the task it was trained on: ``NAME`` is the
+    file's name, resolved beside the file now and beside ``spec.eth`` in the run
+    folder (where :func:`copy_automaton` puts the copy).
+
+    Raises:
+        HoaFormatError: the file does not exist.
+        SpecError: the rewritten spec does not parse (it always should).
+    """
+    from ethiplan.automata.hoa_read import HoaFormatError  # noqa: PLC0415
+    from ethiplan.spec import parse_spec  # noqa: PLC0415
+
+    path = Path(path)
+    if not path.is_file():
+        raise HoaFormatError("cannot read the automaton: no such file", path=str(path))
+    if '"' in path.name or "\\" in path.name:
+        raise HoaFormatError("the automaton's file name may not hold quotes or backslashes", path=str(path))
+    lines = spec.source.split("\n")
+    span = spec.task.span
+    head = lines[span.line - 1][: span.column - 1]  # "task " and whatever precedes the formula
+    tail = lines[span.end_line - 1][span.end_column - 1:]
+    lines[span.line - 1: span.end_line] = [f'{head}automaton "{path.name}"{tail}']
+    where = Path(path).resolve().parent / Path(spec.path or "spec.eth").name
+    return parse_spec("\n".join(lines), str(where))
+
+
 def copy_automaton(spec: Spec, folder: str | Path) -> Path | None:
     """Copy a ``task automaton`` file into a run folder, at the path the task names.
 

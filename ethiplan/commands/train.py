@@ -116,6 +116,11 @@ def train(
         Optional[Path], typer.Option("--resume", help="Continue the run in this folder from its checkpoint.")
     ] = None,
     plain: Annotated[bool, typer.Option("--plain", help="Plain log lines instead of the live display.")] = False,
+    automaton: Annotated[
+        Optional[Path], typer.Option("--automaton", metavar="FILE.hoa",
+                                     help="Take the task from this HOA automaton instead of the spec's task "
+                                          "(copied into the run folder; docs/hoa.md).")
+    ] = None,
     *,
     overrides: dict,
 ) -> None:
@@ -124,7 +129,7 @@ def train(
 
     require("ethiplan train", "train", "torch", "gymnasium")
     try:
-        _train(spec, out, config, resume, plain, overrides)
+        _train(spec, out, config, resume, plain, overrides, automaton)
     except EthiplanError as err:
         fail(err, 2)
     except _Interrupted as stopped:
@@ -145,7 +150,7 @@ def _interrupted(folder) -> _Interrupted:
 
 
 def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional[Path], resume: Optional[Path],
-           plain: bool, overrides: dict) -> None:
+           plain: bool, overrides: dict, automaton: Optional[Path] = None) -> None:
     import torch
 
     import ethiplan
@@ -160,6 +165,14 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
 
     yaml_options = load_yaml(config_path) if config_path is not None else {}
     given = load_spec(spec_path) if spec_path is not None else None
+    if automaton is not None:
+        if resume is not None:
+            raise RunFolderError("--automaton starts a run; a resumed run keeps the automaton it was trained with")
+        if given is None:
+            raise RunFolderError("--automaton needs a SPEC (its map, labels and norms)")
+        from ethiplan.automata.imported import spec_with_automaton_file
+
+        given = spec_with_automaton_file(given, automaton)
     resumed = folder = None
     if resume is not None:
         resumed = resume_run(resume, given, yaml_options, overrides)  # takes the folder's lock
