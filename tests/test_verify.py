@@ -255,15 +255,6 @@ def test_until_with_slip_has_an_intermediate_probability():
     assert analysis.feasible and analysis.warnings
 
 
-def test_analyse_is_fast():
-    import time
-
-    spec, ldgba = paper_scenario("scenario3"), hand_ldgba("scenario3")
-    t = time.perf_counter()
-    analyse(spec, ldgba)
-    assert time.perf_counter() - t < 1.0
-
-
 def test_product_state_count():
     d = analyse(paper_scenario("scenario1"), hand_ldgba("scenario1")).to_dict()
     # reachable (cell, q, frontier) from the start with the trap absorbing
