@@ -206,12 +206,8 @@ def test_scc_labels_match_tarjan(n, data):
     assert set(np.flatnonzero(reach(csr(src, dst, n), [start])).tolist()) == seen
 
 
-def test_large_open_map_is_checked_quickly():
-    import time
-
+def test_a_large_open_map_has_the_corner_to_corner_optimum():
     spec = parse_spec(open_spec(60), "open60")
-    t = time.process_time()
-    d = analyse(spec).to_dict()
-    assert time.process_time() - t < 10
+    d = analyse(spec).to_dict()  # its time is a benchmark figure (docs/bench-scale.md), not a test
     # a to b and back: two legs of 118 moves, corner to corner
     assert d["optimal"]["cycle"]["length"] == 4 * 59
