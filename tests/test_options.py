@@ -167,7 +167,7 @@ def test_train_help_lists_the_flags_from_the_options_table() -> None:
 def test_flags_reach_the_options(tmp_path: Path, monkeypatch) -> None:
     seen = {}
 
-    def fake_train(spec_path, out, config_path, resume, plain, overrides):
+    def fake_train(spec_path, out, config_path, resume, plain, overrides, automaton=None):
         seen.update(overrides)
 
     monkeypatch.setattr("ethiplan.commands.train._train", fake_train)
