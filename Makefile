@@ -48,8 +48,10 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
 
-# The paper's section 4: train and evaluate the four scenarios (at most 150 s of
-# training each), write docs/reproduce.md, docs/img/reproduce-*.png and the
-# README's "Reproducing the paper" table.
+# The paper's section 4: train and evaluate the four scenarios (at most 600 s of
+# training each: the 300,000-step budget and the early stop end them sooner; a
+# machine half as fast needs about 170 s for scenario2-strong), write
+# docs/reproduce.md, docs/img/reproduce-*.png and the README's "Reproducing the
+# paper" table.
 reproduce: $(STAMP)
-	$(PY) -m ethiplan.bench.reproduce --time-limit 150
+	$(PY) -m ethiplan.bench.reproduce --time-limit 600
