@@ -61,3 +61,27 @@ def corridor(text: str = CORRIDOR):
 
 def guarded():
     return parse_spec(GUARDED, "guarded.eth")
+
+
+def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_name: str = "spec.eth"):
+    """A run folder as `ethiplan train` writes it (spec, config, an untrained policy); returns the product."""
+    import torch
+
+    from ethiplan.agent.network import NetworkShape, build_network
+    from ethiplan.product.product import build_product, translate_spec
+    from ethiplan.spec import options, parse_spec
+
+    s = parse_spec(text, str(folder / "spec.eth"))
+    product = build_product(s, translate_spec(s))
+    cfg = options.resolve(s.training)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "spec.eth").write_text(text)
+    (folder / "config.yaml").write_text(options.to_yaml(cfg, {"spec": spec_name}))
+    shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(s.label_names),
+                         num_actions=product.num_actions, obs_history=cfg.obs_history,
+                         label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
+                         fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers,
+                         automaton_states=product.ldgba.num_states if aware else 0,
+                         acceptance_sets=product.num_sets if aware else 0)
+    torch.save({"net": build_network(shape, seed).state_dict(), "shape": shape.as_dict()}, folder / "policy.pt")
+    return product

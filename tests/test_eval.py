@@ -182,24 +182,11 @@ def test_spec_differences_ignore_name_comments_and_training() -> None:
 
 def make_run(folder: Path, text: str = SHUTTLE_SPEC) -> Path:
     """A run folder as `ethiplan train` writes it, with an untrained network (tests replace the policy)."""
-    import torch
+    from agent_fixtures import write_run
 
-    from ethiplan.spec import options as configmod
-    from ethiplan.agent.network import NetworkShape, build_network
-
-    s = parse_spec(text, str(folder / "spec.eth"))
-    product = build_product(s, translate_spec(s))
-    cfg = configmod.resolve(s.training)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "spec.eth").write_text(text)
-    (folder / "config.yaml").write_text(configmod.to_yaml(cfg, {"spec": "shuttle.eth"}))
+    write_run(folder, text, spec_name="shuttle.eth")
     (folder / "metrics.csv").write_text("episode,env,env_steps,updates,seconds,return,length,accepting,rounds,"
                                         "violations,epsilon\n1,0,40,0,0.1,-0.4,40,0,0,0,1.0\n")
-    shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(s.label_names),
-                         num_actions=product.num_actions, obs_history=cfg.obs_history,
-                         label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
-                         fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers)
-    torch.save({"net": build_network(shape, 0).state_dict(), "shape": shape.as_dict()}, folder / "policy.pt")
     return folder
 
 

@@ -13,32 +13,16 @@ pytest.importorskip("onnxruntime")
 pytest.importorskip("onnx")
 torch = pytest.importorskip("torch")
 
-from ethiplan.spec import options as configmod  # noqa: E402
-from ethiplan.agent.network import NetworkShape, aware_features, build_network, greedy, masked  # noqa: E402
+from ethiplan.agent.network import aware_features, greedy, masked  # noqa: E402
 from ethiplan.cli import app  # noqa: E402
-from ethiplan.product.product import build_product, translate_spec  # noqa: E402
-from ethiplan.spec import parse_spec  # noqa: E402
-from tests.agent_fixtures import GUARDED  # noqa: E402
+from tests.agent_fixtures import GUARDED, write_run  # noqa: E402
 
 # persistence-like task: the automaton has an epsilon-jump, so the mask matters
 JUMPY = GUARDED.replace("task G F (a & F b)", "task F G b | G F a")
 
 
 def make_run(folder: Path, text: str, aware: bool) -> tuple[Path, object]:
-    s = parse_spec(text, str(folder / "spec.eth"))
-    product = build_product(s, translate_spec(s))
-    cfg = configmod.resolve(s.training)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "spec.eth").write_text(text)
-    (folder / "config.yaml").write_text(configmod.to_yaml(cfg, {"spec": "x.eth"}))
-    shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(s.label_names),
-                         num_actions=product.num_actions, obs_history=cfg.obs_history,
-                         label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
-                         fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers,
-                         automaton_states=product.ldgba.num_states if aware else 0,
-                         acceptance_sets=product.num_sets if aware else 0)
-    torch.save({"net": build_network(shape, 3).state_dict(), "shape": shape.as_dict()}, folder / "policy.pt")
-    return folder, product
+    return folder, write_run(folder, text, aware=aware, seed=3, spec_name="x.eth")
 
 
 @pytest.mark.parametrize("aware", [False, True], ids=["task-unaware", "automaton-aware"])
