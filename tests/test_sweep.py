@@ -165,6 +165,17 @@ def test_a_folder_that_is_no_run_is_not_cleared(tmp_path: Path) -> None:
     assert (folder / "thesis.tex").exists()
 
 
+@pytest.mark.parametrize("left", [[".lock"], [".lock", "run.json"], [".spec.eth.tmp-999999"]])
+def test_a_run_folder_left_half_created_by_a_killed_worker_is_cleared(tmp_path: Path, left: list[str]) -> None:
+    spec = write_spec(tmp_path)
+    folder = tmp_path / "run"
+    folder.mkdir()
+    for name in left:
+        (folder / name).write_text("")
+    record = run_one(spec, 0, OPTIONS, folder, 0)
+    assert record["status"] == "finished" and (folder / "policy.pt").exists()
+
+
 # -- the command --------------------------------------------------------------------
 
 def test_help_imports_neither_ray_nor_torch() -> None:

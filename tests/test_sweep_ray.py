@@ -128,7 +128,7 @@ def _check_resume(spec: Path, out: Path, before: list[dict], seeds: int) -> None
     assert {r["id"] for r in result.new}.isdisjoint(stamps)
     after = read_records(out / "results.jsonl")
     assert sorted(r["id"] for r in after) == sorted(r.id for r in runs)  # one record each: none ran twice
-    assert all(r["status"] == "finished" for r in after)
+    assert all(r["status"] == "finished" for r in after), [(r["status"], r.get("error")) for r in after]
     assert {i: Path(result.records[i]["folder"], "policy.pt").stat().st_mtime_ns for i in stamps} == stamps
 
 

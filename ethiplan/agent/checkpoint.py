@@ -94,7 +94,8 @@ def _first_line(exc: BaseException) -> str:
     return "the file is not a torch checkpoint" if "weights_only" in text else text
 
 
-def _is_temp(name: str) -> bool:
+def is_temp(name: str) -> bool:
+    """Whether ``name`` is a temporary file of an atomic write (``.NAME.tmp-PID`` or mkstemp's)."""
     return bool(_TMP_PID.match(name) or _TMP_MKSTEMP.match(name))
 
 
@@ -363,7 +364,7 @@ class RunFolder:
             return [], False
         except OSError as exc:
             raise RunFolderError(f"{self.path}: cannot read the folder: {exc.strerror or exc}") from None
-        names = [n for n in names if n != LOCK and not _is_temp(n)]
+        names = [n for n in names if n != LOCK and not is_temp(n)]
         return names, MANIFEST in names or CHECKPOINT in names
 
     def refuse_occupied(self) -> None:

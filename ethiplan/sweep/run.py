@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ethiplan.agent import checkpoint
 from ethiplan.sweep.plan import SweepError
 
 EVAL_SEED_OFFSET = 12345
@@ -41,8 +42,9 @@ EVAL_SEED_OFFSET = 12345
 WORKER = "worker.json"
 """The file of a run folder that says which host and process run it, and which attempt this is."""
 
-RUN_FILES = {"spec.eth", "config.yaml", "metrics.csv", "eval.csv", WORKER}
-"""Files that mark a folder as a run folder, which :func:`execute` may clear."""
+RUN_FILES = set(checkpoint.FILES) | {WORKER}
+"""Files that mark a folder as a run folder, which :func:`execute` may clear: a worker killed while
+creating the folder may leave only its lock or manifest."""
 
 
 def clean(value: Any) -> Any:
@@ -92,7 +94,7 @@ def _start_folder(folder: Path) -> int:
         if not folder.is_dir():
             raise SweepError(f"{folder}: exists and is not a folder")
         names = {p.name for p in folder.iterdir()}
-        if names and not names & RUN_FILES:
+        if names and not names & RUN_FILES and not all(checkpoint.is_temp(n) for n in names):
             raise SweepError(f"{folder}: holds files but is no run folder; refusing to clear it")
         try:
             attempt = int(json.loads((folder / WORKER).read_text(encoding="utf-8")).get("attempt", 0)) + 1
