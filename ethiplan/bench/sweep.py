@@ -95,13 +95,8 @@ def _gaps(records: list[dict]) -> list[float]:
     return gaps
 
 
-def run(quick: bool = False, log=None) -> str:
-    """The Markdown section (``docs/bench-sweep.md``); a note instead when ray is not installed."""
-    import importlib.util
-
-    if importlib.util.find_spec("ray") is None:
-        return "## Sweeps (`ethiplan sweep`)\n\nNot measured: ray is not installed (`pip install 'ethiplan[sweep]'`)."
-    runs, steps = (4, 1500) if quick else (8, 8000)
+def _measure(runs: int, steps: int, quick: bool, log) -> list[str]:
+    """The lines of one measurement: ``runs`` runs of ``steps`` env steps, sequential then on Ray."""
     seeds = f"0-{runs - 1}"
     with tempfile.TemporaryDirectory(prefix="ethiplan-bench-sweep-") as tmp:
         tmp = Path(tmp)
@@ -119,13 +114,11 @@ def run(quick: bool = False, log=None) -> str:
     ratio = ray_wall / seq_wall
     ratio_warm = par["wall_seconds"] / seq["wall_seconds"]
     lines = [
-        "## Sweeps (`ethiplan sweep`)",
-        "",
-        f"{runs} short runs of `specs/scenario1.eth` (seeds {seeds}, {steps:,d} env steps each with no early stop, "
+        f"{runs} runs of `specs/scenario1.eth` (seeds {seeds}, {steps:,d} env steps each with no early stop, "
         f"then a 20-episode evaluation of the saved policy), on {CPUS} CPUs. Each row is one fresh command, timed "
         "from start to exit; the load average of the machine (1, 5, 15 min) was "
         f"{', '.join(f'{x:.1f}' for x in load_before)} before and {', '.join(f'{x:.1f}' for x in load_after)} after "
-        f"(it has {os.cpu_count()} cores: other processes were using it).",
+        f"(it has {os.cpu_count()} cores).",
         "",
         "| command | wall (s) | of which Ray start-up (s) | runs (s, from the first submit) | sum of the runs' own seconds | ratio to sequential |",
         "|---|---:|---:|---:|---:|---:|",
@@ -145,7 +138,19 @@ def run(quick: bool = False, log=None) -> str:
         f"above, a worker waited {max(gaps, default=0.0) * 1000:.0f} ms at most between the end of one run and the "
         f"start of its next ({len(gaps)} hand-overs). Starting Ray itself: {par['startup_seconds']:.1f} s in the "
         f"sweep, {overhead['startup']:.1f} s for the overhead test; it is paid once per sweep.",
-        "",
-        "Reproduce: `python -m ethiplan.bench sweep --write` (`--quick`: 4 runs of 1,500 steps).",
     ]
+    return lines
+
+
+def run(quick: bool = False, log=None) -> str:
+    """The Markdown section (``docs/bench-sweep.md``); a note instead when ray is not installed."""
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        return "## Sweeps (`ethiplan sweep`)\n\nNot measured: ray is not installed (`pip install 'ethiplan[sweep]'`)."
+    sizes = [(4, 1500)] if quick else [(8, 8000), (8, 40000)]
+    lines = ["## Sweeps (`ethiplan sweep`)", ""]
+    for runs, steps in sizes:
+        lines += [f"### {runs} runs of {steps:,d} env steps", "", *_measure(runs, steps, quick, log), ""]
+    lines.append("Reproduce: `python -m ethiplan.bench sweep --write` (`--quick`: 4 runs of 1,500 steps).")
     return "\n".join(lines)
