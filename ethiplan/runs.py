@@ -119,6 +119,7 @@ class RunHandle:
         config: ``config.yaml`` as written by the run.
         obs_history, label_history: the network's history lengths p and k.
         gamma: the run's discount.
+        eval_random_steps: random valid actions at the start of each evaluation episode (the run's option).
     """
 
     path: Path
@@ -129,6 +130,7 @@ class RunHandle:
     obs_history: int
     label_history: int
     gamma: float
+    eval_random_steps: int = DEFAULTS.eval_random_steps
 
     @cached_property
     def compiled(self) -> Compiled:
@@ -201,7 +203,8 @@ def open_run(path: str | Path, spec: Spec | None = None) -> RunHandle:
     if not 0 < gamma <= 1:
         raise RunFolderError(f"{path / CONFIG}: corrupt (gamma must lie in (0, 1], got {gamma!r})")
     handle = RunHandle(path, folder, used, trained, config, int(config.get("obs_history", DEFAULTS.obs_history)),
-                       int(config.get("label_history", DEFAULTS.label_history)), float(gamma))
+                       int(config.get("label_history", DEFAULTS.label_history)), float(gamma),
+                       int(config.get("eval_random_steps", DEFAULTS.eval_random_steps)))
     if spec is not None:
         handle.shape  # noqa: B018 -- a policy that does not fit is an error of opening, not of a later step
     return handle

@@ -209,13 +209,26 @@ def invoke(*args):
 PATH_KEYS = {"cell", "observed", "q", "action", "reward"}
 
 
+def test_random_steps_come_first_and_are_the_rollouts_own(shuttle_run) -> None:
+    path, run = shuttle_run
+    result = invoke("eval", path, "--run", run, "--episodes", 4, "--steps", 30, "--json", "--random-steps", 3)
+    assert result.exit_code in (0, 1), result.output
+    data = json.loads(result.stdout)
+    assert data["random_steps"] == 3
+    greedy = json.loads(invoke("eval", path, "--run", run, "--episodes", 4, "--steps", 30, "--json").stdout)
+    # the random prefix changes the first actions of some episode, and only through the rollout
+    assert [[s["action"] for s in p[1:4]] for p in data["paths"]] != [[s["action"] for s in p[1:4]]
+                                                                        for p in greedy["paths"]]
+    assert invoke("eval", path, "--run", run, "--random-steps", -1).exit_code == 2
+
+
 def test_eval_json_schema(shuttle_run) -> None:
     path, run = shuttle_run
     result = invoke("eval", path, "--run", run, "--episodes", 4, "--steps", 30, "--json")
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert data["passed"] is True and data["episodes"] == 4 and data["steps"] == 30
-    assert data["random_steps"] == 2  # the run's obs_history p
+    assert data["random_steps"] == 0  # the policy acts from the first step unless told otherwise
     m = data["metrics"]
     for key in ("cycles_per_episode", "satisfaction_rate", "violation_free_rate", "mean_return",
                 "discounted_return", "cycle_length", "reward_per_cycle"):

@@ -140,7 +140,7 @@ def test_render_run_and_compare(shuttle_files) -> None:
     result = CliRunner().invoke(app, ["render", str(path), "--run", str(run)])
     assert result.exit_code == 0, result.output
     assert "1. start -> a" in result.stdout and "steady cycle" in result.stdout
-    assert "first 2 steps random" in result.stdout
+    assert f"({run}, seed 0)" in result.stdout  # the policy acts from the first step: no random prefix
     result = CliRunner().invoke(app, ["render", str(path), "--compare", str(run)])
     assert result.exit_code == 0, result.output
     assert "learned cycle" in result.stdout and "optimal cycle" in result.stdout

@@ -424,6 +424,8 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
             if time.process_time() - c0 >= budget.cpu_seconds:
                 state["status"] = "time-limit"
                 return False
+            if self.num_timesteps >= budget.steps:  # on-policy learners would finish their rollout past it
+                return False
             if self.num_timesteps - self.last < budget.eval_every:
                 return True
             self.last = self.num_timesteps

@@ -129,13 +129,13 @@ def reproduce_one(name: str, paper: str, norms: str, *, specs: Path, runs: Path,
     steps = report.steps
     s = report.summary
     cycle = analysis.optimal.cycle
-    n = max(1, min(steps, loaded.obs_history + len(cycle.prefix) + 4 * math.ceil(cycle.expected_length or 1) + 10))
+    n = max(1, min(steps, loaded.eval_random_steps + len(cycle.prefix) + 4 * math.ceil(cycle.expected_length or 1) + 10))
     k = report.reference.rounds
     policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
     best = route_of(spec, product, rollout_spec(spec, product, OptimalPolicy(analysis), episodes=1, steps=n,
                                                 seed=seed), 0, k)
     short = route_of(spec, product, rollout_spec(spec, product, policy, episodes=1, steps=n,
-                                                 random_steps=loaded.obs_history, seed=seed), 0, k)
+                                                 random_steps=loaded.eval_random_steps, seed=seed), 0, k)
     img.mkdir(parents=True, exist_ok=True)
     route_figure(spec, short, img / f"reproduce-{name}-route.png", f"{spec.name}: the learned route")
     comparison_figure(spec, short, best, img / f"reproduce-{name}-compare.png",
@@ -181,8 +181,8 @@ def section(rows: list[Row], *, seed: int, episodes: int, steps_note: str, machi
         f"{wall / 60:.1f} minutes in all. Each scenario is trained with the defaults of its spec "
         "(`ethiplan train`'s, early stop once the greedy policy follows the optimal cycle) under a time limit, then "
         f"evaluated on {episodes} greedy episodes of {steps_note} from the spec's start with noisy observations "
-        "(the first p = 5 steps random), as `ethiplan eval` does. 'Satisfies the task': no hard-norm violation and "
-        "a completed cycle in every window of W steps (W = 2 x the optimal cycle + the optimal approach + p); "
+        "(the policy acting from the first step), as `ethiplan eval` does. 'Satisfies the task': no hard-norm violation and "
+        "a completed cycle in every window of W steps (W = 2 x the optimal cycle + the optimal approach); "
         "the interval is Wilson's. Areas are the map regions a cycle passes other than a and b; for the learned "
         "policy, the areas most of the evaluation's complete cycles pass (and the share of cycles that pass "
         "exactly those); its cycle length is the mean over all complete cycles. The pictures draw one "

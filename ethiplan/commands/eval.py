@@ -35,11 +35,16 @@ def eval_command(
     steps: Annotated[
         Optional[int], typer.Option("--steps", help="Steps per episode (default: the spec's training steps).")
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the rollouts (noise and the first p random steps).")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the rollouts (noise and random steps).")] = 0,
+    random_steps: Annotated[
+        Optional[int],
+        typer.Option("--random-steps", help="Random valid actions at the start of each episode before the policy "
+                     "acts (default: the run's eval_random_steps, 0 unless set).")
+    ] = None,
     window: Annotated[
         Optional[int],
         typer.Option("--window", help="W: an episode keeps satisfying the task if it completes a cycle in every "
-                     "W steps (default: 2 x the optimal cycle + the optimal approach + p)."),
+                     "W steps (default: 2 x the optimal cycle + the optimal approach + the random steps)."),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object: every metric and the paths.")] = False,
     shield: Annotated[
@@ -60,11 +65,13 @@ def eval_command(
     _positive("--episodes", episodes)
     _positive("--steps", steps)
     _positive("--window", window)
+    if random_steps is not None and random_steps < 0:
+        raise typer.BadParameter(f"must be at least 0, got {random_steps}", param_hint="'--random-steps'")
     from ethiplan.commands.extras import require
 
     require("ethiplan eval", "train", "torch")
     try:
-        report = _evaluate(spec, run, episodes, steps, seed, window, shield)
+        report = _evaluate(spec, run, episodes, steps, seed, window, shield, random_steps)
     except EthiplanError as err:
         fail(err, 2)
     if as_json:
@@ -77,7 +84,7 @@ def eval_command(
 
 
 def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], seed: int, window: Optional[int],
-              shield: bool = False):
+              shield: bool = False, random_steps: Optional[int] = None):
     import torch
 
     from ethiplan.agent.policy import NetworkPolicy
@@ -95,7 +102,8 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
     the_shield = setup_shield(compiled, None, run).shield if shield else None
     policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
     return evaluate_policy(spec, product, analysis, policy, episodes=episodes, steps=steps,
-                           seed=seed, random_steps=loaded.obs_history, gamma=loaded.gamma, window=window,
+                           seed=seed,
+                           random_steps=loaded.eval_random_steps if random_steps is None else random_steps, gamma=loaded.gamma, window=window,
                            spec_path=str(spec_path), run=str(run), shield=the_shield, selected=loaded.selected)
 
 

@@ -46,7 +46,7 @@ def render(
     ] = None,
     png: Annotated[Optional[Path], typer.Option("--png", help="Also write the figure as a PNG (matplotlib).")] = None,
     svg: Annotated[Optional[Path], typer.Option("--svg", help="Also write the figure as an SVG (matplotlib).")] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the drawn episode (observation noise, first p steps).")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the drawn episode (observation noise, random steps).")] = 0,
     steps: Annotated[
         Optional[int], typer.Option("--steps", help="Steps of the drawn episode (default: enough for a few cycles).")
     ] = None,
@@ -130,7 +130,7 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     if not analysis.feasible:
         raise EthiplanError(f"{spec.path}: no optimal route: {analysis.reason}")
     opt = reference_of(analysis)
-    p = loaded.obs_history if loaded else 0
+    p = loaded.eval_random_steps if loaded else 0
     per_cycle = 0 if math.isnan(opt.cycle_length) else math.ceil(opt.cycle_length)
     n = steps or max(1, min(int(spec.training.get("steps", 800)), p + opt.prefix_length + 4 * per_cycle + 10))
     best = route_of(spec, product, rollout_spec(spec, product, OptimalPolicy(analysis), episodes=1, steps=n,
@@ -148,7 +148,7 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
     from ethiplan.agent.policy import NetworkPolicy
 
     ro = rollout_spec(spec, product, NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells),
-                      episodes=1, steps=n, random_steps=loaded.obs_history, seed=seed)
+                      episodes=1, steps=n, random_steps=loaded.eval_random_steps, seed=seed)
     learned = route_of(spec, product, ro, 0, opt.rounds)
     if compare:
         title = f"{spec.name}: learned ({run}) and optimal cycles"
@@ -160,7 +160,8 @@ def _route_figure(spec, run: Optional[Path], optimal: bool, compare: bool, seed:
             return comparison_figure(spec, learned, best, out, title)
 
         return figure, draw
-    title = f"{spec.name}: the learned route ({run}, seed {seed}, first {loaded.obs_history} steps random)"
+    prefix = f", first {loaded.eval_random_steps} steps random" if loaded.eval_random_steps else ""
+    title = f"{spec.name}: the learned route ({run}, seed {seed}{prefix})"
     figure = draw_route(spec, learned, title, width)
 
     def draw(out: Path) -> Path:

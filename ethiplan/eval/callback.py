@@ -42,7 +42,7 @@ class EvalCallback(Callback):
     def __init__(self, spec, product, reference: Reference, options, *, folder=None, shield=None) -> None:
         self.spec, self.product, self.reference, self.cfg = spec, product, reference, options
         self.folder, self.shield = folder, shield
-        self.random_steps = int(options.obs_history)
+        self.random_steps = int(options.eval_random_steps)
         self.criteria: Criteria = criteria_for(reference, self.random_steps, tolerance=options.eval_tolerance,
                                                min_cycles=options.eval_cycles, steps=options.steps)
         self.steps = (int(options.eval_steps) if options.eval_steps > 0 else

@@ -103,6 +103,9 @@ class TrainingOptions:
                                    flag="--automaton-aware/--task-unaware")
     eval_every: int = option(5_000, "environment steps between greedy evaluations (0: none)", low=0)
     eval_episodes: int = option(20, "episodes of each greedy evaluation (from the spec's start)", low=1)
+    eval_random_steps: int = option(
+        0, "random valid actions at the start of each evaluation episode (0: the policy acts from its first step, "
+           "on padded histories; training's first p steps are random either way)", low=0)
     eval_steps: int = option(0, "steps of an evaluation episode (0: enough for eval_cycles optimal cycles)", low=0)
     eval_cycles: int = option(2, "complete task cycles an evaluation episode must show", low=1)
     eval_tolerance: float = option(0.15, "a cycle may be this much longer than the optimal one", low=0.0)

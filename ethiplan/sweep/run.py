@@ -187,7 +187,7 @@ def execute(spec_path: str | Path, seed: int, options: dict[str, Any] | None, fo
         report = evaluate_policy(spec, compiled.product, compiled.analysis_at(handle.gamma), policy,
                                  episodes=int(eval_episodes), steps=steps,
                                  seed=int(eval_seed) if eval_seed is not None else int(seed) + EVAL_SEED_OFFSET,
-                                 random_steps=handle.obs_history, gamma=handle.gamma,
+                                 random_steps=handle.eval_random_steps, gamma=handle.gamma,
                                  spec_path=str(spec_path), run=str(folder), selected=handle.selected)
     evaluation = None
     if report is not None:
