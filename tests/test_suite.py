@@ -35,3 +35,26 @@ def test_a_whole_suite_is_usable_and_covers_the_kinds(seed) -> None:
     kinds = " ".join(s.kind for s in specs)
     for word in ("G F (a & F b)", "G F d", "prohibition", "conditional", "soft", "8 actions", "slip", "0.99"):
         assert word in kinds, word
+
+
+def test_the_report_counts_a_run_solved_only_within_its_size_goal(tmp_path) -> None:
+    from ethiplan.bench.suite import report, write
+
+    (small,) = generate(3, 1, max_size=8)
+    path = write([small], tmp_path)[0]
+
+    def record(seed: int, steps: int | None, seconds: float | None, sat: float, violations: int) -> dict:
+        train = {"status": "solved" if steps else "budget", "env_steps": steps or 300_000, "solved": steps is not None,
+                 "solved_at_steps": steps, "solved_at_seconds": seconds,
+                 "best_evaluation": {"success_rate": 1.0 if steps else 0.2, "satisfaction_rate": 1.0,
+                                     "violation_free_rate": 1.0}}
+        return {"spec": str(path), "spec_name": small.name, "seed": seed, "status": "finished", "train": train,
+                "eval": {"reason": None if sat >= 0.95 else "3 of 100 episodes broke a hard norm (episodes 1, 2)",
+                         "metrics": {"satisfaction_rate": {"value": sat}, "violations": violations}}}
+
+    records = [record(0, 40_000, 20.0, 1.0, 0), record(1, 280_000, 130.0, 1.0, 0), record(2, None, None, 0.97, 3)]
+    text = report(records)
+    assert "**1/3 runs solved within their goal**" in text  # seed 1 solved, but after the 2 minutes of a small map
+    assert "saved policy kept what training reached" in text and ": 2/3" in text  # seed 2 kept 97% but broke norms
+    assert "saved policy: 3 of 100 episodes broke a hard norm;" not in text and "(episodes 1, 2)" not in text
+    assert f"| {small.name} | 0 | {small.kind} | yes | 40,000 | 20 |" in text
