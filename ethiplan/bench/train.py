@@ -127,3 +127,54 @@ def render(tp: dict | None, runs: dict, num_seeds: int = 3) -> str:
                      f"{fmt_steps} | {fmt_secs} | {per} |")
     lines += ["", "Reproduce: `python -m ethiplan.bench train` (`--quick`: scenario1, one seed)."]
     return "\n".join(lines)
+
+
+def sweep_table(records: list[dict]) -> str:
+    """The Markdown table of an ``ethiplan sweep`` over shipped specs: one row per spec, every seed's outcome.
+
+    ``records``: the latest record of each run (``results.jsonl`` through
+    :func:`ethiplan.sweep.records.latest`). The seconds are training's own,
+    evaluations included, up to the evaluation that met the criterion.
+    """
+    from ethiplan.sweep.summary import summarise
+
+    by_spec: dict[str, list[dict]] = {}
+    for r in records:
+        by_spec.setdefault(r["spec_name"], []).append(r)
+    lines = ["| spec | solved (95% CI) | env steps: median (IQR) | seconds: median (IQR) | slowest solved | "
+             "saved policy: satisfies (mean, lowest), violations | per seed: steps, seconds |",
+             "|---|---:|---:|---:|---:|---:|---|"]
+    def spread(s, fmt: str) -> str:
+        return "-" if s.median is None else f"{fmt.format(s.median)} ({fmt.format(s.q1)}-{fmt.format(s.q3)})"
+
+    def outcome(r: dict) -> str:
+        if r["status"] != "finished":
+            return f"{r['seed']}: {r['status']}"
+        t = r["train"]
+        if t["solved"]:
+            return f"{r['seed']}: {t['solved_at_steps']:,d}, {t['solved_at_seconds']:.0f} s"
+        return f"{r['seed']}: not solved ({t['status']}, {t['env_steps']:,d} steps)"
+
+    for g in summarise(records):
+        runs = sorted(by_spec[g.spec], key=lambda r: r["seed"])
+        secs = [r["train"]["solved_at_seconds"] for r in runs if r["status"] == "finished" and r["train"]["solved"]]
+        ci = "" if g.solved_low is None else f" ({g.solved_low:.0%}-{g.solved_high:.0%})"
+        sat = "-" if g.satisfaction_mean is None else f"{g.satisfaction_mean:.0%}, {g.satisfaction_min:.0%}"
+        lines.append(f"| {g.spec} | {g.solved}/{g.finished}{ci} | {spread(g.steps, '{:,.0f}')} | "
+                     f"{spread(g.seconds, '{:.1f}')} | {f'{max(secs):.1f} s' if secs else '-'} | "
+                     f"{sat}; {g.violations} | {', '.join(outcome(r) for r in runs)} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import argparse
+    import sys
+
+    from ethiplan.sweep.records import latest, read_records
+
+    parser = argparse.ArgumentParser(prog="python -m ethiplan.bench.train",
+                                     description="The table of an `ethiplan sweep` over shipped specs.")
+    parser.add_argument("results", type=Path, help="the sweep's results.jsonl")
+    args = parser.parse_args()
+    print(sweep_table(list(latest(read_records(args.results)).values())))
+    sys.exit(0)
