@@ -226,7 +226,7 @@ def _check_zip(path: Path) -> None:
 
 def new_manifest(spec_source: str, config_yaml: str) -> dict:
     """The ``run.json`` of a fresh run folder (no checkpoint yet)."""
-    from ethiplan import __version__
+    from ethiplan.version import __version__
 
     return {
         "format": MANIFEST_FORMAT,

@@ -2,7 +2,9 @@
 
 * The observation window holds the observed cells of the last ``p`` steps,
   oldest first. Positions before the episode's first observation hold the
-  padding index ``num_cells``. An epsilon-action yields no observation (eq. 8),
+  padding index ``num_cells``. With vector observations (a wrapped env's
+  ``Box``, :mod:`ethiplan.agent.sources`) the window is ``(N, p, features)``
+  and the padding is the zero vector. An epsilon-action yields no observation (eq. 8),
   so it leaves the window as it is.
 * The label window holds the last ``k`` *non-empty* label sets the agent saw,
   oldest first, as label codes (bitmasks over ``spec.label_names``); 0 is
@@ -29,7 +31,7 @@ def push_observations(window: np.ndarray, observed: np.ndarray, where: np.ndarra
     shifted[:, -1] = observed
     if where is None:
         return shifted
-    return np.where(where[:, None], shifted, window)
+    return np.where(where.reshape((-1,) + (1,) * (window.ndim - 1)), shifted, window)
 
 
 def push_labels(window: np.ndarray, label: np.ndarray) -> np.ndarray:
@@ -45,8 +47,14 @@ def push_labels(window: np.ndarray, label: np.ndarray) -> np.ndarray:
 
 
 def fresh_observations(first: np.ndarray, p: int, num_cells: int) -> np.ndarray:
-    """Observation windows of new episodes: padding, then the first observation."""
-    window = np.full((first.shape[0], p), num_cells, dtype=np.int64)
+    """Observation windows of new episodes: padding, then the first observation.
+
+    ``first`` is ``(n,)`` cell indices (padding ``num_cells``) or ``(n, features)`` vectors (padding 0).
+    """
+    if first.ndim == 1:
+        window = np.full((first.shape[0], p), num_cells, dtype=np.int64)
+    else:
+        window = np.zeros((first.shape[0], p, first.shape[1]), dtype=np.float32)
     window[:, -1] = first
     return window
 
@@ -59,13 +67,17 @@ def fresh_labels(n: int, k: int) -> np.ndarray:
 class Histories:
     """The observation and label windows of N environment copies.
 
-    Call :meth:`reset` with the first observations, then :meth:`step` after each
+    ``features`` is the length of a vector observation (0: cell indices).
+    Call :meth:`reset` with the first observations, then :meth:`advance` after each
     environment step; :attr:`obs` and :attr:`labels` are the network's inputs.
     """
 
-    def __init__(self, num_envs: int, p: int, k: int, num_cells: int) -> None:
+    def __init__(self, num_envs: int, p: int, k: int, num_cells: int, features: int = 0) -> None:
         self.p, self.k, self.num_cells = p, k, num_cells
-        self.obs = np.full((num_envs, p), num_cells, dtype=np.int64)
+        if features:
+            self.obs = np.zeros((num_envs, p, features), dtype=np.float32)
+        else:
+            self.obs = np.full((num_envs, p), num_cells, dtype=np.int64)
         self.labels = fresh_labels(num_envs, k)
 
     def reset(self, observed: np.ndarray) -> None:

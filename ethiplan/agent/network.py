@@ -16,6 +16,10 @@ Two implementation choices, both exact re-writings of Fig. 1, not approximations
   short sequences and small batches this is about 1.5x faster on a CPU than
   ``torch.nn.LSTM`` (measured: 2.8 vs 3.9 ms per batch-32 update, one thread).
 
+A wrapped env with vector observations (``Box``, :mod:`ethiplan.agent.sources`)
+replaces the embedding by a linear input layer of the same ``4 * hidden``
+gate pre-activations (``obs_features > 0``); the rest is the same network.
+
 With ``automaton_aware`` the head also gets the LDGBA state ``q`` (one-hot)
 and the accepting frontier (one bit per acceptance set): the ablation the
 paper's task-unaware agent is compared with.
@@ -47,6 +51,9 @@ class NetworkShape:
     """0 unless automaton-aware: the number of LDGBA states (one-hot q)."""
     acceptance_sets: int = 0
     """Bits of the frontier fed to the head (automaton-aware only)."""
+    obs_features: int = 0
+    """0: observations are indices ``0..num_cells-1`` (an embedding); else the length of an
+    observation vector (a linear input layer)."""
 
     @property
     def aware(self) -> bool:
@@ -91,8 +98,11 @@ class QNetwork(nn.Module):
         self.shape = shape
         H, HL = shape.obs_hidden, shape.label_hidden
         self.label_bits = max(1, shape.num_label_bits)
-        # One-hot observation x W_ih + b: an embedding row (cells, then the padding row).
-        self.obs_gates = nn.Embedding(shape.num_cells + 1, 4 * H)
+        if shape.obs_features:
+            self.obs_gates = nn.Linear(shape.obs_features, 4 * H)
+        else:
+            # One-hot observation x W_ih + b: an embedding row (cells, then the padding row).
+            self.obs_gates = nn.Embedding(shape.num_cells + 1, 4 * H)
         self.obs_w_hh = nn.Parameter(torch.empty(H, 4 * H))
         self.label_gates = nn.Linear(self.label_bits, 4 * HL)
         self.label_w_hh = nn.Parameter(torch.empty(HL, 4 * HL))
@@ -108,7 +118,8 @@ class QNetwork(nn.Module):
 
     def _init_lstm(self) -> None:
         # torch.nn.LSTM's init: U(-1/sqrt(H), 1/sqrt(H)) for every weight and bias.
-        for weight, hidden in ((self.obs_gates.weight, self.shape.obs_hidden),
+        extra = ((self.obs_gates.bias, self.shape.obs_hidden),) if self.shape.obs_features else ()
+        for weight, hidden in ((self.obs_gates.weight, self.shape.obs_hidden), *extra,
                                (self.obs_w_hh, self.shape.obs_hidden),
                                (self.label_gates.weight, self.shape.label_hidden),
                                (self.label_gates.bias, self.shape.label_hidden),
@@ -120,7 +131,8 @@ class QNetwork(nn.Module):
         """Q-values ``(B, num_actions)``.
 
         Args:
-            obs: ``(B, p)`` observed cell indices, oldest first; ``num_cells`` is padding.
+            obs: ``(B, p)`` observed cell indices, oldest first; ``num_cells`` is padding
+                (``(B, p, obs_features)`` float vectors with ``obs_features``; 0 is padding).
             labels: ``(B, k)`` label codes (bitmasks over the spec's labels), oldest
                 first; 0 is padding (only non-empty label sets enter the history).
             aware: ``(B, automaton_states + acceptance_sets)`` float features when

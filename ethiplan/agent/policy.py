@@ -7,6 +7,8 @@ step exactly as training does: with the step's last observation and label
 observation window as it is; a copy whose episode ended starts fresh windows
 from the new episode's first observation. :class:`NetworkPolicy` is the
 greedy policy of a :class:`~ethiplan.agent.network.QNetwork` over them.
+Both read the env's steps through a :class:`~ethiplan.agent.sources.Reader`
+(the grid env's by default; a wrapped env's for :func:`ethiplan.train_env`'s policies).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import torch
 
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, aware_features, greedy
+from ethiplan.agent.sources import GridReader, Reader
 from ethiplan.envs.batched import step_end
 
 Chooser = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -29,15 +32,18 @@ class HistoryPolicy:
     """A policy of the history windows: ``choose`` picks the actions (see the module docstring)."""
 
     def __init__(self, choose: Chooser, *, obs_history: int, label_history: int, num_cells: int,
-                 num_frontiers: int) -> None:
+                 num_frontiers: int, features: int = 0, reader: Reader | None = None) -> None:
         self.choose = choose
         self.obs_history, self.label_history = int(obs_history), int(label_history)
         self.num_cells, self.num_frontiers = int(num_cells), int(num_frontiers)
+        self.features = int(features)
+        self.reader = reader if reader is not None else GridReader()
         self.hist: Histories | None = None
 
     def reset(self, obs: dict, info: dict) -> None:
-        observed = obs["observed"]
-        self.hist = Histories(len(observed), self.obs_history, self.label_history, self.num_cells)
+        observed = self.reader.observed(obs, info)
+        self.hist = Histories(len(observed), self.obs_history, self.label_history, self.num_cells,
+                              features=self.features)
         self.hist.reset(observed)
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
@@ -46,26 +52,28 @@ class HistoryPolicy:
 
     def observe(self, actions, obs: dict, info: dict, terminated: np.ndarray, truncated: np.ndarray) -> None:
         end_obs, end = step_end(obs, info)
-        hist = self.hist
-        hist.obs, hist.labels = hist.advance(end_obs["observed"], end_obs["label"], end["epsilon"])
+        hist, read = self.hist, self.reader
+        hist.obs, hist.labels = hist.advance(read.observed(end_obs, end), read.label(end_obs, end), end["epsilon"])
         ended = terminated | truncated
         if ended.any():
-            hist.restart(np.flatnonzero(ended), obs["observed"])
+            hist.restart(np.flatnonzero(ended), read.observed(obs, info))
 
 
 class NetworkPolicy(HistoryPolicy):
     """The greedy policy of a Q-network (masked actions never chosen), on ``device``."""
 
-    def __init__(self, net, shape: NetworkShape, *, num_cells: int | None = None, device="cpu") -> None:
+    def __init__(self, net, shape: NetworkShape, *, num_cells: int | None = None, device="cpu",
+                 reader: Reader | None = None) -> None:
         self.net, self.shape, self.device = net, shape, device
         super().__init__(self._greedy, obs_history=shape.obs_history, label_history=shape.label_history,
                          num_cells=shape.num_cells if num_cells is None else num_cells,
-                         num_frontiers=1 << shape.acceptance_sets)
+                         num_frontiers=1 << shape.acceptance_sets, features=shape.obs_features, reader=reader)
 
     def _greedy(self, obs: np.ndarray, labels: np.ndarray, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
         device = self.device
         with torch.inference_mode():
-            o = torch.as_tensor(obs, dtype=torch.long, device=device)
+            kind = torch.float32 if self.shape.obs_features else torch.long
+            o = torch.as_tensor(obs, dtype=kind, device=device)
             lab = torch.as_tensor(labels, dtype=torch.long, device=device)
             aware = None
             if self.shape.aware:

@@ -3,14 +3,17 @@
 Transitions are written one step of all N copies at a time, so the ring is
 laid out ``(T, N)``: slot ``t % T`` of column ``e`` is copy ``e``'s ``t``-th
 step. The windows (last p observations, last k labels) are stored as int16
-arrays of the step's start and end; an n-step sample reads ``n`` consecutive
+arrays of the step's start and end (float32 vectors for an env with vector observations,
+:mod:`ethiplan.agent.sources`); an n-step sample reads ``n`` consecutive
 slots of one column by integer indexing and folds them into
 
     G = sum_{j<m} gamma^j r_j,   bootstrap from the end state of step m-1 with gamma^m,
 
-where ``m <= n`` stops at the first episode end: a *terminated* step (the
-automaton's trap) bootstraps with a constant (0, or the trap's value), a
-*truncated* one (the time limit) from its stored final window. Everything is vectorised over the batch.
+where ``m <= n`` stops at the first episode end: a *terminated* step bootstraps
+with a constant (the trap's value after a violation, else 0), a *truncated*
+one (the time limit) from its stored final window. On the grid every
+termination is the trap; a wrapped env also terminates where the run ends
+satisfied (a goal), so there the trap steps are stored apart (``trap_flags``). Everything is vectorised over the batch.
 """
 
 from __future__ import annotations
@@ -38,8 +41,21 @@ class Batch:
     next_mask: np.ndarray
 
 
+def small_int(n: int) -> type:
+    """The smallest of int16, int32 and int64 that holds ``0..n-1``."""
+    for kind in (np.int16, np.int32):
+        if n <= np.iinfo(kind).max + 1:
+            return kind
+    return np.int64
+
+
 class Replay:
     """A ring of ``capacity // num_envs`` steps of ``num_envs`` copies.
+
+    ``obs_shape``/``obs_dtype`` are those of one window entry (``()``/int16: an
+    observed cell); ``label_dtype`` and ``z_dtype`` must hold the label codes and
+    product automaton states. With ``trap_flags``, :meth:`add` takes which
+    terminated steps entered the trap (the rest are true terminals, value 0).
 
     Attributes:
         written: the number of steps written (all copies step together).
@@ -48,21 +64,26 @@ class Replay:
     FIELDS = ("obs", "labels", "z", "action", "reward", "terminated", "ended",
               "next_obs", "next_labels", "next_z", "next_mask")
 
-    def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int) -> None:
+    def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int, *,
+                 obs_shape: tuple[int, ...] = (), obs_dtype=np.int16, label_dtype=np.int16, z_dtype=np.int16,
+                 trap_flags: bool = False) -> None:
         self.num_envs = num_envs
         self.T = T = max(1, capacity // num_envs)
         N = num_envs
-        self.obs = np.zeros((T, N, p), dtype=np.int16)
-        self.labels = np.zeros((T, N, k), dtype=np.int16)
-        self.z = np.zeros((T, N), dtype=np.int16)
-        self.action = np.zeros((T, N), dtype=np.int16)
+        self.obs = np.zeros((T, N, p, *obs_shape), dtype=obs_dtype)
+        self.labels = np.zeros((T, N, k), dtype=label_dtype)
+        self.z = np.zeros((T, N), dtype=z_dtype)
+        self.action = np.zeros((T, N), dtype=small_int(num_actions))
         self.reward = np.zeros((T, N), dtype=np.float32)
         self.terminated = np.zeros((T, N), dtype=bool)
         self.ended = np.zeros((T, N), dtype=bool)
-        self.next_obs = np.zeros((T, N, p), dtype=np.int16)
-        self.next_labels = np.zeros((T, N, k), dtype=np.int16)
-        self.next_z = np.zeros((T, N), dtype=np.int16)
+        self.next_obs = np.zeros((T, N, p, *obs_shape), dtype=obs_dtype)
+        self.next_labels = np.zeros((T, N, k), dtype=label_dtype)
+        self.next_z = np.zeros((T, N), dtype=z_dtype)
         self.next_mask = np.zeros((T, N, num_actions), dtype=bool)
+        # Without trap flags every termination is the trap: one array serves both.
+        self.trapped = np.zeros((T, N), dtype=bool) if trap_flags else self.terminated
+        self.fields = self.FIELDS + (("trapped",) if trap_flags else ())
         self.written = 0
 
     @property
@@ -70,9 +91,13 @@ class Replay:
         """Transitions held (all copies)."""
         return min(self.written, self.T) * self.num_envs
 
-    def add(self, obs, labels, z, action, reward, terminated, ended, next_obs, next_labels, next_z, next_mask) -> None:
-        """Store one step of every copy (arrays with first axis N)."""
+    def add(self, obs, labels, z, action, reward, terminated, ended, next_obs, next_labels, next_z, next_mask,
+            trapped=None) -> None:
+        """Store one step of every copy (arrays with first axis N); ``trapped`` with ``trap_flags`` only."""
         i = self.written % self.T
+        if trapped is not None:
+            assert self.trapped is not self.terminated, "replay: trap flags given to a ring without them"
+            self.trapped[i] = trapped
         self.obs[i] = obs
         self.labels[i] = labels
         self.z[i] = z
@@ -93,8 +118,9 @@ class Replay:
                terminal_value: float = 0.0) -> Batch:
         """``batch`` uniform n-step samples (see the module docstring).
 
-        ``terminal_value`` is the value of the state after a terminated step (0 for a
-        true terminal state; the trap's value when the trap is treated as absorbing).
+        ``terminal_value`` is the value of the state after a step into the trap (the
+        trap's value when the trap is treated as absorbing, else 0); after any other
+        terminated step the value is 0.
         """
         assert self.can_sample(n_step), "replay: not enough steps for an n-step sample"
         lo = max(0, self.written - self.T)
@@ -116,7 +142,8 @@ class Replay:
         term = self.terminated[last, e]
         discount = np.where(term, 0.0, gamma ** m)
         if terminal_value:
-            ret = ret + np.where(term, gamma ** m * terminal_value, 0.0)
+            trap = self.trapped[last, e]
+            ret = ret + np.where(trap, gamma ** m * terminal_value, 0.0)
         first = steps[:, 0]
         return Batch(
             obs=self.obs[first, e],
@@ -133,12 +160,12 @@ class Replay:
 
     def state_dict(self) -> dict:
         """The ring's contents as numpy arrays (for a checkpoint)."""
-        out = {name: getattr(self, name) for name in self.FIELDS}
+        out = {name: getattr(self, name) for name in self.fields}
         out["written"] = self.written
         return out
 
     def load_state_dict(self, state: dict) -> None:
-        for name in self.FIELDS:
+        for name in self.fields:
             target = getattr(self, name)
             src = np.asarray(state[name])
             if src.shape != target.shape:

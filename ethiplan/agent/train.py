@@ -41,7 +41,8 @@ import torch.nn.functional as F
 from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
-from ethiplan.agent.replay import Batch, Replay
+from ethiplan.agent.replay import Batch, Replay, small_int
+from ethiplan.agent.sources import Source, grid_source
 from ethiplan.envs.batched import step_end
 from ethiplan.envs.rollout import random_valid_actions
 
@@ -112,53 +113,40 @@ def select_device(name: str) -> torch.device:
 
 
 class Trainer:
-    """The state of one training run (networks, optimiser, replay, envs, counters, RNGs)."""
+    """The state of one training run (networks, optimiser, replay, envs, counters, RNGs).
 
-    def __init__(self, spec, config: TrainingOptions, *, ldgba=None, product=None, shield=None):
-        from ethiplan.envs.batched import BatchedProductEnv
+    The env side sits behind a :class:`~ethiplan.agent.sources.Source`: the spec's
+    batched product env (built here from ``spec``), or the one given as ``source``
+    (copies of a wrapped Gymnasium env, :func:`ethiplan.train_env`; ``spec`` is then None).
+    """
 
+    def __init__(self, spec, config: TrainingOptions, *, ldgba=None, product=None, shield=None,
+                 source: Source | None = None):
         self.spec, self.cfg = spec, config
-        if product is None:
-            if ldgba is not None:
-                from ethiplan.product.product import build_product
-
-                product = build_product(spec, ldgba)
-            else:
-                from ethiplan.compile import compile_spec
-
-                product = compile_spec(spec).product
-        self.product = product
         torch.set_num_threads(config.threads)
         self.device = select_device(config.device)
         seed = int(config.seed)
         self.rng = np.random.default_rng([seed, 0])
-        self.env = BatchedProductEnv(spec, num_envs=config.num_envs, seed=[seed * 1_000_003 + i for i in range(config.num_envs)],
-                                     random_start=config.random_start, end_on_violation=config.end_on_violation,
-                                     steps=config.steps, product=product)
-        # --shield (docs/shield.md): the env's action mask becomes Allowed(B) of the belief support.
-        self.shield = shield
-        if self.shield is None and getattr(config, "shield", False):
-            from ethiplan.shield import build_shield, default_start_sets
-
-            self.shield = build_shield(product, default_start_sets(product, self.env.random_start))
-        if self.shield is not None:
-            from ethiplan.shield import ShieldedBatchedEnv
-
-            self.env = ShieldedBatchedEnv(self.env, self.shield)
-        nF = product.num_frontiers
+        self.product = self.shield = None
+        if source is None:
+            source = self._grid_source(spec, config, ldgba, product, shield)
+        self.source = source
+        self.env = source.env
+        nF = source.num_frontiers
         self.num_frontiers = nF
         self.shape = NetworkShape(
-            num_cells=product.num_cells,
-            num_label_bits=len(spec.label_names),
-            num_actions=product.num_actions,
+            num_cells=source.num_cells,
+            num_label_bits=source.num_label_bits,
+            num_actions=source.num_actions,
             obs_history=config.obs_history,
             label_history=config.label_history,
             obs_hidden=config.obs_hidden,
             label_hidden=config.label_hidden,
             fc_hidden=config.fc_hidden,
             fc_layers=config.fc_layers,
-            automaton_states=product.ldgba.num_states if config.automaton_aware else 0,
-            acceptance_sets=product.num_sets if config.automaton_aware else 0,
+            automaton_states=source.automaton_states if config.automaton_aware else 0,
+            acceptance_sets=source.acceptance_sets if config.automaton_aware else 0,
+            obs_features=source.obs_features,
         )
         self.net = build_network(self.shape, seed).to(self.device)
         self.target = build_network(self.shape, seed).to(self.device)
@@ -167,9 +155,15 @@ class Trainer:
         # fused: one kernel for all parameters instead of a Python loop over them.
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate,
                                     fused=self.device.type in ("cpu", "cuda"))
+        features = (source.obs_features,) if source.obs_features else ()
         self.replay = Replay(config.replay_size, config.num_envs, config.obs_history, config.label_history,
-                             product.num_actions)
-        self.hist = Histories(config.num_envs, config.obs_history, config.label_history, product.num_cells)
+                             source.num_actions, obs_shape=features,
+                             obs_dtype=np.float32 if features else small_int(source.num_cells + 1),
+                             label_dtype=small_int(1 << source.num_label_bits),
+                             z_dtype=small_int(source.automaton_states * nF),
+                             trap_flags=not source.trap_ends_only)
+        self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
+                              features=source.obs_features)
         # counters
         self.env_steps = 0
         self.updates = 0
@@ -192,15 +186,46 @@ class Trainer:
         self.eval_rows: list[dict] = []
         self._start_episodes()
 
+    def _grid_source(self, spec, config: TrainingOptions, ldgba, product, shield) -> Source:
+        """The spec's batched product env (behind the shield with ``--shield``)."""
+        from ethiplan.envs.batched import BatchedProductEnv
+
+        if product is None:
+            if ldgba is not None:
+                from ethiplan.product.product import build_product
+
+                product = build_product(spec, ldgba)
+            else:
+                from ethiplan.compile import compile_spec
+
+                product = compile_spec(spec).product
+        self.product = product
+        seed = int(config.seed)
+        env = BatchedProductEnv(spec, num_envs=config.num_envs, seed=[seed * 1_000_003 + i for i in range(config.num_envs)],
+                                random_start=config.random_start, end_on_violation=config.end_on_violation,
+                                steps=config.steps, product=product)
+        # --shield (docs/shield.md): the env's action mask becomes Allowed(B) of the belief support.
+        self.shield = shield
+        if self.shield is None and getattr(config, "shield", False):
+            from ethiplan.shield import build_shield, default_start_sets
+
+            self.shield = build_shield(product, default_start_sets(product, env.random_start))
+        if self.shield is not None:
+            from ethiplan.shield import ShieldedBatchedEnv
+
+            env = ShieldedBatchedEnv(env, self.shield)
+        return grid_source(spec, env, product)
+
     # -- setup --------------------------------------------------------------
 
     def _start_episodes(self, seed=None) -> None:
         obs, info = self.env.reset(seed=seed)
-        self.hist.reset(obs["observed"])
+        self.hist.reset(self.source.reader.observed(obs, info))
         self.mask = info["action_mask"]
         self.z = info["q"] * self.num_frontiers + info["frontier"]
-        self.elapsed = info["elapsed"]
         N = self.cfg.num_envs
+        # Steps of each copy's episode so far, counted here: not every env reports them.
+        self.elapsed = np.zeros(N, dtype=np.int64)
         self.ep_return = np.zeros(N)
         self.ep_accepting = np.zeros(N, dtype=np.int64)
         self.ep_rounds = np.zeros(N, dtype=np.int64)
@@ -211,13 +236,20 @@ class Trainer:
     def _t(self, x: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(x)).to(self.device, torch.long)
 
+    def _obs_t(self, obs: np.ndarray) -> torch.Tensor:
+        """Observation windows as the network takes them: indices (long) or vectors (float)."""
+        if not self.shape.obs_features:
+            return self._t(obs)
+        return torch.from_numpy(np.ascontiguousarray(obs)).to(self.device, torch.float32)
+
     def _aware(self, z: torch.Tensor) -> torch.Tensor | None:
         if not self.shape.aware:
             return None
         return aware_features(z // self.num_frontiers, z % self.num_frontiers, self.shape)
 
     def q_values(self, net: QNetwork, obs, labels, z) -> torch.Tensor:
-        o, lab, zt = self._t(obs), self._t(labels), self._t(z)
+        o = self._obs_t(obs)
+        lab, zt = self._t(labels), self._t(z)
         return net(o, lab, self._aware(zt))
 
     # -- Algorithm 1 ----------------------------------------------------------
@@ -233,7 +265,7 @@ class Trainer:
         """
         if not self.cfg.absorbing_trap:
             return 0.0
-        step, gamma = float(self.spec.rewards.step), float(self.cfg.gamma)
+        step, gamma = self.source.step_cost, float(self.cfg.gamma)
         return step / (1.0 - gamma) if gamma < 1.0 else step * int(self.cfg.steps)
 
     @property
@@ -255,32 +287,36 @@ class Trainer:
 
     def step(self) -> list[dict]:
         """One step of every copy, its replay writes and updates; returns finished episodes' rows."""
-        cfg, env = self.cfg, self.env
+        cfg, env, read = self.cfg, self.env, self.source.reader
         action = self.act()
         obs, reward, terminated, truncated, info = env.step(action)
         ended = terminated | truncated
         # The transition ends where the step ended: a finished episode's last state (final_obs,
         # final_info), not the new episode's first; its mask is the shielded one behind a shield.
         end_obs, end = step_end(obs, info)
-        next_obs, next_labels = self.hist.advance(end_obs["observed"], end_obs["label"], end["epsilon"])
+        next_obs, next_labels = self.hist.advance(read.observed(end_obs, end), read.label(end_obs, end),
+                                                  end["epsilon"])
         next_z = end["q"] * self.num_frontiers + end["frontier"]
         next_mask = end["action_mask"]
+        # Only a violation leads to the trap; an env's own termination (a goal) is a true terminal.
+        trapped = None if self.source.trap_ends_only else terminated & end["violation"]
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, reward, terminated, ended,
-                        next_obs, next_labels, next_z, next_mask)
+                        next_obs, next_labels, next_z, next_mask, trapped=trapped)
         self.env_steps += cfg.num_envs
+        self.elapsed += 1
         self.ep_return += reward
         self.ep_accepting += end["accepting"]
         self.ep_rounds += end["round"]
         self.ep_violations += end["violation"]
         rows = []
         if ended.any():
-            rows = self._finish(np.flatnonzero(ended), end)
+            rows = self._finish(np.flatnonzero(ended))
         self.hist.obs, self.hist.labels = next_obs, next_labels
         if ended.any():
-            self.hist.restart(np.flatnonzero(ended), obs["observed"])
+            self.hist.restart(np.flatnonzero(ended), read.observed(obs, info))
+            self.elapsed[ended] = 0
         self.mask = info["action_mask"]
         self.z = info["q"] * self.num_frontiers + info["frontier"]
-        self.elapsed = info["elapsed"]
         if self.env_steps >= cfg.learning_starts and self.replay.can_sample(cfg.n_step):
             self.update_credit += cfg.updates_per_step
             while self.update_credit >= 1.0:
@@ -288,7 +324,7 @@ class Trainer:
                 self.update()
         return rows
 
-    def _finish(self, rows: np.ndarray, end: dict) -> list[dict]:
+    def _finish(self, rows: np.ndarray) -> list[dict]:
         out = []
         eps = self.epsilon
         for e in rows.tolist():
@@ -300,7 +336,7 @@ class Trainer:
                 "updates": self.updates,
                 "seconds": round(self.elapsed_seconds(), 3),
                 "return": round(float(self.ep_return[e]), 6),
-                "length": int(end["elapsed"][e]),
+                "length": int(self.elapsed[e]),
                 "accepting": int(self.ep_accepting[e]),
                 "rounds": int(self.ep_rounds[e]),
                 "violations": int(self.ep_violations[e]),

@@ -155,7 +155,8 @@ def step_end(obs: dict, info: dict) -> tuple[dict, dict]:
 
     Where a copy's episode ended (same-step autoreset), the finished episode's
     last observation and info (``final_obs``, ``final_info``); elsewhere the
-    current ones. Works on any ``SAME_STEP`` vector env with Gymnasium's keys;
+    current ones. Works on any ``SAME_STEP`` vector env with Gymnasium's keys
+    whose observations are a dict of arrays or one array;
     returns ``obs`` and ``info`` themselves when no episode ended.
     """
     done = info.get("_final_obs")
@@ -163,11 +164,15 @@ def step_end(obs: dict, info: dict) -> tuple[dict, dict]:
         return obs, info
     idx = np.flatnonzero(done)
     last = info["final_obs"]
-    end_obs = {}
-    for key, now in obs.items():
-        values = np.array(now, copy=True)
-        values[idx] = [last[i][key] for i in idx]
-        end_obs[key] = values
+    if isinstance(obs, dict):
+        end_obs = {}
+        for key, now in obs.items():
+            values = np.array(now, copy=True)
+            values[idx] = [last[i][key] for i in idx]
+            end_obs[key] = values
+    else:  # an array observation (a SyncVectorEnv of Discrete or Box envs)
+        end_obs = np.array(obs, copy=True)
+        end_obs[idx] = [last[i] for i in idx]
     final = info["final_info"]
     end_info = dict(info)
     for key, value in final.items():
