@@ -158,3 +158,15 @@ def test_normal_paths_load_no_sb3() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=PACKAGE.parent)
     assert out.stdout.strip() == "[]"
+
+
+def test_import_ethiplan_loads_neither_torch_nor_gymnasium() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, ethiplan\n"
+            "assert callable(ethiplan.train_env) and callable(ethiplan.load_env_policy)\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'gymnasium')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=PACKAGE.parent)
+    assert out.stdout.strip() == "[]"

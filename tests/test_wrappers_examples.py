@@ -6,8 +6,11 @@ import sys
 import warnings
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
+
+import ethiplan
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 sys.path.insert(0, str(EXAMPLES))
@@ -43,11 +46,45 @@ def test_frozen_lake_optimum_matches_plain_reach_avoid():
     assert frozen_lake.satisfaction(env, horizon=100) == pytest.approx(V[0], abs=1e-12)
 
 
-def test_frozen_lake_example_smoke():
-    res = frozen_lake.main(["--steps", "3000", "--episodes", "20", "--json"])
+def test_frozen_lake_example_smoke(tmp_path, monkeypatch):
+    # ethiplan's learner through train_env, with a smoke budget: one evaluation, a run folder.
+    monkeypatch.setitem(frozen_lake.OPTIONS, "eval_every", 1500)
+    monkeypatch.setitem(frozen_lake.OPTIONS, "eval_episodes", 8)
+    res = frozen_lake.main(["--steps", "3000", "--episodes", "20", "--json", "--out", str(tmp_path)])
     (seed,) = res["seeds"]
+    assert 3000 <= seed["env_steps"] < 3000 + frozen_lake.OPTIONS["num_envs"]
+    assert seed["status"] == "budget" and seed["selected_at"] in (1504, 3008)
     assert 0.0 <= seed["policy_200"] <= seed["policy"] <= res["optimum"] + 1e-9
     assert 0.0 <= seed["success_rate"] <= 1.0
+    # The run folder reopens, and its policy is the one the example scored.
+    policy = ethiplan.load_env_policy(tmp_path / "seed0")
+    pi = frozen_lake.table_policy(policy, frozen_lake.make_env(max_episode_steps=None))
+    assert frozen_lake.satisfaction(frozen_lake.make_env(max_episode_steps=None), pi) == pytest.approx(seed["policy"])
+
+
+def test_frozen_lake_table_policy_is_the_network_policy():
+    # With p = 1 the greedy network acts on the cell alone: its rollouts through the wrapper
+    # take exactly the table's actions.
+    import torch
+
+    from ethiplan.agent.network import NetworkShape, build_network
+    from ethiplan.gymtrain import EnvPolicy, describe_env
+
+    env = frozen_lake.make_env()
+    shape = NetworkShape(num_cells=64, num_label_bits=2, num_actions=4, obs_history=1, label_history=1,
+                         obs_hidden=8, label_hidden=4, fc_hidden=8)
+    policy = EnvPolicy(build_network(shape, 0).eval(), shape, None, describe_env(env))
+    pi = frozen_lake.table_policy(policy, env)
+    vec = gym.vector.SyncVectorEnv([frozen_lake.make_env] * 4, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    actor = policy.vector_policy(vec)
+    obs, info = vec.reset(seed=0)
+    actor.reset(obs, info)
+    with torch.inference_mode():
+        for _ in range(300):
+            a = actor.act(obs, info)
+            assert list(a) == [pi[o * env.ldgba.num_states + q] for o, q in zip(obs, info["q"])]
+            obs, r, term, trunc, info = vec.step(a)
+            actor.observe(a, obs, info, term, trunc)
 
 
 def test_frozen_lake_figure(tmp_path):

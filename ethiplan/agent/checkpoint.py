@@ -10,7 +10,9 @@ A run folder holds:
 * ``.lock``: the writer's lock (:class:`RunLock`, an ``fcntl.flock``; the
   file holds the writer's PID). The OS releases it when the writer exits, a
   SIGKILL included, so it never goes stale; readers never take it;
-* ``spec.eth``: a copy of the spec the run trains on;
+* ``spec.eth``: a copy of the spec the run trains on (none for a run on a
+  wrapped Gymnasium env, :func:`ethiplan.train_env`: ``run.json`` describes
+  the env instead);
 * ``config.yaml``: every resolved option, plus the ethiplan and torch versions;
 * ``metrics.csv``: one row per finished training episode (:data:`METRIC_FIELDS`);
 * ``eval.csv``: one row per greedy evaluation (:data:`EVAL_FIELDS`);
@@ -224,11 +226,15 @@ def _check_zip(path: Path) -> None:
                              "after it was written)")
 
 
-def new_manifest(spec_source: str, config_yaml: str) -> dict:
-    """The ``run.json`` of a fresh run folder (no checkpoint yet)."""
+def new_manifest(spec_source: str, config_yaml: str, env: dict | None = None) -> dict:
+    """The ``run.json`` of a fresh run folder (no checkpoint yet).
+
+    ``env``: the description of the wrapped env a :func:`ethiplan.train_env` run
+    trains on (its ``spec`` is then empty).
+    """
     from ethiplan.version import __version__
 
-    return {
+    manifest = {
         "format": MANIFEST_FORMAT,
         "ethiplan_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -238,6 +244,9 @@ def new_manifest(spec_source: str, config_yaml: str) -> dict:
         "checkpoint": None,
         "spec": spec_source,
     }
+    if env is not None:
+        manifest["env"] = env
+    return manifest
 
 
 def check_manifest(data, where: Path) -> dict:
@@ -258,6 +267,8 @@ def check_manifest(data, where: Path) -> dict:
     ckpt = data.get("checkpoint")
     if ckpt is not None and not isinstance(ckpt, dict):
         raise RunFolderError(f"{where}: corrupt (its 'checkpoint' is not an object)")
+    if "env" in data and not isinstance(data["env"], dict):
+        raise RunFolderError(f"{where}: corrupt (its 'env' is not an object)")
     return data
 
 
@@ -380,12 +391,14 @@ class RunFolder:
                 f"{self.path}: not empty, and not an ethiplan run folder (it holds {shown}); ethiplan never "
                 "overwrites files it did not write: choose another --out, or empty the folder")
 
-    def create(self, spec_source: str, config_yaml: str) -> None:
+    def create(self, spec_source: str | None, config_yaml: str, *, env: dict | None = None) -> None:
         """Start a fresh run folder, holding its lock until :meth:`close`.
 
         The folder must be missing or empty (a lock file and temp files
         aside). ``run.json`` is written first, then ``spec.eth``,
-        ``config.yaml`` and the CSV headers.
+        ``config.yaml`` and the CSV headers. A run on a wrapped env
+        (:func:`ethiplan.train_env`) has no spec (``spec_source`` None, no
+        ``spec.eth``); ``run.json`` describes the env (``env``) instead.
 
         Raises:
             RunFolderError: the folder holds a run or other files, cannot be created, or is locked.
@@ -401,9 +414,10 @@ class RunFolder:
         try:
             self.clean_temp_files()
             self.refuse_occupied()  # again under the lock: another writer may have just started here
-            manifest = new_manifest(spec_source, config_yaml)
+            manifest = new_manifest(spec_source or "", config_yaml, env)
             self.write_manifest(manifest)
-            atomic_write_bytes(self.path / SPEC, spec_source.encode("utf-8"))
+            if spec_source is not None:
+                atomic_write_bytes(self.path / SPEC, spec_source.encode("utf-8"))
             atomic_write_bytes(self.path / CONFIG, config_yaml.encode("utf-8"))
             atomic_write_bytes(self.path / METRICS, (",".join(METRIC_FIELDS) + "\n").encode())
             atomic_write_bytes(self.path / EVAL, (",".join(EVAL_FIELDS) + "\n").encode())

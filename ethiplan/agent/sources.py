@@ -132,8 +132,32 @@ def _attr(env, name: str):
             f"ldgba and step_cost); this one has no '{name}'") from None
 
 
+def vector_env(make_env: Callable[[], object], num_envs: int):
+    """``num_envs`` copies of ``make_env()`` as a ``SyncVectorEnv`` with same-step autoreset."""
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    return SyncVectorEnv([make_env] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+def wrapper_reader(obs_space) -> tuple[WrapperReader, int, int]:
+    """``(reader, num_cells, obs_features)`` of a wrapped env's observation space.
+
+    Raises:
+        SourceError: the space is neither ``Discrete`` nor ``Box``.
+    """
+    from gymnasium import spaces
+
+    if isinstance(obs_space, spaces.Discrete):
+        return WrapperReader(int(obs_space.start)), int(obs_space.n), 0
+    if isinstance(obs_space, spaces.Box):
+        return WrapperReader(None), 0, math.prod(obs_space.shape) + 1
+    raise SourceError(
+        f"train_env: the observation space must be Discrete or Box, got {obs_space} (a task-aware "
+        "NormProduct's Dict: use task_aware=False and the automaton_aware option instead)")
+
+
 def vector_source(make_env: Callable[[], object], num_envs: int, seed: int) -> Source:
-    """``num_envs`` copies of ``make_env()`` as a ``SyncVectorEnv`` (same-step autoreset), seeded from ``seed``.
+    """``num_envs`` copies of ``make_env()`` (:func:`vector_env`), seeded from ``seed``.
 
     Copy ``i`` is reset with ``seed * 1_000_003 + i`` (as the grid's copies are), then
     continues its own random stream at every autoreset.
@@ -143,21 +167,13 @@ def vector_source(make_env: Callable[[], object], num_envs: int, seed: int) -> S
             neither ``Discrete`` nor ``Box``, or it lacks the wrapper's attributes.
     """
     from gymnasium import spaces
-    from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-    env = SyncVectorEnv([make_env] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
+    env = vector_env(make_env, num_envs)
     first = env.envs[0]
-    obs_space, act_space = env.single_observation_space, env.single_action_space
+    act_space = env.single_action_space
     if not isinstance(act_space, spaces.Discrete):
         raise SourceError(f"train_env: the env's action space must be Discrete, got {act_space}")
-    if isinstance(obs_space, spaces.Discrete):
-        reader, cells, features = WrapperReader(int(obs_space.start)), int(obs_space.n), 0
-    elif isinstance(obs_space, spaces.Box):
-        reader, cells, features = WrapperReader(None), 0, math.prod(obs_space.shape) + 1
-    else:
-        raise SourceError(
-            f"train_env: the observation space must be Discrete or Box, got {obs_space} (a task-aware "
-            "NormProduct's Dict: use task_aware=False and the automaton_aware option instead)")
+    reader, cells, features = wrapper_reader(env.single_observation_space)
     ldgba = _attr(first, "ldgba")
     source = Source(env=env, reader=reader, num_cells=cells, obs_features=features,
                     num_label_bits=len(_attr(first, "label_names")), num_actions=int(act_space.n),
