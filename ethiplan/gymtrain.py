@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from ethiplan.agent.train import Progress, Trainer, TrainResult, train
-from ethiplan.errors import RunFolderError
+from ethiplan.errors import ConfigError, RunFolderError
 from ethiplan.spec.options import TrainingOptions, resolve, to_yaml
 
 
@@ -78,7 +78,8 @@ def train_env(make_env: Callable[[], Any], options: TrainingOptions | Mapping[st
         How the run ended, with ``policy``: the best evaluated policy (the one ``policy.pt`` holds).
 
     Raises:
-        ConfigError: a bad option. SourceError: the env does not follow the contract.
+        ConfigError: a bad option, or ``shield`` (it needs a spec's model).
+        SourceError: the env does not follow the contract.
         RunFolderError: ``out`` holds files.
     """
     import torch
@@ -89,6 +90,9 @@ def train_env(make_env: Callable[[], Any], options: TrainingOptions | Mapping[st
     from ethiplan.version import __version__
 
     cfg = resolve_env_options(options)
+    if cfg.shield:
+        raise ConfigError("train_env: the shield option needs a spec's product (ethiplan train --shield); "
+                          "a wrapped env has no model to build it from")
     evaluation = EnvEvalCallback(make_env, cfg, satisfaction=satisfaction, consecutive=consecutive)
     source = vector_source(make_env, int(cfg.num_envs), int(cfg.seed))
     described = describe_env(source.env.envs[0])

@@ -142,6 +142,8 @@ def test_the_env_must_follow_the_contract():
         vector_source(task_aware, 2, 0)
     with pytest.raises(ethiplan.errors.ConfigError, match="unknown training option"):
         ethiplan.train_env(make_corridor, {"obs_histroy": 1})
+    with pytest.raises(ethiplan.errors.ConfigError, match="shield option needs a spec"):
+        ethiplan.train_env(make_corridor, {"shield": True})
 
 
 def test_load_env_policy_refuses_other_folders_and_envs(tmp_path):
