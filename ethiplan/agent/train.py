@@ -130,6 +130,9 @@ class Trainer:
         self.product = self.shield = None
         if source is None:
             source = self._grid_source(spec, config, ldgba, product, shield)
+        elif source.num_envs != config.num_envs:
+            raise ValueError(f"Trainer: the source has {source.num_envs} copies, the options num_envs "
+                             f"{config.num_envs}")
         self.source = source
         self.env = source.env
         nF = source.num_frontiers
