@@ -161,7 +161,7 @@ class EnvPolicy:
         self.check(env)
         return network_policy(self.net, self.shape, env, device=device)
 
-    def evaluate(self, make_env: Callable[[], Any], episodes: int = 1000, *, seed: int = 0, steps: int = 10**6,
+    def evaluate(self, make_env: Callable[[], Any], episodes: int = 1000, *, seed: int = 0, steps: int = 10_000,
                  num_envs: int = 32, gamma: float = 1.0):
         """``episodes`` greedy episodes on copies of ``make_env()`` (each cut at ``steps`` steps):
         an :class:`~ethiplan.eval.wrapped.EnvEpisodes` (``.rates()``: its figures)."""

@@ -31,6 +31,8 @@ from typing import Callable
 
 import numpy as np
 
+from ethiplan.errors import EthiplanError
+
 
 class Reader:
     """How a vector env's step is read: the observation the network sees and the label code."""
@@ -119,7 +121,7 @@ def grid_source(spec, env, product) -> Source:
                   step_cost=float(spec.rewards.step), trap_ends_only=True)
 
 
-class SourceError(ValueError):
+class SourceError(EthiplanError, ValueError):
     """The env of :func:`vector_source` does not follow the wrapper's contract."""
 
 
