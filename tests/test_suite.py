@@ -58,3 +58,20 @@ def test_the_report_counts_a_run_solved_only_within_its_size_goal(tmp_path) -> N
     assert "saved policy kept what training reached" in text and ": 2/3" in text  # seed 2 kept 97% but broke norms
     assert "saved policy: 3 of 100 episodes broke a hard norm;" not in text and "(episodes 1, 2)" not in text
     assert f"| {small.name} | 0 | {small.kind} | yes | 40,000 | 20 |" in text
+
+
+def test_the_shipped_specs_table_shows_every_seed_and_the_medians_of_the_solved() -> None:
+    from ethiplan.bench.train import sweep_table
+
+    def record(seed: int, steps: int | None, seconds: float | None) -> dict:
+        train = {"status": "solved" if steps else "budget", "env_steps": steps or 300_000, "solved": steps is not None,
+                 "solved_at_steps": steps, "solved_at_seconds": seconds}
+        return {"spec_name": "scenario1", "point": "default", "seed": seed, "status": "finished", "train": train,
+                "eval": {"passed": steps is not None,
+                         "metrics": {"satisfaction_rate": {"value": 1.0 if steps else 0.5}, "violations": 0}}}
+
+    text = sweep_table([record(0, 40_000, 15.0), record(2, None, None), record(1, 60_000, 25.0)])
+    row = text.splitlines()[2]
+    assert row.startswith("| scenario1 | 2/3 (") and "| 50,000 (45,000-55,000) | 20.0 (17.5-22.5) | 25.0 s |" in row
+    assert row.endswith("0: 40,000, 15 s, 1: 60,000, 25 s, 2: not solved (budget, 300,000 steps) |")
+    assert "83%, 50%; 0" in row  # the mean and the lowest satisfaction of the saved policies
