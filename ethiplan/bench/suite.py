@@ -307,7 +307,11 @@ def _why(record: dict) -> str:
         return f"{record.get('status')}: {record.get('error')}"
     train, final = record["train"], record.get("eval") or {}
     best = train.get("best_evaluation") or {}
-    parts = [f"stopped by its {train['status']} at {train['env_steps']:,d} steps",
+    if train.get("solved"):
+        return (f"solved at {train['solved_at_steps']:,d} steps, {train['solved_at_seconds']:.0f} s: "
+                f"over its goal")
+    stop = {"budget": "the step budget", "time-limit": "the time limit"}.get(train["status"], train["status"])
+    parts = [f"stopped by {stop} at {train['env_steps']:,d} steps",
              f"best evaluation: {best.get('success_rate', 0):.0%} on the optimal cycle, "
              f"{best.get('satisfaction_rate', 0):.0%} satisfy the task"]
     if final.get("reason"):
@@ -352,12 +356,15 @@ def report(records: list[dict], *, title: str = "") -> str:
     for cls, (max_steps, max_secs) in GOALS.items():
         got = by_class[cls]
         if got:
-            lines.append(f"- maps {'up to 10 x 10' if cls == 'small' else 'above 10 x 10, up to 20 x 20'}: "
+            lines.append(f"- maps of {'at most 100 cells' if cls == 'small' else 'more than 100 cells (up to 20 x 20)'}: "
                          f"{sum(got)}/{len(got)} within {max_steps:,d} env steps and {max_secs:.0f} s")
     kept = [x[8] for x in rows if x[8] is not None]
     lines.append(f"- saved policy kept what training reached (deterministic specs whose training evaluation "
                  f"reached >= 95% satisfaction with no violation; 100 episodes: >= 95% satisfy, 0 violations): "
                  f"{sum(kept)}/{len(kept)}")
+    good = sum(x[6] is not None and x[6] >= 0.95 and x[7] == 0 for x in rows)
+    lines.append(f"- saved policy satisfies the task in >= 95% of 100 episodes with 0 violations (optimal cycle or "
+                 f"not): {good}/{n_all}")
     solved_steps = [x[4] for x in rows if x[3]]
     solved_secs = [x[5] for x in rows if x[3]]
     if solved_steps:
