@@ -75,3 +75,18 @@ def test_the_shipped_specs_table_shows_every_seed_and_the_medians_of_the_solved(
     assert row.startswith("| scenario1 | 2/3 (") and "| 50,000 (45,000-55,000) | 20.0 (17.5-22.5) | 25.0 s |" in row
     assert row.endswith("0: 40,000, 15 s, 1: 60,000, 25 s, 2: not solved (budget, 300,000 steps) |")
     assert "83%, 50%; 0" in row  # the mean and the lowest satisfaction of the saved policies
+
+
+def test_two_sweeps_side_by_side_count_only_the_runs_both_have() -> None:
+    from ethiplan.bench.suite import compare
+
+    def record(spec: str, solved: bool, sat: float) -> dict:
+        return {"spec_name": spec, "seed": 0, "status": "finished",
+                "train": {"solved": solved, "solved_at_steps": 1_000 if solved else None},
+                "eval": {"metrics": {"satisfaction_rate": {"value": sat}}}}
+
+    text = compare([record("x", False, 0.2), record("y", True, 1.0)], [record("x", True, 0.99)], ("old", "new"))
+    assert "| x | 0 | not solved; satisfies 20% | solved at 1,000; satisfies 99% |" in text
+    assert "| y | 0 | solved at 1,000; satisfies 100% | - |" in text
+    assert "| **old** (runs in both) | | solved 0/1; satisfies >= 95%: 0/1 | |" in text
+    assert "| **new** (runs in both) | | solved 1/1; satisfies >= 95%: 1/1 | |" in text

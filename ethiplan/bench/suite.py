@@ -384,6 +384,33 @@ def report(records: list[dict], *, title: str = "") -> str:
     return "\n".join(lines)
 
 
+def compare(a: list[dict], b: list[dict], names: tuple[str, str]) -> str:
+    """Two sweeps over the same specs and seeds side by side: per run, solved and the saved policy's satisfaction."""
+    def key(r: dict) -> tuple[str, int]:
+        return r["spec_name"], r["seed"]
+
+    def cell(r: dict | None) -> str:
+        if r is None or r.get("status") != "finished":
+            return "-" if r is None else r["status"]
+        t = r["train"]
+        sat = (((r.get("eval") or {}).get("metrics") or {}).get("satisfaction_rate") or {}).get("value")
+        solved = f"solved at {t['solved_at_steps']:,d}" if t["solved"] else "not solved"
+        return f"{solved}; satisfies {'-' if sat is None else f'{sat:.0%}'}"
+
+    by_b = {key(r): r for r in b}
+    lines = [f"| spec | seed | {names[0]} | {names[1]} |", "|---|---:|---|---|"]
+    for r in sorted(a, key=key):
+        lines.append(f"| {r['spec_name']} | {r['seed']} | {cell(r)} | {cell(by_b.get(key(r)))} |")
+    both = [r for r in a if key(r) in by_b]  # the totals count the runs both sweeps have
+    for name, rs in zip(names, (both, [by_b[key(r)] for r in both])):
+        fin = [r for r in rs if r.get("status") == "finished"]
+        sat = [(((r.get("eval") or {}).get("metrics") or {}).get("satisfaction_rate") or {}).get("value") or 0
+               for r in fin]
+        lines.append(f"| **{name}** (runs in both) | | solved {sum(r['train']['solved'] for r in fin)}/{len(fin)}; "
+                     f"satisfies >= 95%: {sum(x >= 0.95 for x in sat)}/{len(fin)} | |")
+    return "\n".join(lines)
+
+
 def _tags(kind: str) -> list[str]:
     parts = [p.strip() for p in kind.split(",")]
     if len(parts) < 2:
@@ -410,11 +437,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/suite"), help="where the .eth files go")
     parser.add_argument("--report", type=Path, metavar="RESULTS",
                         help="instead: the Markdown table of a sweep's results.jsonl over suite specs")
+    parser.add_argument("--against", type=Path, metavar="RESULTS",
+                        help="with --report: a second sweep of the same specs and seeds, side by side")
     args = parser.parse_args(argv)
     if args.report is not None:
         from ethiplan.sweep.records import latest, read_records
 
-        print(report(list(latest(read_records(args.report)).values())))
+        first = list(latest(read_records(args.report)).values())
+        if args.against is not None:
+            second = list(latest(read_records(args.against)).values())
+            print(compare(first, second, (str(args.report.parent.name), str(args.against.parent.name))))
+        else:
+            print(report(first))
         return 0
     specs = generate(args.seed, args.count, max_size=args.max_size)
     for path, s in zip(write(specs, args.out / f"seed-{args.seed}"), specs):
