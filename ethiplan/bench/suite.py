@@ -352,7 +352,7 @@ def report(records: list[dict], *, title: str = "") -> str:
     solved = sum(x[3] for x in rows)
     lo, hi = wilson_interval(solved, n_all) if n_all else (float("nan"), float("nan"))
     lines += [f"**{solved}/{n_all} runs solved within their goal** (95% Wilson interval {lo:.0%}-{hi:.0%}; "
-              "the issue's goal: at least 90%).", ""]
+              "the goal: at least 90%).", ""]
     for cls, (max_steps, max_secs) in GOALS.items():
         got = by_class[cls]
         if got:
