@@ -28,7 +28,63 @@ from ethiplan.eval.episodes import (
 )
 
 
-class EvalCallback(Callback):
+class PeriodicEvaluation(Callback):
+    """What every periodic greedy evaluation shares: its schedule, its seeds and its record.
+
+    A subclass sets ``cfg`` (the run's options), ``folder`` (or None) and
+    ``steps`` (steps per evaluation episode), and implements
+    :meth:`run_evaluation`, which rolls the network out and hands the rates to
+    :meth:`record`.
+    """
+
+    cfg: object
+    folder: object
+    steps: int
+    _last: int | None = None
+
+    def on_training_start(self, trainer) -> None:
+        self._last = trainer.env_steps
+
+    def on_step(self, trainer) -> str | None:
+        cfg = self.cfg
+        if cfg.eval_every <= 0 or trainer.env_steps - self._last < cfg.eval_every:
+            return None
+        self._last = trainer.env_steps
+        self.run_evaluation(trainer)
+        if cfg.early_stop and trainer.solved_at is not None:
+            return "solved"
+        return None
+
+    def run_evaluation(self, trainer) -> dict:
+        raise NotImplementedError
+
+    def seed_of(self, evaluation: int) -> int:
+        """The noise seed of the run's ``evaluation``-th evaluation (0-based)."""
+        return int(self.cfg.seed) * 7919 + evaluation + 1
+
+    def record(self, trainer, seed: int, rates: dict, key: tuple, optimal_cycle_length: float, met: bool) -> dict:
+        """The evaluation's ``eval.csv`` row; keeps the best policy by ``key`` and marks the run solved if ``met``."""
+        row = {"env_steps": trainer.env_steps, "updates": trainer.updates,
+               "seconds": round(trainer.elapsed_seconds(), 3), "seed": seed,
+               "episodes": int(self.cfg.eval_episodes), "steps": self.steps,
+               **{k: _rounded(v) for k, v in rates.items()}, "optimal_cycle_length": optimal_cycle_length}
+        best = trainer.best_key is None or key > tuple(trainer.best_key)
+        row["best"] = int(best)
+        if best:
+            trainer.best_key = key
+            trainer.best_row = dict(row)
+            trainer.best_state = {k: v.detach().cpu().clone() for k, v in trainer.net.state_dict().items()}
+        trainer.last_eval = dict(row)
+        if trainer.solved_at is None and met:
+            trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
+        if self.folder is not None:
+            self.folder.append_eval(row)
+            if best:
+                self.folder.save_policy(trainer)
+        return row
+
+
+class EvalCallback(PeriodicEvaluation):
     """Periodic greedy evaluation, best-policy selection and the early stop (module docstring).
 
     Args:
@@ -47,28 +103,8 @@ class EvalCallback(Callback):
                                                min_cycles=options.eval_cycles, steps=options.steps)
         self.steps = (int(options.eval_steps) if options.eval_steps > 0 else
                       default_eval_steps(reference, self.criteria, self.random_steps, max(int(options.steps), 1)))
-        self._last = None
-
-    # -- the callback -------------------------------------------------------
-
-    def on_training_start(self, trainer) -> None:
-        self._last = trainer.env_steps
-
-    def on_step(self, trainer) -> str | None:
-        cfg = self.cfg
-        if cfg.eval_every <= 0 or trainer.env_steps - self._last < cfg.eval_every:
-            return None
-        self._last = trainer.env_steps
-        self.run_evaluation(trainer)
-        if cfg.early_stop and trainer.solved_at is not None:
-            return "solved"
-        return None
 
     # -- evaluations --------------------------------------------------------
-
-    def seed_of(self, evaluation: int) -> int:
-        """The noise seed of the run's ``evaluation``-th evaluation (0-based)."""
-        return int(self.cfg.seed) * 7919 + evaluation + 1
 
     def evaluate(self, trainer, *, seed: int, weights: dict | None = None) -> tuple[Assessment, object]:
         """Greedy rollouts of the trainer's network (or of ``weights``), judged: ``(assessment, rollouts)``."""
@@ -97,26 +133,8 @@ class EvalCallback(Callback):
         assessment, _ = self.evaluate(trainer, seed=seed)
         trainer.evals += 1
         rates = assessment.summary.rates()
-        row = {"env_steps": trainer.env_steps, "updates": trainer.updates,
-               "seconds": round(trainer.elapsed_seconds(), 3), "seed": seed,
-               "episodes": int(self.cfg.eval_episodes), "steps": self.steps,
-               **{k: _rounded(v) for k, v in rates.items()},
-               "optimal_cycle_length": _rounded(self.reference.round_length)}
-        key = selection_key(rates)
-        best = trainer.best_key is None or key > tuple(trainer.best_key)
-        row["best"] = int(best)
-        if best:
-            trainer.best_key = key
-            trainer.best_row = dict(row)
-            trainer.best_state = {k: v.detach().cpu().clone() for k, v in trainer.net.state_dict().items()}
-        trainer.last_eval = dict(row)
-        if trainer.solved_at is None and rates["success_rate"] >= self.cfg.eval_success:
-            trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
-        if self.folder is not None:
-            self.folder.append_eval(row)
-            if best:
-                self.folder.save_policy(trainer)
-        return row
+        return self.record(trainer, seed, rates, selection_key(rates), _rounded(self.reference.round_length),
+                           met=rates["success_rate"] >= self.cfg.eval_success)
 
 
 def _rounded(x):

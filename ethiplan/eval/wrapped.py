@@ -36,8 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ethiplan.agent.train import Callback
-from ethiplan.eval.callback import _rounded
+from ethiplan.eval.callback import PeriodicEvaluation
 
 
 def episode_satisfied(rounds: int, satisfied_at_end: bool, violated: bool) -> bool:
@@ -152,7 +151,7 @@ def network_policy(net, shape, env, device="cpu"):
     return NetworkPolicy(net, shape, device=device, reader=reader)
 
 
-class EnvEvalCallback(Callback):
+class EnvEvalCallback(PeriodicEvaluation):
     """The periodic greedy evaluation of :func:`ethiplan.train_env`, its best-policy record and early stop.
 
     Args:
@@ -174,22 +173,11 @@ class EnvEvalCallback(Callback):
         self.steps = int(options.eval_steps) if options.eval_steps > 0 else int(options.steps)
         self.streak = 0
         self.env = None
-        self._last = 0
 
     def on_training_start(self, trainer) -> None:
-        self._last = trainer.env_steps
+        super().on_training_start(trainer)
         if self.env is None:
             self.env = eval_env(self.make_env, min(int(self.cfg.eval_episodes), 32), self.steps)
-
-    def on_step(self, trainer) -> str | None:
-        cfg = self.cfg
-        if cfg.eval_every <= 0 or trainer.env_steps - self._last < cfg.eval_every:
-            return None
-        self._last = trainer.env_steps
-        self.run_evaluation(trainer)
-        if cfg.early_stop and trainer.solved_at is not None:
-            return "solved"
-        return None
 
     def on_training_end(self, trainer) -> None:
         self.close()
@@ -199,10 +187,6 @@ class EnvEvalCallback(Callback):
         if self.env is not None:
             self.env.close()
             self.env = None
-
-    def seed_of(self, evaluation: int) -> int:
-        """The seed of the run's ``evaluation``-th evaluation (0-based), as the grid's."""
-        return int(self.cfg.seed) * 7919 + evaluation + 1
 
     def run_evaluation(self, trainer) -> dict:
         """One periodic evaluation: its ``eval.csv`` row, the best-policy record and the early stop."""
@@ -216,24 +200,7 @@ class EnvEvalCallback(Callback):
         finally:
             net.train()
         trainer.evals += 1
-        row = {"env_steps": trainer.env_steps, "updates": trainer.updates,
-               "seconds": round(trainer.elapsed_seconds(), 3), "seed": seed,
-               "episodes": int(self.cfg.eval_episodes), "steps": self.steps,
-               **{k: _rounded(v) for k, v in rates.items()}, "optimal_cycle_length": math.nan}
-        key = env_selection_key(rates, self.satisfaction)
-        best = trainer.best_key is None or key > tuple(trainer.best_key)
-        row["best"] = int(best)
-        if best:
-            trainer.best_key = key
-            trainer.best_row = dict(row)
-            trainer.best_state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-        trainer.last_eval = dict(row)
         self.streak = self.streak + 1 if rates["satisfaction_rate"] >= self.satisfaction else 0
-        if trainer.solved_at is None and self.streak >= self.consecutive:
-            trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
-        if self.folder is not None:
-            self.folder.append_eval(row)
-            if best:
-                self.folder.save_policy(trainer)
-        return row
+        return self.record(trainer, seed, rates, env_selection_key(rates, self.satisfaction), math.nan,
+                           met=self.streak >= self.consecutive)
 
