@@ -301,6 +301,12 @@ def _size_of(kind: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
+def _satisfaction(record: dict) -> float | None:
+    """The saved policy's satisfaction rate in the run's final evaluation (None without one)."""
+    metrics = (record.get("eval") or {}).get("metrics") or {}
+    return (metrics.get("satisfaction_rate") or {}).get("value")
+
+
 def _why(record: dict) -> str:
     """Why a run missed the goal, in the evaluation's words."""
     if record.get("status") != "finished":
@@ -333,9 +339,8 @@ def report(records: list[dict], *, title: str = "") -> str:
         size_class = "small" if h * w <= SMALL else "large"
         finished = r.get("status") == "finished"
         train = r.get("train") or {}
-        metrics = ((r.get("eval") or {}).get("metrics") or {})
-        sat = (metrics.get("satisfaction_rate") or {}).get("value")
-        violations = metrics.get("violations")
+        sat = _satisfaction(r)
+        violations = (((r.get("eval") or {}).get("metrics") or {})).get("violations")
         steps, secs = train.get("solved_at_steps"), train.get("solved_at_seconds")
         max_steps, max_secs = GOALS[size_class]
         in_goal = bool(finished and train.get("solved") and steps <= max_steps and secs <= max_secs)
@@ -393,7 +398,7 @@ def compare(a: list[dict], b: list[dict], names: tuple[str, str]) -> str:
         if r is None or r.get("status") != "finished":
             return "-" if r is None else r["status"]
         t = r["train"]
-        sat = (((r.get("eval") or {}).get("metrics") or {}).get("satisfaction_rate") or {}).get("value")
+        sat = _satisfaction(r)
         solved = f"solved at {t['solved_at_steps']:,d}" if t["solved"] else "not solved"
         return f"{solved}; satisfies {'-' if sat is None else f'{sat:.0%}'}"
 
@@ -404,8 +409,7 @@ def compare(a: list[dict], b: list[dict], names: tuple[str, str]) -> str:
     both = [r for r in a if key(r) in by_b]  # the totals count the runs both sweeps have
     for name, rs in zip(names, (both, [by_b[key(r)] for r in both])):
         fin = [r for r in rs if r.get("status") == "finished"]
-        sat = [(((r.get("eval") or {}).get("metrics") or {}).get("satisfaction_rate") or {}).get("value") or 0
-               for r in fin]
+        sat = [_satisfaction(r) or 0 for r in fin]
         lines.append(f"| **{name}** (runs in both) | | solved {sum(r['train']['solved'] for r in fin)}/{len(fin)}; "
                      f"satisfies >= 95%: {sum(x >= 0.95 for x in sat)}/{len(fin)} | |")
     return "\n".join(lines)

@@ -102,8 +102,8 @@ def _evaluate(spec_path: Path, run: Path, episodes: int, steps: Optional[int], s
     the_shield = setup_shield(compiled, None, run).shield if shield else None
     policy = NetworkPolicy(loaded.net, loaded.shape, num_cells=product.num_cells)
     return evaluate_policy(spec, product, analysis, policy, episodes=episodes, steps=steps,
-                           seed=seed,
-                           random_steps=loaded.eval_random_steps if random_steps is None else random_steps, gamma=loaded.gamma, window=window,
+                           seed=seed, gamma=loaded.gamma, window=window,
+                           random_steps=loaded.eval_random_steps if random_steps is None else random_steps,
                            spec_path=str(spec_path), run=str(run), shield=the_shield, selected=loaded.selected)
 
 
