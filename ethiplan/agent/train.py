@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
+from ethiplan.agent.explore import VisitCounts
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
 from ethiplan.agent.replay import Batch, Replay, small_int
@@ -89,7 +90,7 @@ class TrainResult:
     """How a run ended."""
 
     status: str
-    """'solved' (early stop), 'budget', 'time-limit', 'episodes' or 'interrupted'"""
+    """'solved' (early stop), 'budget', 'time-limit' or 'interrupted'"""
     env_steps: int
     episodes: int
     updates: int
@@ -167,6 +168,7 @@ class Trainer:
                              trap_flags=not source.trap_ends_only)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
                               features=source.obs_features)
+        self.visits = VisitCounts(config.explore_bonus) if config.explore_bonus > 0 else None
         # counters
         self.env_steps = 0
         self.updates = 0
@@ -303,7 +305,9 @@ class Trainer:
         next_mask = end["action_mask"]
         # Only a violation leads to the trap; an env's own termination (a goal) is a true terminal.
         trapped = None if self.source.trap_ends_only else terminated & end["violation"]
-        self.replay.add(self.hist.obs, self.hist.labels, self.z, action, reward, terminated, ended,
+        # The exploration bonus goes to the replay only: the returns below are the task's.
+        replayed = reward if self.visits is None else reward + self.visits.bonus(next_obs[:, -1], next_labels)
+        self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
                         next_obs, next_labels, next_z, next_mask, trapped=trapped)
         self.env_steps += cfg.num_envs
         self.elapsed += 1
@@ -436,6 +440,8 @@ class Trainer:
             "best_row": self.best_row,
             "last_eval": self.last_eval,
         }
+        if self.visits is not None:
+            state["visits"] = {k: torch.from_numpy(v) for k, v in self.visits.state_dict().items()}
         if with_replay:
             state["replay"] = {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
                                for k, v in self.replay.state_dict().items()}
@@ -457,6 +463,8 @@ class Trainer:
         self.best_state = state.get("best")
         self.best_row = state.get("best_row")
         self.last_eval = state.get("last_eval")
+        if self.visits is not None and "visits" in state:
+            self.visits.load_state_dict({k: v.numpy() for k, v in state["visits"].items()})
         if "replay" in state:
             self.replay.load_state_dict({k: (v.numpy() if isinstance(v, torch.Tensor) else v)
                                          for k, v in state["replay"].items()})
@@ -498,7 +506,11 @@ def train(
     stop: Callable[[], bool] | None = None,
     folder=None,
 ) -> TrainResult:
-    """Train until solved (early stop), the step budget, the time limit, the episodes, or ``stop()``.
+    """Train until solved (early stop), the step budget, the time limit, or ``stop()``.
+
+    The budget counts environment steps (``episodes x steps``, capped by
+    ``max_env_steps``), not episodes: an episode that ends early at the trap
+    leaves its steps to the next ones.
 
     Args:
         spec: the spec; ``config`` the resolved options.
@@ -514,7 +526,6 @@ def train(
     cfg = config
     t = trainer or Trainer(spec, cfg, ldgba=ldgba)
     budget = cfg.budget_steps
-    max_episodes = int(cfg.episodes)
     t._clock_start = session_start = time.perf_counter()
     t0_steps = t.env_steps
     last_log = t.env_steps
@@ -549,9 +560,6 @@ def train(
                 break
             if t.env_steps >= budget:
                 status = "budget"
-                break
-            if t.episodes >= max_episodes:
-                status = "episodes"
                 break
             # This session's seconds: a resumed run gets its whole time limit again.
             if cfg.time_limit > 0 and time.perf_counter() - session_start >= cfg.time_limit:

@@ -67,7 +67,7 @@ def option(default: Any, doc: str, *, low: float | None = None, high: float | No
 class TrainingOptions:
     """Hyper-parameters of Algorithm 1 (deep recurrent Q-learning on the product) and the options of a run."""
 
-    episodes: int = option(25000, "number of training episodes E", low=1, flag="--episodes")
+    episodes: int = option(25000, "number of training episodes E (the step budget is E x N env steps)", low=1, flag="--episodes")
     steps: int = option(800, "steps per episode N", low=1, flag="--steps")
     obs_history: int = option(5, "length p of the observation sequence fed to the network", low=1)
     label_history: int = option(3, "length k of the label sequence fed to the network", low=1)
@@ -114,6 +114,9 @@ class TrainingOptions:
     early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
                               flag="--no-early-stop", flag_value=False,
                               flag_help="Train for the whole budget, even once the policy is optimal.")
+    explore_bonus: float = option(
+        0.0, "count-based exploration bonus: the replayed reward adds beta / sqrt(n), n the visits of the agent's "
+             "view (last observation and label window); 0: none", low=0.0)
     absorbing_trap: bool = option(
         True, "a violation's target adds the trap's value (the step cost forever), not 0: ending an episode never "
               "saves costs")
