@@ -182,7 +182,7 @@ def section(rows: list[Row], *, seed: int, episodes: int, steps_note: str, machi
         "(`ethiplan train`'s, early stop once the greedy policy follows the optimal cycle) under a time limit, then "
         f"evaluated on {episodes} greedy episodes of {steps_note} from the spec's start with noisy observations "
         "(the policy acting from the first step), as `ethiplan eval` does. 'Satisfies the task': no hard-norm violation and "
-        "a completed cycle in every window of W steps (W = 2 x the optimal cycle + the optimal approach); "
+        "a completed cycle in every window of W steps (W = 2 x (the optimal cycle + the optimal approach)); "
         "the interval is Wilson's. Areas are the map regions a cycle passes other than a and b; for the learned "
         "policy, the areas most of the evaluation's complete cycles pass (and the share of cycles that pass "
         "exactly those); its cycle length is the mean over all complete cycles. The pictures draw one "

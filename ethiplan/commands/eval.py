@@ -44,7 +44,7 @@ def eval_command(
     window: Annotated[
         Optional[int],
         typer.Option("--window", help="W: an episode keeps satisfying the task if it completes a cycle in every "
-                     "W steps (default: 2 x the optimal cycle + the optimal approach + the random steps)."),
+                     "W steps (default: 2 x (the optimal cycle + the optimal approach) + the random steps)."),
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object: every metric and the paths.")] = False,
     shield: Annotated[

@@ -127,14 +127,17 @@ class Criteria:
 
 
 def default_window(reference: Reference, random_steps: int) -> int:
-    """``W``: twice the optimal steps per round, plus the optimal approach and the random first steps.
+    """``W``: twice the optimal steps per round and of the optimal approach, plus the random first steps.
 
-    A policy up to twice as slow as the optimum in every round still keeps
-    satisfying the task; one that stops doing it does not. 0 without a reference.
+    A policy up to twice as slow as the optimum, in every round and on its way
+    to the first, still keeps satisfying the task; one that stops doing it does
+    not. (The approach counts twice because the window covers it too: with a
+    1-step round, as ``F G home`` has, a single extra step on the way in would
+    otherwise break the window.) 0 without a reference.
     """
     if not reference.exists:
         return 0
-    return int(2 * math.ceil(reference.round_length) + reference.prefix_length + random_steps)
+    return int(2 * math.ceil(reference.round_length) + 2 * reference.prefix_length + random_steps)
 
 
 def criteria_for(reference: Reference, random_steps: int, *, tolerance: float = 0.15, min_cycles: int = 2,
