@@ -62,13 +62,15 @@ def test_keys_do_not_depend_on_the_process_and_the_state_round_trips() -> None:
     assert restored.bonus(obs, labels) == pytest.approx(counts.bonus(obs, labels))
 
 
-def test_the_bonus_reaches_the_replay_only() -> None:
-    from agent_fixtures import corridor
+@pytest.mark.parametrize("accept", [1.0, 4.0])
+def test_the_bonus_reaches_the_replay_only(accept) -> None:
+    from agent_fixtures import CORRIDOR, corridor
 
     from ethiplan.agent.train import Trainer
     from ethiplan.spec.options import resolve
 
-    spec = corridor()
+    spec = corridor(CORRIDOR.replace("accept 1.0", f"accept {accept}"))
+    assert spec.rewards.accept == accept
     rows = {}
     for beta in (0.0, 0.5):
         cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "explore_bonus": beta,
@@ -78,9 +80,12 @@ def test_the_bonus_reaches_the_replay_only() -> None:
             t.step()
         rows[beta] = (t.replay.reward[:40].copy(), [r["return"] for r in t.metrics])
     # Without updates the two runs take the same actions: the same episodes, returns and env rewards,
-    # and the replay's rewards differ by the bonus, which is at most beta and positive.
+    # and the replay's rewards differ by the bonus, which is positive.
     (plain, plain_returns), (bonus, bonus_returns) = rows[0.0], rows[0.5]
     assert plain_returns == bonus_returns and plain_returns
+    # The bonus is a fraction of the acceptance reward: beta x accept for a first visit.
+    first = 0.5 * abs(spec.rewards.accept)
     extra = bonus - plain
-    assert (extra > 0).all() and (extra <= 0.5 + 1e-6).all()
-    assert extra.min() < 0.5  # views seen again pay less
+    assert (extra > 0).all() and (extra <= first + 1e-5).all()
+    assert extra.max() == pytest.approx(first, rel=1e-5)
+    assert extra.min() < first  # views seen again pay less

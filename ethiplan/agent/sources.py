@@ -89,6 +89,7 @@ class Source:
         num_actions: physical actions, then one per epsilon-jump target.
         automaton_states, acceptance_sets: the LDGBA's sizes (``z = q * 2**sets + frontier``).
         step_cost: the reward of every physical step (the trap's value derives from it).
+        accept_reward: the reward of an accepting visit (the scale of the exploration bonus).
         trap_ends_only: every termination is a violation (the grid, ``end_on_violation``);
             otherwise the env also terminates where the run goes on satisfied (FrozenLake's goal).
     """
@@ -103,6 +104,7 @@ class Source:
     acceptance_sets: int
     step_cost: float
     trap_ends_only: bool
+    accept_reward: float = 1.0
 
     @property
     def num_envs(self) -> int:
@@ -118,7 +120,8 @@ def grid_source(spec, env, product) -> Source:
     return Source(env=env, reader=GridReader(), num_cells=product.num_cells, obs_features=0,
                   num_label_bits=len(spec.label_names), num_actions=product.num_actions,
                   automaton_states=product.ldgba.num_states, acceptance_sets=product.num_sets,
-                  step_cost=float(spec.rewards.step), trap_ends_only=True)
+                  step_cost=float(spec.rewards.step), trap_ends_only=True,
+                  accept_reward=float(spec.rewards.accept))
 
 
 class SourceError(EthiplanError, ValueError):
@@ -180,7 +183,8 @@ def vector_source(make_env: Callable[[], object], num_envs: int, seed: int) -> S
     source = Source(env=env, reader=reader, num_cells=cells, obs_features=features,
                     num_label_bits=len(_attr(first, "label_names")), num_actions=int(act_space.n),
                     automaton_states=int(ldgba.num_states), acceptance_sets=int(ldgba.num_sets),
-                    step_cost=float(_attr(first, "step_cost")), trap_ends_only=False)
+                    step_cost=float(_attr(first, "step_cost")), trap_ends_only=False,
+                    accept_reward=float(_attr(first, "accept")))
     # Seeds each copy's generator; the learner's own reset (seed None) then starts its episodes.
     env.reset(seed=[int(seed) * 1_000_003 + i for i in range(num_envs)])
     return source

@@ -168,7 +168,9 @@ class Trainer:
                              trap_flags=not source.trap_ends_only)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
                               features=source.obs_features)
-        self.visits = VisitCounts(config.explore_bonus) if config.explore_bonus > 0 else None
+        # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
+        beta = float(config.explore_bonus) * abs(source.accept_reward)
+        self.visits = VisitCounts(beta) if beta > 0 else None
         # counters
         self.env_steps = 0
         self.updates = 0

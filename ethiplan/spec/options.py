@@ -115,8 +115,8 @@ class TrainingOptions:
                               flag="--no-early-stop", flag_value=False,
                               flag_help="Train for the whole budget, even once the policy is optimal.")
     explore_bonus: float = option(
-        0.0, "count-based exploration bonus: the replayed reward adds beta / sqrt(n), n the visits of the agent's "
-             "view (last observation and label window); 0: none", low=0.0)
+        0.1, "count-based exploration bonus beta: the replayed reward adds beta x accept / sqrt(n), n the visits "
+             "of the agent's view (last observation and label window); 0: none", low=0.0)
     absorbing_trap: bool = option(
         True, "a violation's target adds the trap's value (the step cost forever), not 0: ending an episode never "
               "saves costs")
