@@ -137,6 +137,14 @@ def _attr(env, name: str):
             f"ldgba and step_cost); this one has no '{name}'") from None
 
 
+def _accept_reward(env) -> float:
+    """The env's ``accept`` reward (a NormProduct's), 1.0 for an env of the contract without one."""
+    try:
+        return float(env.get_wrapper_attr("accept"))
+    except AttributeError:
+        return 1.0
+
+
 def vector_env(make_env: Callable[[], object], num_envs: int):
     """``num_envs`` copies of ``make_env()`` as a ``SyncVectorEnv`` with same-step autoreset."""
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
@@ -184,7 +192,7 @@ def vector_source(make_env: Callable[[], object], num_envs: int, seed: int) -> S
                     num_label_bits=len(_attr(first, "label_names")), num_actions=int(act_space.n),
                     automaton_states=int(ldgba.num_states), acceptance_sets=int(ldgba.num_sets),
                     step_cost=float(_attr(first, "step_cost")), trap_ends_only=False,
-                    accept_reward=float(_attr(first, "accept")))
+                    accept_reward=_accept_reward(first))
     # Seeds each copy's generator; the learner's own reset (seed None) then starts its episodes.
     env.reset(seed=[int(seed) * 1_000_003 + i for i in range(num_envs)])
     return source
