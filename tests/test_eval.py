@@ -137,7 +137,7 @@ def test_the_shuttle_has_the_expected_metrics() -> None:
     assert rep.discounted_ratio == pytest.approx(1.0, abs=1e-9)
     assert s.follows_count == 3
     assert rep.passed and "every episode kept satisfying the task" in rep.reason()
-    # default window: 2 x 8 + the optimal approach (5 steps to the first round) + p (0)
+    # default window: 2 x (8 + the optimal approach (5 steps to the first round)) + p (0)
     assert s.window == 2 * 8 + 2 * rep.reference.prefix_length
     assert rep.reference.prefix_length in (0, 5)  # 5: the steps before the first completed round
 

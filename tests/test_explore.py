@@ -21,9 +21,7 @@ def test_the_bonus_is_beta_over_the_root_of_the_visits_of_each_view(views, beta)
     counts = VisitCounts(beta)
     seen: dict[tuple, int] = {}
     for cell, label in views:
-        obs = np.array([[cell]], dtype=np.int64)[:, -1:]
-        labels = np.array([[0, 0, label]], dtype=np.int64)
-        bonus = counts.bonus(obs[:, -1], labels)
+        bonus = counts.bonus(np.array([cell], dtype=np.int64), np.array([[0, 0, label]], dtype=np.int64))
         seen[(cell, label)] = seen.get((cell, label), 0) + 1
         assert bonus[0] == pytest.approx(beta / np.sqrt(seen[(cell, label)]))
     assert len(counts.counts) == len(seen)

@@ -128,21 +128,19 @@ class SourceError(EthiplanError, ValueError):
     """The env of :func:`vector_source` does not follow the wrapper's contract."""
 
 
-def _attr(env, name: str):
+_REQUIRED = object()
+
+
+def _attr(env, name: str, default=_REQUIRED):
+    """The wrapper attribute ``name`` of ``env``; ``default`` where it has none (an error without one)."""
     try:
         return env.get_wrapper_attr(name)
     except AttributeError:
+        if default is not _REQUIRED:
+            return default
         raise SourceError(
             f"train_env: make_env() must return a NormProduct (or an env with its attributes label_names, "
             f"ldgba and step_cost); this one has no '{name}'") from None
-
-
-def _accept_reward(env) -> float:
-    """The env's ``accept`` reward (a NormProduct's), 1.0 for an env of the contract without one."""
-    try:
-        return float(env.get_wrapper_attr("accept"))
-    except AttributeError:
-        return 1.0
 
 
 def vector_env(make_env: Callable[[], object], num_envs: int):
@@ -192,7 +190,8 @@ def vector_source(make_env: Callable[[], object], num_envs: int, seed: int) -> S
                     num_label_bits=len(_attr(first, "label_names")), num_actions=int(act_space.n),
                     automaton_states=int(ldgba.num_states), acceptance_sets=int(ldgba.num_sets),
                     step_cost=float(_attr(first, "step_cost")), trap_ends_only=False,
-                    accept_reward=_accept_reward(first))
+                    # a NormProduct's accept reward; the contract does not require one
+                    accept_reward=float(_attr(first, "accept", 1.0)))
     # Seeds each copy's generator; the learner's own reset (seed None) then starts its episodes.
     env.reset(seed=[int(seed) * 1_000_003 + i for i in range(num_envs)])
     return source

@@ -301,10 +301,14 @@ def _size_of(kind: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
+def _final_metrics(record: dict) -> dict:
+    """The metrics of the run's final evaluation of its saved policy ({} without one)."""
+    return (record.get("eval") or {}).get("metrics") or {}
+
+
 def _satisfaction(record: dict) -> float | None:
     """The saved policy's satisfaction rate in the run's final evaluation (None without one)."""
-    metrics = (record.get("eval") or {}).get("metrics") or {}
-    return (metrics.get("satisfaction_rate") or {}).get("value")
+    return (_final_metrics(record).get("satisfaction_rate") or {}).get("value")
 
 
 def _why(record: dict) -> str:
@@ -340,7 +344,7 @@ def report(records: list[dict], *, title: str = "") -> str:
         finished = r.get("status") == "finished"
         train = r.get("train") or {}
         sat = _satisfaction(r)
-        violations = (((r.get("eval") or {}).get("metrics") or {})).get("violations")
+        violations = _final_metrics(r).get("violations")
         steps, secs = train.get("solved_at_steps"), train.get("solved_at_seconds")
         max_steps, max_secs = GOALS[size_class]
         in_goal = bool(finished and train.get("solved") and steps <= max_steps and secs <= max_secs)

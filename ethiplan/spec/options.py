@@ -67,7 +67,8 @@ def option(default: Any, doc: str, *, low: float | None = None, high: float | No
 class TrainingOptions:
     """Hyper-parameters of Algorithm 1 (deep recurrent Q-learning on the product) and the options of a run."""
 
-    episodes: int = option(25000, "number of training episodes E (the step budget is E x N env steps)", low=1, flag="--episodes")
+    episodes: int = option(25000, "number of training episodes E (the step budget is E x N env steps)", low=1,
+                           flag="--episodes")
     steps: int = option(800, "steps per episode N", low=1, flag="--steps")
     obs_history: int = option(5, "length p of the observation sequence fed to the network", low=1)
     label_history: int = option(3, "length k of the label sequence fed to the network", low=1)
