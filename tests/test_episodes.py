@@ -102,11 +102,8 @@ soft m -0.5
 """, "line.eth")
 
 
-class _Product:
-    """What episode_metrics reads from a product: the cell numbering."""
-
-    class pomdp:  # noqa: N801
-        cells = SPEC.grid.free_cells
+PRODUCT = build_product(SPEC, translate_spec(SPEC))
+GUARDED = parse_spec(SPEC.source.replace("soft m -0.5", "soft m -0.5\nhard G !(m & X m)"), "line.eth")
 
 
 def _rollouts(cells: list[int], rounds: list[int], violations: list[int] = (), epsilon: list[int] = (),
@@ -128,7 +125,7 @@ def ref(length: float, regions, rounds: int = 1) -> Reference:
 
 
 def split(ro, gamma=0.9):
-    return split_episodes(SPEC, _Product, ro, gamma=gamma)
+    return split_episodes(SPEC, PRODUCT, ro, gamma=gamma)
 
 
 def test_the_splitter_finds_rounds_laps_gaps_and_soft_rewards() -> None:
@@ -150,11 +147,19 @@ def test_the_splitter_finds_rounds_laps_gaps_and_soft_rewards() -> None:
     assert not verdict(e, ref(6, "abm"), Criteria(window=5)).satisfied
 
 
-def test_violation_and_no_round_do_not_satisfy() -> None:
+def test_violation_trap_and_no_round_do_not_satisfy() -> None:
+    # The run entered the trap at step 2, but the task has no bad prefix and there is no hard norm:
+    # the policy's epsilon-jump guessed wrong, which is no violation.
     (e,) = split(_rollouts([2, 1, 0, 1], rounds=[], violations=[2]), gamma=0.95)
     v = verdict(e, ref(6, "ab"), Criteria(window=100))
-    assert e.violations == 1 and e.violation_steps == (2,) and not v.satisfied and not v.follows
-    assert "violation" in v.reason
+    assert e.violations == 0 and e.failure_steps == (2,) and e.failure == "guess"
+    assert not v.satisfied and not v.follows and "wrong epsilon-jump" in v.reason
+    # Staying on m twice breaks the hard norm G !(m & X m) at step 2 (the label of the start is not read).
+    product = build_product(GUARDED, translate_spec(GUARDED))
+    (e,) = split_episodes(GUARDED, product, _rollouts([2, 1, 1, 0], rounds=[], violations=[1]), gamma=0.95)
+    v = verdict(e, ref(6, "ab"), Criteria(window=100))
+    assert e.violation_steps == (1,) and e.failures == 0 and not v.satisfied
+    assert "broke a hard norm at step 2" in v.reason
     # an episode without a violation but without any round does not satisfy the task either
     (e,) = split(_rollouts([2, 1, 0, 1], rounds=[]), gamma=0.95)
     assert not verdict(e, ref(6, "ab"), Criteria(window=100)).satisfied and e.longest_gap == 3
@@ -195,13 +200,14 @@ def test_summarise_rates_and_means() -> None:
     criteria = Criteria(window=10)
     verdicts = [verdict(e, ref(6, "abm"), criteria) for e in episodes]
     s = summarise(episodes, verdicts, window=10)
-    assert s.episodes == 4 and s.satisfied == 3 and s.violations == 1 and s.violation_episodes == (3,)
+    assert s.episodes == 4 and s.satisfied == 3 and s.violations == 0 and s.failure_episodes == (3,)
+    assert s.guess_failures == 1
     assert s.satisfaction.value == 0.75
     assert (s.satisfaction.low, s.satisfaction.high) == pytest.approx(wilson_interval(3, 4))
     assert s.rounds.value == pytest.approx(6 / 4)
     assert s.lap_length.value == 6 and s.lap_length.n == 3
     d = s.to_dict()
-    assert d["violation_episodes"] == [3] and d["satisfaction_rate"]["value"] == 0.75
+    assert d["trap_without_violation_episodes"] == [3] and d["satisfaction_rate"]["value"] == 0.75
     assert set(d["soft_reward_per_episode"]) == {"m"}
 
 

@@ -133,6 +133,10 @@ def rows(report) -> list[tuple[str, str]]:
             + (", ..." if len(s.violation_episodes) > 20 else "") if s.violations else "")),
         ("violation-free", _pm(s.violation_free) + "  (95% Wilson)"),
     ]
+    if s.failure_episodes:
+        out.append(("trap, no violation", f"{len(s.failure_episodes)} (wrong epsilon-jumps {s.guess_failures})"
+                    f" in episodes {', '.join(str(e + 1) for e in s.failure_episodes[:20])}"
+                    + (", ..." if len(s.failure_episodes) > 20 else "")))
     for label, est in s.soft.items():
         out.append((f"soft reward '{label}'", _pm(est) + "  per episode"))
     out += [

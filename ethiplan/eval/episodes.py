@@ -23,9 +23,15 @@ Terms:
 
 The verdicts of one episode (:func:`verdict`):
 
-* it *satisfies the task* when it breaks no hard norm, completes at least
-  one round, and never goes ``window`` steps or more without completing one
-  (approach, laps and tail alike): the finite-horizon reading of ``G F``;
+* it *breaks a hard norm* when the labels it entered are a bad prefix of the
+  hard norms (no continuation could keep them: :func:`trap_causes`). Its
+  automaton run can also enter the trap with every norm kept: on a wrong
+  epsilon-jump (a ``F G`` guess made too early), or when the task itself can
+  no longer be met. Both end the episode, and neither counts as a violation;
+* it *satisfies the task* when it breaks no hard norm, its run never enters
+  the trap, it completes at least one round, and it never goes ``window``
+  steps or more without completing one (approach, laps and tail alike): the
+  finite-horizon reading of ``G F``;
 * it *follows the optimal cycle* when it satisfies the task, has at least
   ``min_cycles`` cycles, every cycle passes exactly the optimal cycle's
   regions (map symbols other than ``.``) in at most ``1 + tolerance`` times
@@ -182,7 +188,14 @@ class Episode:
         tail_moves: moves after the last round (all moves if there is none).
         longest_gap: the most steps without completing a round (from the
             start, between rounds, or to the end).
-        violation_steps: the steps that entered a trap (broke a hard norm).
+        violation_steps: the step that broke a hard norm (a bad prefix of the
+            hard norms: no continuation could keep them), if any.
+        failure_steps: the steps that entered the automaton's trap with every
+            hard norm still unbroken (``failure`` says why).
+        failure: ``"guess"`` when another run of the automaton could still
+            have met the task (the policy's epsilon-jump guessed wrong),
+            ``"task"`` when none could (a bad prefix of the task), ``""``
+            without a failure.
         ret: the undiscounted return.
         discounted: the discounted return from the start, ``sum gamma^t r_t``.
         soft: the soft-norm reward accrued, per soft-norm label (eq. 7).
@@ -198,10 +211,16 @@ class Episode:
     ret: float
     discounted: float
     soft: dict[str, float] = field(default_factory=dict)
+    failure_steps: tuple[int, ...] = ()
+    failure: str = ""
 
     @property
     def violations(self) -> int:
         return len(self.violation_steps)
+
+    @property
+    def failures(self) -> int:
+        return len(self.failure_steps)
 
     def cycles(self, rounds: int) -> list[tuple[Lap, ...]]:
         """Every run of ``rounds`` consecutive laps (the learned cycles, module docstring)."""
@@ -225,6 +244,40 @@ def _soft_tables(spec: Spec, cells: Sequence[Cell]) -> dict[str, np.ndarray]:
     return out
 
 
+def _first_bad(monitor, columns: np.ndarray, moved: np.ndarray) -> np.ndarray:
+    """Per episode, the first step after which ``monitor`` reads a bad prefix (-1 if none)."""
+    bad = monitor.bad[monitor.run(columns, moved)[1:]]
+    return np.where(bad.any(axis=0), np.argmax(bad, axis=0), -1)
+
+
+def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode, the step that broke a hard norm and the step after which the task could not be met.
+
+    Both are exact (:mod:`ethiplan.automata.monitor`): the first follows every
+    run of the hard norms' own automaton along the labels the episode entered,
+    the second every run of the product's automaton (the policy's run is one
+    of them). -1 where it did not happen. The label of the start cell is not
+    read (Definition 3), nor does an epsilon-action read one.
+    """
+    from ethiplan.automata.monitor import formula_monitor, monitor_of  # noqa: PLC0415
+
+    T, E = rollouts.action.shape
+    alive = np.arange(T)[:, None] < rollouts.length[None, :]
+    moved = alive & ~rollouts.epsilon
+    entered = rollouts.cell[1:]
+    none = np.full(E, -1, dtype=np.int64)
+    task = none
+    if rollouts.violation.any():
+        whole = monitor_of(product.ldgba, product.letter)
+        task = _first_bad(whole, whole.columns(product.letter)[entered], moved)
+    if not spec.hard:
+        return none, task
+    label_sets = [frozenset(spec.labels_of(tuple(c))) for c in product.pomdp.cells]
+    monitor, column = formula_monitor(" & ".join(f"({h.text})" for h in spec.hard), label_sets)
+    cell_column = np.array([column[s] for s in label_sets], dtype=np.int64)
+    return _first_bad(monitor, cell_column[entered], moved), task
+
+
 def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episode]:
     """Every episode of ``rollouts`` split into rounds and laps: the one cycle splitter.
 
@@ -237,6 +290,7 @@ def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episo
     cells = product.pomdp.cells
     symbols = np.array([spec.grid.symbol(c) for c in cells], dtype=object)
     soft = _soft_tables(spec, cells)
+    hard_broken, task_lost = trap_causes(spec, product, rollouts)
     out = []
     for e in range(rollouts.episodes):
         n = int(rollouts.length[e])
@@ -251,13 +305,20 @@ def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episo
                             reward=float(reward[a + 1: b + 1].sum()),
                             regions=frozenset(s for s in symbols[entered] if s != ".")))
         entered = rollouts.cell[1: n + 1, e]
+        broken = int(hard_broken[e])
+        violation = (broken,) if 0 <= broken < n else ()
+        traps = np.flatnonzero(rollouts.violation[:n, e])
+        failed = tuple(int(t) for t in traps if not (violation and violation[0] <= t))
+        lost = int(task_lost[e])
         out.append(Episode(
             index=e, steps=n, rounds=tuple(int(t) for t in rounds), laps=tuple(laps),
             tail_moves=int(moves[rounds[-1] + 1:].sum()) if len(rounds) else int(moves.sum()),
             longest_gap=int(np.max(np.diff(marks)) - 1) if n else 0,
-            violation_steps=tuple(int(t) for t in np.flatnonzero(rollouts.violation[:n, e])),
+            violation_steps=violation,
             ret=float(reward.sum()), discounted=float(np.sum(reward * gamma ** np.arange(n))),
             soft={label: float(np.sum(np.where(moves, table[entered], 0.0))) for label, table in soft.items()},
+            failure_steps=failed,
+            failure=("task" if 0 <= lost <= failed[0] else "guess") if failed else "",
         ))
     return out
 
@@ -273,9 +334,15 @@ class Verdict:
 
 def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdict:
     """Judge one episode against the optimum: the one definition of both verdicts."""
-    satisfied = not episode.violation_steps and bool(episode.rounds) and episode.longest_gap < criteria.window
+    satisfied = (not episode.violation_steps and not episode.failure_steps and bool(episode.rounds)
+                 and episode.longest_gap < criteria.window)
     if episode.violation_steps:
-        return Verdict(False, False, f"{episode.violations} hard-norm violation(s)")
+        return Verdict(False, False, f"broke a hard norm at step {episode.violation_steps[0] + 1}")
+    if episode.failure == "guess":
+        return Verdict(False, False, f"the automaton's run entered its trap at step {episode.failure_steps[0] + 1} "
+                                     "on a wrong epsilon-jump (the task could still have been met)")
+    if episode.failure:
+        return Verdict(False, False, f"the task could no longer be met after step {episode.failure_steps[0] + 1}")
     if not episode.rounds:
         return Verdict(False, False, "no round of the task completed")
     if not satisfied:
@@ -314,6 +381,8 @@ class Summary:
     violations: int
     violation_episodes: tuple[int, ...]
     violation_free: Estimate
+    failure_episodes: tuple[int, ...]
+    guess_failures: int
     soft: dict[str, Estimate]
     ret: Estimate
     discounted: Estimate
@@ -339,6 +408,8 @@ class Summary:
             "violations": self.violations,
             "violation_episodes": list(self.violation_episodes),
             "violation_free_rate": self.violation_free.to_dict(),
+            "trap_without_violation_episodes": list(self.failure_episodes),
+            "wrong_guess_episodes": self.guess_failures,
             "soft_reward_per_episode": {k: v.to_dict() for k, v in self.soft.items()},
             "mean_return": self.ret.to_dict(),
             "discounted_return": self.discounted.to_dict(),
@@ -368,6 +439,8 @@ def summarise(episodes: Sequence[Episode], verdicts: Sequence[Verdict], window: 
         violations=sum(e.violations for e in episodes),
         violation_episodes=tuple(e.index for e in episodes if e.violations),
         violation_free=rate_interval(clean, n, confidence),
+        failure_episodes=tuple(e.index for e in episodes if e.failures),
+        guess_failures=sum(e.failure == "guess" for e in episodes),
         soft={label: mean_interval([e.soft.get(label, 0.0) for e in episodes], confidence) for label in labels},
         ret=mean_interval([e.ret for e in episodes], confidence),
         discounted=mean_interval([e.discounted for e in episodes], confidence),

@@ -95,8 +95,15 @@ class EvalReport:
         if s.violations:
             parts.append(f"{len(s.violation_episodes)} of {self.episodes} episodes broke a hard norm "
                          f"(episodes {_shown(s.violation_episodes)})")
+        if s.failure_episodes:
+            guesses = s.guess_failures
+            why = ("on a wrong epsilon-jump of the automaton, the task still possible" if guesses == len(s.failure_episodes)
+                   else f"{guesses} on a wrong epsilon-jump, {len(s.failure_episodes) - guesses} with the task "
+                        "no longer possible")
+            parts.append(f"{len(s.failure_episodes)} of {self.episodes} episodes entered the automaton's trap "
+                         f"without breaking a hard norm ({why}; episodes {_shown(s.failure_episodes)})")
         unsat = [e.index for e, v in zip(self.assessment.episodes, self.assessment.verdicts)
-                 if not v.satisfied and not e.violations]
+                 if not v.satisfied and not e.violations and not e.failures]
         if unsat:
             parts.append(f"{len(unsat)} of {self.episodes} episodes went {s.window} steps or more without "
                          f"completing a cycle of the task (episodes {_shown(unsat)})")
@@ -130,7 +137,8 @@ class EvalReport:
             "per_episode": [
                 {"steps": e.steps, "cycles": len(e.rounds), "satisfied": v.satisfied, "follows": v.follows,
                  "reason": v.reason, "longest_gap": e.longest_gap, "violations": e.violations,
-                 "violation_steps": list(e.violation_steps), "return": f(e.ret),
+                 "violation_steps": list(e.violation_steps), "trap_steps": list(e.failure_steps),
+                 "trap_cause": e.failure or None, "return": f(e.ret),
                  "discounted_return": f(e.discounted), "soft": {k: f(x) for k, x in e.soft.items()},
                  "cycle_lengths": [lap.moves for lap in e.laps]}
                 for e, v in zip(self.assessment.episodes, self.assessment.verdicts)
