@@ -157,3 +157,17 @@ def test_a_task_made_impossible_is_told_from_a_guess() -> None:
     episode, _ = _episode(text, [Move.DOWN, Move.DOWN, Move.RIGHT, Move.RIGHT, Move.RIGHT])
     assert episode.violations == 0  # no hard norm at all
     assert episode.failure == "task" and episode.failure_steps == (3,)
+
+
+def test_routes_mark_a_wrong_guess_as_a_trap_not_a_violation() -> None:
+    from ethiplan.eval.routes import route_of
+
+    spec = parse_spec(PERSISTENCE)
+    product = build_product(spec, translate_spec(spec))
+    guess = rollout_spec(spec, product, _Script([4, Move.RIGHT, Move.RIGHT]), episodes=1, steps=3)
+    route = route_of(spec, product, guess)
+    assert route.legs[-1].end == "trap" and not any(leg.violations for leg in route.legs)
+    hazard = rollout_spec(spec, product, _Script([Move.DOWN, Move.DOWN, Move.RIGHT, Move.RIGHT]), episodes=1,
+                          steps=4)
+    route = route_of(spec, product, hazard)
+    assert route.legs[-1].end == "violation" and route.legs[-1].violations == ((2, 2),)

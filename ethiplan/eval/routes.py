@@ -6,7 +6,8 @@ then each stretch between two such points. A point of progress is a physical
 move that earns the acceptance reward (eq. 6) or changes the LDGBA state on
 entering a labelled cell (for ``G F (a & F b)``: reaching ``a``, then
 reaching ``b``), so the legs read as the paper's panels (start -> a, a -> b,
-b -> a, ...). A hard-norm violation ends a leg (and, with
+b -> a, ...). A hard-norm violation, or an entry into the automaton's trap
+that broke no norm (a wrong epsilon-jump), ends a leg (and, with
 ``end_on_violation``, the episode). :func:`route_of` stops the legs at the end
 of the episode's *steady cycle* (:mod:`ethiplan.eval.episodes` defines it):
 drawing more would only repeat it. The pictures are :mod:`ethiplan.viz.routes`'.
@@ -34,7 +35,8 @@ class Leg:
             (state indices: 0 is the start).
         end: why the leg ends: ``"accepting"`` (the acceptance reward),
             ``"progress"`` (the LDGBA state changed), ``"violation"`` (a hard
-            norm broke) or ``"end"`` (the episode ended).
+            norm broke), ``"trap"`` (the automaton's run entered its trap with
+            every norm kept) or ``"end"`` (the episode ended).
         q: the LDGBA state at the leg's first cell.
         moves: physical moves in the leg (epsilon-actions do not move).
         violations: cells entered by a violating step.
@@ -83,20 +85,25 @@ class Route:
 
 
 def split_legs(rollouts, product, episode: int = 0, max_legs: int = MAX_LEGS,
-               cycle: tuple[int, int] | None = None) -> Route:
+               cycle: tuple[int, int] | None = None, broken: tuple[int, ...] | None = None) -> Route:
     """The legs of one episode up to its steady cycle (module docstring).
 
     ``cycle``: the state indices ``(first, last)`` of the first occurrence of
     the episode's steady cycle (:func:`route_of` finds them); the legs stop at
     its end. Without it the legs run to the episode's end (at most ``max_legs``).
+    ``broken``: the steps that broke a hard norm
+    (:attr:`~ethiplan.eval.episodes.Episode.violation_steps`); None counts
+    every entry into the trap as one.
     """
     cells = product.pomdp.cells
     label_code = product.pomdp.label_code
     n = int(rollouts.length[episode])
     col = lambda a: a[:, episode]  # noqa: E731
     cell, q = col(rollouts.cell), col(rollouts.q)
-    accepting, violation, epsilon, reward = (col(rollouts.accepting), col(rollouts.violation),
-                                             col(rollouts.epsilon), col(rollouts.reward))
+    accepting, trap, epsilon, reward = (col(rollouts.accepting), col(rollouts.violation),
+                                        col(rollouts.epsilon), col(rollouts.reward))
+    broke = set(broken or ())
+    violation = [bool(trap[t]) if broken is None else t in broke for t in range(n)]
     legs: list[Leg] = []
     first = 0
     cycle_start = None
@@ -123,6 +130,8 @@ def split_legs(rollouts, product, episode: int = 0, max_legs: int = MAX_LEGS,
     for t in range(n):
         if violation[t]:
             end = "violation"
+        elif trap[t]:
+            end = "trap"
         elif accepting[t]:
             end = "accepting"
         elif not epsilon[t] and q[t + 1] != q[t] and label_code[cell[t + 1]] != 0:
@@ -150,13 +159,14 @@ def route_of(spec: Spec, product, rollouts, episode: int = 0, rounds: int = 1) -
     first legs (at most :data:`MAX_LEGS`).
     """
     ep = split_episodes(spec, product, rollouts, gamma=1.0)[episode]
+    broken = ep.violation_steps
     steady = ep.steady_cycle(rounds)
     if steady is None:
-        return split_legs(rollouts, product, episode)
+        return split_legs(rollouts, product, episode, broken=broken)
     path = rollouts.cell[:, episode]
     target = tuple(path[steady[0]: steady[1] + 1])
     for window in ep.cycles(rounds):
         first, last = window[0].first, window[-1].last
         if tuple(path[first: last + 1]) == target:
-            return split_legs(rollouts, product, episode, cycle=(first, last))
-    return split_legs(rollouts, product, episode, cycle=steady)
+            return split_legs(rollouts, product, episode, cycle=(first, last), broken=broken)
+    return split_legs(rollouts, product, episode, cycle=steady, broken=broken)

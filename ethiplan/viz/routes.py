@@ -159,6 +159,8 @@ def _leg_header(spec: Spec, i: int, leg: Leg, route: Route) -> tuple[str, str]:
     tag = "  [cycle]" if route.cycle_start is not None and i >= route.cycle_start else ""
     if leg.end == "violation":
         tag = "  [VIOLATION]"
+    elif leg.end == "trap":
+        tag = "  [TRAP]"
     return (f"{i + 1}. {origin} -> {goal}", f"{_steps(leg.moves)}{tag}")
 
 
@@ -184,6 +186,9 @@ def draw_route(spec: Spec, route: Route, title: str, width: int = 100) -> Figure
         notes.append(f"no steady cycle within the first {len(route.legs)} legs (the later legs are not drawn)")
     elif route.legs[-1].end == "violation":
         notes.append("no steady cycle: the episode ended at a hard-norm violation")
+    elif route.legs[-1].end == "trap":
+        notes.append("no steady cycle: the automaton's run entered its trap (an epsilon-jump that did not hold, "
+                     "or a task no longer possible), with no hard norm broken")
     else:
         notes.append("no steady cycle: the route does not repeat a leg before the episode ends")
     return Figure(title, panels, tuple(_legend(spec)), tuple(notes), width)
