@@ -103,9 +103,12 @@ def render(tp: dict | None, runs: dict, num_seeds: int = 3) -> str:
             f"| training (collection + updates) | {tp['train']:,.0f} env steps/s |",
             "",
         ]
+    from ethiplan.spec.options import TrainingOptions  # noqa: PLC0415
+
     lines += [
         "Environment steps and seconds of training until the greedy policy first follows the optimal cycle "
-        f"(median of {num_seeds} seed(s); a run stops there or at the 300,000-step budget; the seconds "
+        f"(median of {num_seeds} seed(s); a run stops there or at the {TrainingOptions().max_env_steps:,d}-step "
+        "budget; the seconds "
         "include the periodic evaluations):",
         "",
         "| scenario | mode | optimal cycle | solved | env steps (median) | seconds (median) | per seed (steps) |",

@@ -90,7 +90,7 @@ class TrainingOptions:
     learning_starts: int = option(2_000, "environment steps of collection before the first update", low=0)
     epsilon_decay_steps: int = option(
         60_000, "environment steps of the linear epsilon decay (0: half the step budget)", low=0)
-    max_env_steps: int = option(300_000, "environment-step budget of the run (0: episodes x steps)", low=0,
+    max_env_steps: int = option(1_000_000, "environment-step budget of the run (0: episodes x steps)", low=0,
                                 flag="--max-env-steps")
     n_step: int = option(5, "n of the n-step return targets (1: Algorithm 1's one-step target)", low=1)
     double_dqn: bool = option(True, "Double DQN targets: the evaluation net picks, the target net values")
