@@ -405,3 +405,47 @@ def test_vector_env_of_wrappers():
         obs, r, term, trunc, info = envs.step(envs.action_space.sample())
         assert info["action_mask"].shape == (3, 4) and info["q"].shape == (3,)
     envs.close()
+
+
+def test_a_wrong_guess_enters_the_trap_without_breaking_a_hard_norm():
+    # F G start: the jump guesses "from now on, always at the start"; leaving it ends that run
+    # (info["violation"]), but G !hole still holds, so no hard norm broke.
+    env = NormProduct(gym.make("FrozenLake-v1", is_slippery=False), frozen_lake_labeler(),
+                      "F G start", hard="G !hole")
+    env.reset(seed=0)
+    _, _, term, _, info = env.step(env.num_physical)  # the epsilon-jump
+    assert info["epsilon"] and not info["hard_violation"] and not term
+    _, _, term, _, info = env.step(2)  # right, onto F
+    assert term and info["violation"] and not info["hard_violation"]
+    env.reset(seed=0)
+    env.step(1)  # down, onto F
+    _, _, term, _, info = env.step(2)  # right, into the hole at (1, 1)
+    assert term and info["violation"] and info["hard_violation"] and "hole" in info["labels"]
+
+
+def test_wrapped_evaluation_counts_only_broken_norms_as_violations():
+    from ethiplan.eval.wrapped import eval_env, rollout_env
+
+    class Script:
+        """The same actions in every episode of every copy."""
+
+        def __init__(self, actions):
+            self.actions = actions
+
+        def reset(self, obs, info):
+            self.t = np.zeros(len(info["action_mask"]), dtype=np.int64)
+
+        def act(self, obs, info):
+            return np.array([self.actions[min(t, len(self.actions) - 1)] for t in self.t], dtype=np.int64)
+
+        def observe(self, actions, obs, info, terminated, truncated):
+            self.t = np.where(terminated | truncated, 0, self.t + 1)
+
+    def make():
+        return NormProduct(gym.make("FrozenLake-v1", is_slippery=False), frozen_lake_labeler(),
+                           "F G start", hard="G !hole")
+
+    jump_then_leave = rollout_env(eval_env(make, 2, 20), Script([4, 2]), episodes=6, seed=0)
+    assert jump_then_leave.violation.sum() == 0 and not jump_then_leave.satisfied.any()
+    into_the_hole = rollout_env(eval_env(make, 2, 20), Script([1, 2]), episodes=6, seed=0)
+    assert into_the_hole.violation.all() and not into_the_hole.satisfied.any()

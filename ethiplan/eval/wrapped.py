@@ -4,9 +4,12 @@ A wrapped env (:class:`~ethiplan.wrappers.NormProduct`) has no model to
 compare a policy with (no optimal cycle, unlike a spec), so the verdicts of
 an episode are the wrapper's own (:func:`episode_satisfied`):
 
-* it *violates* when it enters the automaton's trap (``info["violation"]``:
-  a hard norm broke, or the task became impossible);
-* it *satisfies the task* when it does not violate and either completes a
+* it *violates* when it breaks a hard norm (``info["hard_violation"]``: its
+  labels are a bad prefix of the hard norms; an env without that key counts
+  every trap entry, ``info["violation"]``);
+* it *satisfies the task* when its run never enters the automaton's trap
+  (``info["violation"]``: a broken norm, a task no longer possible, or a
+  wrong epsilon-jump) and either completes a
   round of the accepting frontier at least once (``info["round"]``) or ends
   with ``info["satisfied"]`` (the run, its last state repeated, satisfies the
   task: a reach task whose goal ends the episode, as FrozenLake's).
@@ -116,6 +119,7 @@ def rollout_env(env, policy, *, episodes: int, seed: int, gamma: float = 1.0) ->
     ret, disc, power = np.zeros(n), np.zeros(n), np.ones(n)
     length, rounds = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
     violated = np.zeros(n, dtype=bool)
+    trapped = np.zeros(n, dtype=bool)
     out: dict[str, list] = {k: [] for k in ("ret", "discounted", "length", "rounds", "satisfied", "violation")}
     while (played < quota).any():
         actions = policy.act(obs, info)
@@ -127,15 +131,17 @@ def rollout_env(env, policy, *, episodes: int, seed: int, gamma: float = 1.0) ->
         power *= gamma
         length += 1
         rounds += end["round"]
-        violated |= end["violation"]
+        trapped |= end["violation"]
+        violated |= end.get("hard_violation", end["violation"])
         ended = terminated | truncated
         for e in np.flatnonzero(ended & (played < quota)).tolist():
             for key, value in (("ret", ret[e]), ("discounted", disc[e]), ("length", length[e]),
                                ("rounds", rounds[e]), ("violation", violated[e])):
                 out[key].append(value)
-            out["satisfied"].append(episode_satisfied(int(rounds[e]), bool(end["satisfied"][e]), bool(violated[e])))
+            out["satisfied"].append(episode_satisfied(int(rounds[e]), bool(end["satisfied"][e]), bool(trapped[e])))
             played[e] += 1
-        ret[ended], disc[ended], power[ended], length[ended], rounds[ended], violated[ended] = 0, 0, 1, 0, 0, False
+        ret[ended], disc[ended], power[ended], length[ended], rounds[ended] = 0, 0, 1, 0, 0
+        violated[ended], trapped[ended] = False, False
     return EnvEpisodes(ret=np.array(out["ret"], dtype=np.float64), discounted=np.array(out["discounted"]),
                        length=np.array(out["length"], dtype=np.int64), rounds=np.array(out["rounds"], dtype=np.int64),
                        satisfied=np.array(out["satisfied"], dtype=bool),

@@ -23,6 +23,7 @@ from gymnasium import spaces
 
 from ethiplan.automata.algorithms import accepts_lasso
 from ethiplan.automata.ldgba import LDGBA
+from ethiplan.automata.monitor import monitor_of
 from ethiplan.errors import EthiplanError
 from ethiplan.product.product import InvalidActionError, advance_frontier
 
@@ -120,14 +121,18 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     ## Episode End
     Terminated when the LDGBA enters its trap (``info["violation"] = True``: a
-    hard norm broke or the task became impossible), or when the env
-    terminates. Truncated when the env truncates (its own ``TimeLimit``).
+    hard norm broke, the task became impossible, or an epsilon-jump guessed
+    wrongly), or when the env terminates. Truncated when the env truncates
+    (its own ``TimeLimit``). ``info["hard_violation"]`` is True on the step
+    whose labels make the run a bad prefix of the hard norms alone (no
+    continuation could keep them: :mod:`ethiplan.automata.monitor`), the one
+    kind of trap entry that breaks a norm.
 
     ## Information
     The env's info, plus ``labels`` (a frozenset of the labels of the state
     reached), ``label_code`` (the same as a bitmask over ``label_names``: the
     formula's propositions and the soft norms' labels, sorted), ``q``, ``frontier`` (a bitmask of the acceptance sets still to
-    visit), ``action_mask``, ``violation``, ``accepting`` (the acceptance
+    visit), ``action_mask``, ``violation``, ``hard_violation``, ``accepting`` (the acceptance
     reward was earned), ``round`` (a round of the frontier completed),
     ``epsilon``, ``env_reward`` and ``satisfied``: on the step that terminates the
     episode, whether the run with the final state repeated forever satisfies
@@ -172,6 +177,12 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     f"NormProduct: soft must map label names to rewards, got {name!r}: {value!r}")
         self.ldgba = aut = compile_norms(task, hard)
         self.task, self.hard = task, _as_tuple(hard)
+        # Which trap entries break a hard norm: every run of the hard norms' own automaton at once.
+        self._hard_monitor = None
+        if self.hard:
+            norms = _translate(norm_formula(self.hard[0], self.hard[1:]))
+            self._hard_monitor = (norms, monitor_of(norms, range(norms.num_letters)))
+        self._hard_state = 0
         self.soft = {k: float(v) for k, v in soft.items()}
         self.accept, self.step_cost = float(accept), float(step_cost)
         self.task_aware = bool(task_aware)
@@ -239,8 +250,17 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 dataclasses.replace(self.ldgba, initial=q), [], [labels])
         return hit
 
+    def _read_hard(self, labels: Label) -> bool:
+        """Advance the hard norms' monitor by the labels entered; True on the step that breaks one."""
+        if self._hard_monitor is None:
+            return False
+        norms, monitor = self._hard_monitor
+        before = self._hard_state
+        self._hard_state = int(monitor.next[before, monitor.column(norms.letter_of(labels))])
+        return bool(monitor.bad[self._hard_state]) and not bool(monitor.bad[before])
+
     def _info(self, info: dict, labels: Label, violation=False, accepting=False, rnd=False,
-              epsilon=False, env_reward=0.0, satisfied=False) -> dict:
+              epsilon=False, env_reward=0.0, satisfied=False, hard_violation=False) -> dict:
         mask = info.get("action_mask")
         if mask is not None and np.shape(mask) == (self.num_physical,):
             self._physical_mask = np.asarray(mask).astype(bool)
@@ -254,6 +274,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
             q=self.q,
             frontier=self.frontier,
             violation=violation,
+            hard_violation=hard_violation,
             accepting=accepting,
             round=rnd,
             epsilon=epsilon,
@@ -267,6 +288,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.q, self.frontier = self.ldgba.initial, self.full
+        self._hard_state = 0
         self._obs, self._env_info = obs, info
         # Definition 3: the start state's labels are reported, not read.
         self._labels = self.labels_of(obs, info)
@@ -303,6 +325,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         q, q2 = self.q, aut.succ[self.q][letter]
         self.frontier, pays, rnd = advance_frontier(self.frontier, aut.marks[q][letter], self.full)
         violation = q not in aut.trap and q2 in aut.trap
+        broke = self._read_hard(labels)
         self.q = q2
         reward = (self.accept if pays else 0.0) + self.step_cost
         if self.soft:
@@ -310,7 +333,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._obs, self._env_info, self._labels = obs, info, labels
         terminated = bool(terminated or violation)
         satisfied = terminated and not violation and self.satisfied_if_absorbing(q2, labels)
-        info = self._info(info, labels, violation, pays, rnd, False, float(env_reward), satisfied)
+        info = self._info(info, labels, violation, pays, rnd, False, float(env_reward), satisfied, broke)
         return self._observation(obs), float(reward), terminated, bool(truncated), info
 
 
