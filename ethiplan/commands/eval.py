@@ -55,7 +55,8 @@ def eval_command(
     """Roll the trained greedy policy out and measure it against the exact optimum.
 
     Reports task cycles per episode, the fraction of episodes that keep
-    satisfying the task (95% Wilson interval), hard-norm violations, soft-norm
+    satisfying the task (95% Wilson interval), hard-norm violations (and runs of
+    the automaton that entered its trap with every norm kept), soft-norm
     reward per label, the return, and its ratio to `ethiplan check`'s optimum.
     Exits 0 when every episode satisfies the task with no violation, 1
     otherwise, 2 for a bad argument or a run folder that does not match.
