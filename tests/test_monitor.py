@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
 from hypothesis import given, note, settings
 from hypothesis import strategies as st
 
@@ -171,3 +172,18 @@ def test_routes_mark_a_wrong_guess_as_a_trap_not_a_violation() -> None:
                           steps=4)
     route = route_of(spec, product, hazard)
     assert route.legs[-1].end == "violation" and route.legs[-1].violations == ((2, 2),)
+
+
+def test_automata_too_large_to_monitor_fall_back_to_the_trap(monkeypatch) -> None:
+    import ethiplan.automata.monitor as monitor_module
+
+    monkeypatch.setattr(monitor_module, "MAX_SUBSETS", 1)
+    monitor_module._monitor.cache_clear()
+    try:
+        with pytest.raises(ValueError, match="subsets"):
+            PrefixMonitor(translate("G !a & F G b"), range(4))
+        guess, _ = _episode(PERSISTENCE, [4, Move.RIGHT, Move.RIGHT])
+        # Without the hard norms' monitor every trap entry counts as a violation, as the env reports it.
+        assert guess.violation_steps == (1,) and guess.failures == 0
+    finally:
+        monitor_module._monitor.cache_clear()

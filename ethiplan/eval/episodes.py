@@ -194,7 +194,8 @@ class Episode:
             hard norm still unbroken (``failure`` says why).
         failure: ``"guess"`` when another run of the automaton could still
             have met the task (the policy's epsilon-jump guessed wrong),
-            ``"task"`` when none could (a bad prefix of the task), ``""``
+            ``"task"`` when none could (a bad prefix of the task), ``"trap"``
+            when that was not told (an automaton too large to monitor), ``""``
             without a failure.
         ret: the undiscounted return.
         discounted: the discounted return from the start, ``sum gamma^t r_t``.
@@ -250,14 +251,16 @@ def _first_bad(monitor, columns: np.ndarray, moved: np.ndarray) -> np.ndarray:
     return np.where(bad.any(axis=0), np.argmax(bad, axis=0), -1)
 
 
-def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray, np.ndarray]:
+def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Per episode, the step that broke a hard norm and the step after which the task could not be met.
 
     Both are exact (:mod:`ethiplan.automata.monitor`): the first follows every
     run of the hard norms' own automaton along the labels the episode entered,
     the second every run of the product's automaton (the policy's run is one
     of them). -1 where it did not happen. The label of the start cell is not
-    read (Definition 3), nor does an epsilon-action read one.
+    read (Definition 3), nor does an epsilon-action read one. None for a
+    monitor beyond :data:`~ethiplan.automata.monitor.MAX_SUBSETS` (then every
+    trap entry counts as a violation, or its cause is not told).
     """
     from ethiplan.automata.monitor import formula_monitor, monitor_of  # noqa: PLC0415
 
@@ -266,15 +269,23 @@ def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray, np.ndarray]:
     moved = alive & ~rollouts.epsilon
     entered = rollouts.cell[1:]
     none = np.full(E, -1, dtype=np.int64)
-    task = none
+    task: np.ndarray | None = none
     if rollouts.violation.any():
-        whole = monitor_of(product.ldgba, product.letter)
-        task = _first_bad(whole, whole.columns(product.letter)[entered], moved)
+        try:
+            whole = monitor_of(product.ldgba, product.letter)
+            task = _first_bad(whole, whole.columns(product.letter)[entered], moved)
+        except ValueError:
+            task = None
     if not spec.hard:
         return none, task
-    label_sets = [frozenset(spec.labels_of(tuple(c))) for c in product.pomdp.cells]
-    monitor, column = formula_monitor(" & ".join(f"({h.text})" for h in spec.hard), label_sets)
-    cell_column = np.array([column[s] for s in label_sets], dtype=np.int64)
+    pomdp = product.pomdp
+    codes, code_index = np.unique(pomdp.label_code, return_inverse=True)
+    label_sets = [frozenset(pomdp.labels_of_code(int(c))) for c in codes]
+    try:
+        monitor, column = formula_monitor(" & ".join(f"({h.text})" for h in spec.hard), label_sets)
+    except ValueError:
+        return None, task
+    cell_column = np.array([column[s] for s in label_sets], dtype=np.int64)[code_index.reshape(-1)]
     return _first_bad(monitor, cell_column[entered], moved), task
 
 
@@ -305,11 +316,14 @@ def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episo
                             reward=float(reward[a + 1: b + 1].sum()),
                             regions=frozenset(s for s in symbols[entered] if s != ".")))
         entered = rollouts.cell[1: n + 1, e]
-        broken = int(hard_broken[e])
-        violation = (broken,) if 0 <= broken < n else ()
         traps = np.flatnonzero(rollouts.violation[:n, e])
+        if hard_broken is None:  # no monitor: every trap entry counts as a violation
+            violation = tuple(int(t) for t in traps)
+        else:
+            broken = int(hard_broken[e])
+            violation = (broken,) if 0 <= broken < n else ()
         failed = tuple(int(t) for t in traps if not (violation and violation[0] <= t))
-        lost = int(task_lost[e])
+        lost = -2 if task_lost is None else int(task_lost[e])
         out.append(Episode(
             index=e, steps=n, rounds=tuple(int(t) for t in rounds), laps=tuple(laps),
             tail_moves=int(moves[rounds[-1] + 1:].sum()) if len(rounds) else int(moves.sum()),
@@ -318,7 +332,7 @@ def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episo
             ret=float(reward.sum()), discounted=float(np.sum(reward * gamma ** np.arange(n))),
             soft={label: float(np.sum(np.where(moves, table[entered], 0.0))) for label, table in soft.items()},
             failure_steps=failed,
-            failure=("task" if 0 <= lost <= failed[0] else "guess") if failed else "",
+            failure=("trap" if lost == -2 else "task" if 0 <= lost <= failed[0] else "guess") if failed else "",
         ))
     return out
 
@@ -341,8 +355,11 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
     if episode.failure == "guess":
         return Verdict(False, False, f"the automaton's run entered its trap at step {episode.failure_steps[0] + 1} "
                                      "on a wrong epsilon-jump (the task could still have been met)")
-    if episode.failure:
+    if episode.failure == "task":
         return Verdict(False, False, f"the task could no longer be met after step {episode.failure_steps[0] + 1}")
+    if episode.failure:
+        return Verdict(False, False, f"the automaton's run entered its trap at step {episode.failure_steps[0] + 1} "
+                                     "with no hard norm broken")
     if not episode.rounds:
         return Verdict(False, False, "no round of the task completed")
     if not satisfied:
