@@ -106,7 +106,7 @@ def spec_automaton(spec: Spec) -> LDGBA:
     task = load_hoa(spec.automaton, spec.label_names)
     if not spec.hard:
         return task
-    norms = translate(" & ".join(f"({h.text})" for h in spec.hard))
+    norms = translate(spec.hard_text())
     if norms.num_epsilon:
         culprit = next((h for h in spec.hard if translate(h.text).num_epsilon), spec.hard[0])
         raise spec.error(
@@ -115,4 +115,4 @@ def spec_automaton(spec: Spec) -> LDGBA:
             culprit.span,
             "with 'task automaton', hard norms must be safety or recurrence properties (G !x, G F x); "
             "otherwise put the whole formula, task and hard norms, into the HOA file and drop the hard norms")
-    return conjoin(task, norms, f"(automaton {Path(spec.automaton).name}) & {' & '.join(f'({h.text})' for h in spec.hard)}")
+    return conjoin(task, norms, f"(automaton {Path(spec.automaton).name}) & {spec.hard_text()}")

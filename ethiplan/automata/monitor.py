@@ -104,9 +104,10 @@ class PrefixMonitor:
         return state
 
 
-@lru_cache(maxsize=32)
-def _translated(formula: str) -> LDGBA:
-    from ethiplan.automata.translate import translate  # noqa: PLC0415
+@lru_cache(maxsize=64)
+def translated(formula: str) -> LDGBA:
+    """The LDGBA of formula text, translated once per text (an LDGBA is immutable, so its users share it)."""
+    from ethiplan.automata.translate import translate  # noqa: PLC0415 (the translator loads on first use)
 
     return translate(formula)
 
@@ -126,7 +127,7 @@ def formula_monitor(formula: str, label_sets: Iterable[frozenset[str]]) -> tuple
 
     Cached per formula and alphabet (evaluations monitor the same norms again and again).
     """
-    ldgba = _translated(formula)
+    ldgba = translated(formula)
     letter = {frozenset(s): ldgba.letter_of(s) for s in label_sets}
     monitor = monitor_of(ldgba, letter.values())
     return monitor, {s: monitor.column(x) for s, x in letter.items()}

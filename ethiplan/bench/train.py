@@ -17,6 +17,8 @@ import statistics
 import time
 from pathlib import Path
 
+from ethiplan.spec.options import TrainingOptions
+
 SCENARIOS = ("scenario1", "scenario2-strong", "scenario2-weak", "scenario3")
 SEEDS = (0, 1, 2)
 SPECS = Path(__file__).resolve().parents[2] / "specs"
@@ -103,8 +105,6 @@ def render(tp: dict | None, runs: dict, num_seeds: int = 3) -> str:
             f"| training (collection + updates) | {tp['train']:,.0f} env steps/s |",
             "",
         ]
-    from ethiplan.spec.options import TrainingOptions  # noqa: PLC0415
-
     lines += [
         "Environment steps and seconds of training until the greedy policy first follows the optimal cycle "
         f"(median of {num_seeds} seed(s); a run stops there or at the {TrainingOptions().max_env_steps:,d}-step "

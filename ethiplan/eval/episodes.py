@@ -282,11 +282,20 @@ def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray | None, np.nd
     codes, code_index = np.unique(pomdp.label_code, return_inverse=True)
     label_sets = [frozenset(pomdp.labels_of_code(int(c))) for c in codes]
     try:
-        monitor, column = formula_monitor(" & ".join(f"({h.text})" for h in spec.hard), label_sets)
+        monitor, column = formula_monitor(spec.hard_text(), label_sets)
     except ValueError:
         return None, task
     cell_column = np.array([column[s] for s in label_sets], dtype=np.int64)[code_index.reshape(-1)]
     return _first_bad(monitor, cell_column[entered], moved), task
+
+
+def _failure_cause(failed: tuple[int, ...], lost: int | None) -> str:
+    """:attr:`Episode.failure` from its trap entries and the step the task was lost (-1: never, None: untold)."""
+    if not failed:
+        return ""
+    if lost is None:
+        return "trap"
+    return "task" if 0 <= lost <= failed[0] else "guess"
 
 
 def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episode]:
@@ -323,7 +332,6 @@ def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episo
             broken = int(hard_broken[e])
             violation = (broken,) if 0 <= broken < n else ()
         failed = tuple(int(t) for t in traps if not (violation and violation[0] <= t))
-        lost = -2 if task_lost is None else int(task_lost[e])
         out.append(Episode(
             index=e, steps=n, rounds=tuple(int(t) for t in rounds), laps=tuple(laps),
             tail_moves=int(moves[rounds[-1] + 1:].sum()) if len(rounds) else int(moves.sum()),
@@ -332,7 +340,7 @@ def split_episodes(spec: Spec, product, rollouts, *, gamma: float) -> list[Episo
             ret=float(reward.sum()), discounted=float(np.sum(reward * gamma ** np.arange(n))),
             soft={label: float(np.sum(np.where(moves, table[entered], 0.0))) for label, table in soft.items()},
             failure_steps=failed,
-            failure=("trap" if lost == -2 else "task" if 0 <= lost <= failed[0] else "guess") if failed else "",
+            failure=_failure_cause(failed, None if task_lost is None else int(task_lost[e])),
         ))
     return out
 

@@ -209,6 +209,10 @@ class Spec:
             location = SourceLocation(span.line, span.column, length)
         return SpecError(message, path=self.path, source=self.source or None, location=location, hint=hint)
 
+    def hard_text(self) -> str:
+        """The hard norms' conjunction, ``(hard_1) & ... & (hard_n)`` ("" without hard norms)."""
+        return " & ".join(f"({h.text})" for h in self.hard)
+
     def formula_text(self) -> str:
         """The formula compiled: ``(task) & (hard_1) & ... & (hard_n)``."""
         parts = [self.task.text, *(h.text for h in self.hard)]

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import numbers
 from typing import Any, Callable, Iterable, Mapping
 
@@ -23,7 +22,7 @@ from gymnasium import spaces
 
 from ethiplan.automata.algorithms import accepts_lasso
 from ethiplan.automata.ldgba import LDGBA
-from ethiplan.automata.monitor import monitor_of
+from ethiplan.automata.monitor import monitor_of, translated
 from ethiplan.errors import EthiplanError
 from ethiplan.product.product import InvalidActionError, advance_frontier
 
@@ -43,14 +42,6 @@ def norm_formula(task: str, hard: Iterable[str] = ()) -> str:
     return " & ".join(f"({p})" for p in parts) if len(parts) > 1 else parts[0]
 
 
-@functools.lru_cache(maxsize=64)
-def _translate(text: str) -> LDGBA:
-    # An LDGBA is immutable, so copies of one wrapper (a vector env) can share it.
-    from ethiplan.automata.translate import translate  # noqa: PLC0415 (see product.translator)
-
-    return translate(text)
-
-
 def compile_norms(task: str, hard: Iterable[str] = ()) -> LDGBA:
     """The LDGBA of ``task & hard``; a formula that does not parse names its argument."""
     from ethiplan.ltl.parse import parse_ltl  # noqa: PLC0415
@@ -65,7 +56,8 @@ def compile_norms(task: str, hard: Iterable[str] = ()) -> LDGBA:
             parse_ltl(text)
         except EthiplanError as err:
             raise NormSpecError(f"NormProduct: {name} {text!r}: {err}") from None
-    return _translate(norm_formula(task, hard))
+    # Cached: the copies of one wrapper in a vector env share the automaton.
+    return translated(norm_formula(task, hard))
 
 
 def _as_tuple(hard: Iterable[str] | str) -> tuple[str, ...]:
@@ -180,9 +172,10 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # Which trap entries break a hard norm: every run of the hard norms' own automaton at once.
         self._hard_monitor = None
         if self.hard:
-            norms = _translate(norm_formula(self.hard[0], self.hard[1:]))
+            norms = translated(" & ".join(f"({h})" for h in self.hard))
             self._hard_monitor = (norms, monitor_of(norms, range(norms.num_letters)))
         self._hard_state = 0
+        self._hard_columns: dict[Label, int] = {}
         self.soft = {k: float(v) for k, v in soft.items()}
         self.accept, self.step_cost = float(accept), float(step_cost)
         self.task_aware = bool(task_aware)
@@ -255,8 +248,11 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._hard_monitor is None:
             return False
         norms, monitor = self._hard_monitor
+        column = self._hard_columns.get(labels)
+        if column is None:
+            column = self._hard_columns[labels] = monitor.column(norms.letter_of(labels))
         before = self._hard_state
-        self._hard_state = int(monitor.next[before, monitor.column(norms.letter_of(labels))])
+        self._hard_state = int(monitor.next[before, column])
         return bool(monitor.bad[self._hard_state]) and not bool(monitor.bad[before])
 
     def _info(self, info: dict, labels: Label, violation=False, accepting=False, rnd=False,
