@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -26,7 +27,8 @@ SCRIPT = [
 def test_the_saved_policy_is_the_best_evaluation_not_the_first(tmp_path: Path, monkeypatch) -> None:
     weights_at: list[dict] = []
 
-    def scripted_evaluate(self, trainer, *, seed, weights=None):
+    def scripted_evaluate(self, trainer, *, seed, weights=None, episodes=None, steps=None):
+        assert episodes is None and steps is None  # no confirmation asked for
         rates = {**SCRIPT[len(weights_at)], "violations": 0, "mean_return": 0.0, "mean_cycle_length": 8.0}
         weights_at.append({k: v.detach().clone() for k, v in trainer.net.state_dict().items()})
         return SimpleNamespace(summary=SimpleNamespace(rates=lambda: rates)), None
@@ -34,7 +36,7 @@ def test_the_saved_policy_is_the_best_evaluation_not_the_first(tmp_path: Path, m
     monkeypatch.setattr(EvalCallback, "evaluate", scripted_evaluate)
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200,
-                                        "max_env_steps": 1000, "device": "cpu", "seed": 0})
+                                        "max_env_steps": 1000, "device": "cpu", "seed": 0, "eval_confirm": 0})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)
@@ -50,3 +52,83 @@ def test_the_saved_policy_is_the_best_evaluation_not_the_first(tmp_path: Path, m
     assert any(not torch.equal(v, weights_at[0][k]) for k, v in net.state_dict().items())
     marks = [line.rsplit(",", 1)[1].strip() for line in (tmp_path / "run" / "eval.csv").read_text().splitlines()[1:]]
     assert marks == ["1", "0", "1", "0", "0"]
+
+
+# Each periodic evaluation follows the optimal cycle; its confirmation on full-length episodes
+# (the second of each pair) fails twice, then holds.
+SHORT = {"success_rate": 1.0, "satisfaction_rate": 1.0, "violation_free_rate": 1.0}
+CONFIRMED_SCRIPT = [
+    (SHORT, {"success_rate": 0.0, "satisfaction_rate": 0.5, "violation_free_rate": 1.0}),
+    (SHORT, {"success_rate": 0.9, "satisfaction_rate": 1.0, "violation_free_rate": 0.95}),
+    (SHORT, {"success_rate": 0.5, "satisfaction_rate": 0.95, "violation_free_rate": 1.0}),
+]
+
+
+def scripted_pairs(script, calls: list):
+    """An ``EvalCallback.evaluate`` that plays ``script``'s (evaluation, confirmation) rates in turn."""
+    flat = [rates for pair in script for rates in pair]
+
+    def evaluate(self, trainer, *, seed, weights=None, episodes=None, steps=None):
+        calls.append({"seed": seed, "episodes": episodes, "steps": steps, "env_steps": trainer.env_steps,
+                      "weights": {k: v.detach().clone() for k, v in trainer.net.state_dict().items()}})
+        rates = {**flat[len(calls) - 1], "violations": 0, "mean_return": 0.0, "mean_cycle_length": 8.0,
+                 "mean_discounted_return": 0.1 * len(calls)}
+        return SimpleNamespace(summary=SimpleNamespace(rates=lambda: rates)), None
+
+    return evaluate
+
+
+def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_path: Path, monkeypatch) -> None:
+    calls: list[dict] = []
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(CONFIRMED_SCRIPT, calls))
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200,
+                                        "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
+                                        "steps": 300})
+    folder = RunFolder(tmp_path / "run")
+    folder.create(spec.source, "{}\n")
+    run = train_spec(spec, cfg, folder=folder)
+    folder.close()
+
+    # Every evaluation met the criterion, so every one was confirmed, on 7 episodes of the spec's 300 steps.
+    assert len(calls) == 6 and [c["episodes"] for c in calls] == [None, 7] * 3
+    assert [c["steps"] for c in calls] == [None, 300] * 3
+    assert len({c["seed"] for c in calls}) == 6  # each evaluation draws its own noise
+    # Solved at the third evaluation, the first whose confirmation satisfied the task with no violation.
+    assert run.result.status == "solved" and run.result.solved_at_steps == calls[4]["env_steps"]
+    with open(tmp_path / "run" / "eval.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["steps"] for r in rows][1::2] == ["300"] * 3 and [r["episodes"] for r in rows][1::2] == ["7"] * 3
+    # The failed confirmations lowered their evaluations' keys: the first (satisfaction 0.5) was the
+    # first best; the second (a violation) ranks below it; the third is saved.
+    assert [r["best"] for r in rows] == ["1", "0", "0", "0", "1", "0"]
+    net, _ = load_policy(tmp_path / "run")
+    for key, value in net.state_dict().items():
+        assert torch.equal(value, calls[4]["weights"][key]), key
+
+
+def test_only_clean_candidates_for_the_saved_policy_and_criterion_meeting_ones_are_confirmed(
+        tmp_path: Path, monkeypatch) -> None:
+    script = [
+        ({"success_rate": 0.0, "satisfaction_rate": 0.9, "violation_free_rate": 1.0}, None),  # not clean
+        ({"success_rate": 0.2, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},         # clean, best
+         {"success_rate": 0.0, "satisfaction_rate": 1.0, "violation_free_rate": 1.0}),
+        ({"success_rate": 0.1, "satisfaction_rate": 1.0, "violation_free_rate": 1.0}, None),  # clean, not best
+    ]
+    calls: list[dict] = []
+    flat = [rates for pair in script for rates in pair if rates is not None]
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs([(r,) for r in flat], calls))
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200,
+                                        "max_env_steps": 600, "device": "cpu", "seed": 0, "eval_confirm": 5,
+                                        "steps": 300})
+    run = train_spec(spec, cfg)
+    assert run.result.status == "budget"
+    assert [c["episodes"] for c in calls] == [None, None, 5, None]
+
+
+def test_confirmed_key_lowers_only_the_comparable_rates() -> None:
+    from ethiplan.eval.episodes import confirmed_key
+
+    assert confirmed_key((1.0, 0.9, 1.0, 0.3), (0.95, 0.2, 0.6, -5.0)) == (0.95, 0.9, 0.6, 0.3)
+    assert confirmed_key((0.9, 0.9, 0.8, 0.3), (1.0, 1.0, 1.0, 9.0)) == (0.9, 0.9, 0.8, 0.3)

@@ -10,6 +10,15 @@ the optimal cycle in ``eval_success`` of the episodes (``early_stop``).
 
 Each row records the evaluation's seed, episodes and steps, so
 ``ethiplan eval SPEC --run DIR --seed S --episodes E --steps T`` repeats it.
+
+The periodic evaluations are short (a few optimal cycles), and a policy that
+loops now and then passes them yet fails on the spec's full episode length.
+So an evaluation that would stop the run, or become the saved policy with
+every episode clean, is first *confirmed* by ``eval_confirm`` episodes of the
+spec's full length (its own ``eval.csv`` row, with those ``steps``): the run
+is solved only if they satisfy the task in ``eval_success`` of the episodes
+with no violation, and the lower of the two evaluations' violation-free and
+satisfaction rates enter the policy's selection key.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ from ethiplan.eval.episodes import (
     Criteria,
     Reference,
     assess,
+    confirmed_key,
     criteria_for,
     default_eval_steps,
     selection_key,
@@ -62,12 +72,22 @@ class PeriodicEvaluation(Callback):
         """The noise seed of the run's ``evaluation``-th evaluation (0-based)."""
         return int(self.cfg.seed) * 7919 + evaluation + 1
 
-    def record(self, trainer, seed: int, rates: dict, key: tuple, optimal_cycle_length: float, met: bool) -> dict:
-        """The evaluation's ``eval.csv`` row; keeps the best policy by ``key`` and marks the run solved if ``met``."""
-        row = {"env_steps": trainer.env_steps, "updates": trainer.updates,
-               "seconds": round(trainer.elapsed_seconds(), 3), "seed": seed,
-               "episodes": int(self.cfg.eval_episodes), "steps": self.steps,
-               **{k: _rounded(v) for k, v in rates.items()}, "optimal_cycle_length": optimal_cycle_length}
+    def row(self, trainer, seed: int, rates: dict, optimal_cycle_length: float, *, episodes: int | None = None,
+            steps: int | None = None) -> dict:
+        """An ``eval.csv`` row (``best`` still unset) of an evaluation of the trainer's network."""
+        return {"env_steps": trainer.env_steps, "updates": trainer.updates,
+                "seconds": round(trainer.elapsed_seconds(), 3), "seed": seed,
+                "episodes": int(self.cfg.eval_episodes if episodes is None else episodes),
+                "steps": self.steps if steps is None else int(steps),
+                **{k: _rounded(v) for k, v in rates.items()}, "optimal_cycle_length": optimal_cycle_length}
+
+    def record(self, trainer, seed: int, rates: dict, key: tuple, optimal_cycle_length: float, met: bool,
+               confirmation: dict | None = None) -> dict:
+        """The evaluation's ``eval.csv`` row; keeps the best policy by ``key`` and marks the run solved if ``met``.
+
+        ``confirmation`` (an ``eval.csv`` row, ``best`` 0) is written right after it.
+        """
+        row = self.row(trainer, seed, rates, optimal_cycle_length)
         best = trainer.best_key is None or key > tuple(trainer.best_key)
         row["best"] = int(best)
         if best:
@@ -79,6 +99,8 @@ class PeriodicEvaluation(Callback):
             trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
         if self.folder is not None:
             self.folder.append_eval(row)
+            if confirmation is not None:
+                self.folder.append_eval({**confirmation, "best": 0})
             if best:
                 self.folder.save_policy(trainer)
         return row
@@ -103,11 +125,17 @@ class EvalCallback(PeriodicEvaluation):
                                                min_cycles=options.eval_cycles, steps=options.steps)
         self.steps = (int(options.eval_steps) if options.eval_steps > 0 else
                       default_eval_steps(reference, self.criteria, self.random_steps, max(int(options.steps), 1)))
+        # Confirmations run the spec's full episodes; none where the evaluation already does.
+        full = int(options.steps)
+        self.confirm_steps = full if options.eval_confirm > 0 and full > self.steps else 0
 
     # -- evaluations --------------------------------------------------------
 
-    def evaluate(self, trainer, *, seed: int, weights: dict | None = None) -> tuple[Assessment, object]:
-        """Greedy rollouts of the trainer's network (or of ``weights``), judged: ``(assessment, rollouts)``."""
+    def evaluate(self, trainer, *, seed: int, weights: dict | None = None, episodes: int | None = None,
+                 steps: int | None = None) -> tuple[Assessment, object]:
+        """Greedy rollouts of the trainer's network (or of ``weights``), judged: ``(assessment, rollouts)``.
+
+        ``episodes`` and ``steps`` default to the periodic evaluation's."""
         from ethiplan.agent.policy import NetworkPolicy
         from ethiplan.envs.rollout import rollout_spec
 
@@ -119,7 +147,9 @@ class EvalCallback(PeriodicEvaluation):
         net.eval()
         try:
             policy = NetworkPolicy(net, trainer.shape, num_cells=self.product.num_cells, device=trainer.device)
-            ro = rollout_spec(self.spec, self.product, policy, episodes=self.cfg.eval_episodes, steps=self.steps,
+            ro = rollout_spec(self.spec, self.product, policy,
+                              episodes=int(self.cfg.eval_episodes if episodes is None else episodes),
+                              steps=self.steps if steps is None else int(steps),
                               random_steps=self.random_steps, seed=seed, shield=self.shield)
         finally:
             net.train()
@@ -128,13 +158,35 @@ class EvalCallback(PeriodicEvaluation):
         return assess(self.spec, self.product, ro, self.reference, self.criteria, gamma=float(self.cfg.gamma)), ro
 
     def run_evaluation(self, trainer) -> dict:
-        """One periodic evaluation: its ``eval.csv`` row, the best-policy record and the early stop."""
+        """One periodic evaluation: its ``eval.csv`` row, the best-policy record and the early stop.
+
+        The evaluation is confirmed on full-length episodes (module docstring) when it
+        meets the criterion, or when it is clean and would become the saved policy.
+        """
         seed = self.seed_of(trainer.evals)
         assessment, _ = self.evaluate(trainer, seed=seed)
         trainer.evals += 1
         rates = assessment.summary.rates()
-        return self.record(trainer, seed, rates, selection_key(rates), _rounded(self.reference.round_length),
-                           met=rates["success_rate"] >= self.cfg.eval_success)
+        key = selection_key(rates)
+        met = rates["success_rate"] >= self.cfg.eval_success
+        cycle = _rounded(self.reference.round_length)
+        confirmation = None
+        wanted = met or (self._clean(rates) and (trainer.best_key is None or key > tuple(trainer.best_key)))
+        if wanted and self.confirm_steps > 0:
+            c_seed = self.seed_of(trainer.evals)
+            c_assessment, _ = self.evaluate(trainer, seed=c_seed, episodes=int(self.cfg.eval_confirm),
+                                            steps=self.confirm_steps)
+            trainer.evals += 1
+            c_rates = c_assessment.summary.rates()
+            confirmation = self.row(trainer, c_seed, c_rates, cycle, episodes=int(self.cfg.eval_confirm),
+                                    steps=self.confirm_steps)
+            met = met and self._clean(c_rates)
+            key = confirmed_key(key, selection_key(c_rates))
+        return self.record(trainer, seed, rates, key, cycle, met=met, confirmation=confirmation)
+
+    def _clean(self, rates: dict) -> bool:
+        """No violation, and the task satisfied in ``eval_success`` of the episodes."""
+        return rates["violation_free_rate"] >= 1.0 and rates["satisfaction_rate"] >= self.cfg.eval_success
 
 
 def _rounded(x):

@@ -504,3 +504,13 @@ def selection_key(rates: dict) -> tuple[float, float, float, float]:
 
     return (num(rates.get("violation_free_rate")), num(rates.get("success_rate")),
             num(rates.get("satisfaction_rate")), num(rates.get("mean_discounted_return")))
+
+
+def confirmed_key(key: tuple, confirmation: tuple) -> tuple:
+    """``key`` with its violation-free and satisfaction rates lowered to a confirmation's.
+
+    The confirmation's episodes are longer, so its rate of episodes following the
+    optimal cycle (every cycle of a long episode must) and its mean return are not
+    comparable with the other evaluations' and stay the evaluation's own.
+    """
+    return (min(key[0], confirmation[0]), key[1], min(key[2], confirmation[2]), key[3])
