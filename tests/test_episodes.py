@@ -288,3 +288,13 @@ def test_rollouts_start_at_the_spec_start_and_paths_are_plain_data() -> None:
     assert {"cell", "observed", "q", "action", "reward"} == set(path[1])
     assert path[1]["action"] in {"up", "down", "left", "right"}
     assert sum(p["reward"] for p in path) == pytest.approx(float(ro.reward[:, 0].sum()))
+
+
+def test_the_report_names_every_cause_of_a_trap_entry_without_a_violation() -> None:
+    from ethiplan.eval.report import _trap_causes
+
+    assert "wrong epsilon-jump" in _trap_causes(3, 0, 0) and "possible" in _trap_causes(3, 0, 0)
+    assert _trap_causes(0, 2, 0) == "the task no longer possible"
+    assert "too large to monitor" in _trap_causes(0, 0, 4)
+    mixed = _trap_causes(1, 2, 3)
+    assert "1 on a wrong" in mixed and "2 with the task" in mixed and "3 of an untold" in mixed

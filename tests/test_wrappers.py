@@ -423,6 +423,22 @@ def test_a_wrong_guess_enters_the_trap_without_breaking_a_hard_norm():
     assert term and info["violation"] and info["hard_violation"] and "hole" in info["labels"]
 
 
+def test_hard_norms_too_large_to_monitor_count_every_trap_entry(monkeypatch):
+    import ethiplan.automata.monitor as monitor_module
+
+    monkeypatch.setattr(monitor_module, "MAX_SUBSETS", 1)
+    monitor_module._monitor.cache_clear()
+    try:
+        env = NormProduct(gym.make("FrozenLake-v1", is_slippery=False), frozen_lake_labeler(),
+                          "F G start", hard="G !hole")
+        env.reset(seed=0)
+        env.step(env.num_physical)  # the epsilon-jump
+        _, _, term, _, info = env.step(2)  # a wrong guess: no norm broken, but the cause cannot be told
+        assert term and info["violation"] and info["hard_violation"]
+    finally:
+        monitor_module._monitor.cache_clear()
+
+
 def test_wrapped_evaluation_counts_only_broken_norms_as_violations():
     from ethiplan.eval.wrapped import eval_env, rollout_env
 

@@ -39,6 +39,20 @@ def ratio(x: float, best: float) -> float:
     return x / best
 
 
+def _trap_causes(guesses: int, lost: int, untold: int) -> str:
+    """Why episodes entered the trap with every hard norm kept, in words."""
+    if guesses and not (lost or untold):
+        return "on a wrong epsilon-jump of the automaton, the task still possible"
+    if lost and not (guesses or untold):
+        return "the task no longer possible"
+    if untold and not (guesses or lost):
+        return "the cause untold: the automaton is too large to monitor"
+    named = [f"{guesses} on a wrong epsilon-jump" if guesses else "",
+             f"{lost} with the task no longer possible" if lost else "",
+             f"{untold} of an untold cause (the automaton is too large to monitor)" if untold else ""]
+    return ", ".join(n for n in named if n)
+
+
 def _shown(indices, limit: int = 10) -> str:
     return ", ".join(str(e + 1) for e in indices[:limit]) + (", ..." if len(indices) > limit else "")
 
@@ -96,10 +110,8 @@ class EvalReport:
             parts.append(f"{len(s.violation_episodes)} of {self.episodes} episodes broke a hard norm "
                          f"(episodes {_shown(s.violation_episodes)})")
         if s.failure_episodes:
-            guesses = s.guess_failures
-            why = ("on a wrong epsilon-jump of the automaton, the task still possible" if guesses == len(s.failure_episodes)
-                   else f"{guesses} on a wrong epsilon-jump, {len(s.failure_episodes) - guesses} with the task "
-                        "no longer possible")
+            causes = [e.failure for e in self.assessment.episodes if e.failures]
+            why = _trap_causes(causes.count("guess"), causes.count("task"), causes.count("trap"))
             parts.append(f"{len(s.failure_episodes)} of {self.episodes} episodes entered the automaton's trap "
                          f"without breaking a hard norm ({why}; episodes {_shown(s.failure_episodes)})")
         unsat = [e.index for e, v in zip(self.assessment.episodes, self.assessment.verdicts)

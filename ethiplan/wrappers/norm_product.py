@@ -118,7 +118,8 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
     (its own ``TimeLimit``). ``info["hard_violation"]`` is True on the step
     whose labels make the run a bad prefix of the hard norms alone (no
     continuation could keep them: :mod:`ethiplan.automata.monitor`), the one
-    kind of trap entry that breaks a norm.
+    kind of trap entry that breaks a norm (every trap entry, where the hard
+    norms' monitor would need more than ``MAX_SUBSETS`` subsets).
 
     ## Information
     The env's info, plus ``labels`` (a frozenset of the labels of the state
@@ -171,9 +172,15 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.task, self.hard = task, _as_tuple(hard)
         # Which trap entries break a hard norm: every run of the hard norms' own automaton at once.
         self._hard_monitor = None
+        # Beyond MAX_SUBSETS the monitor is not built, and every trap entry counts as a violation
+        # (the evaluation of spec rollouts falls back the same way).
+        self._hard_untold = False
         if self.hard:
             norms = translated(" & ".join(f"({h})" for h in self.hard))
-            self._hard_monitor = (norms, monitor_of(norms, range(norms.num_letters)))
+            try:
+                self._hard_monitor = (norms, monitor_of(norms, range(norms.num_letters)))
+            except ValueError:
+                self._hard_untold = True
         self._hard_state = 0
         self._hard_columns: dict[Label, int] = {}
         self.soft = {k: float(v) for k, v in soft.items()}
@@ -321,7 +328,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         q, q2 = self.q, aut.succ[self.q][letter]
         self.frontier, pays, rnd = advance_frontier(self.frontier, aut.marks[q][letter], self.full)
         violation = q not in aut.trap and q2 in aut.trap
-        broke = self._read_hard(labels)
+        broke = violation if self._hard_untold else self._read_hard(labels)
         self.q = q2
         reward = (self.accept if pays else 0.0) + self.step_cost
         if self.soft:
