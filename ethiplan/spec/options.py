@@ -113,7 +113,7 @@ class TrainingOptions:
     eval_success: float = option(0.95, "fraction of evaluation episodes that must follow the optimal cycle",
                                  low=0.0, high=1.0)
     eval_confirm: int = option(
-        20, "episodes of the spec's full length that confirm an evaluation before it stops the run or becomes the "
+        100, "episodes of the spec's full length that confirm an evaluation before it stops the run or becomes the "
             "saved policy (0: none)", low=0)
     early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
                               flag="--no-early-stop", flag_value=False,
