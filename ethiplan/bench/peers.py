@@ -313,8 +313,9 @@ def load(spec_id: str):
 def _options(spec, contender: str, seed: int, budget: Budget):
     from ethiplan.spec.options import resolve
 
+    # eval_confirm 0: every contender is judged by the one short criterion of the Judge.
     overrides = {"seed": seed, "device": "cpu", "max_env_steps": budget.steps, "time_limit": 0.0,
-                 "eval_every": budget.eval_every, "checkpoint_every": 0}
+                 "eval_every": budget.eval_every, "checkpoint_every": 0, "eval_confirm": 0}
     if contender == "algorithm1":
         overrides.update(ALGORITHM1)
     return resolve(spec.training, None, overrides)
@@ -582,7 +583,8 @@ def render(records: list[dict], budget: Budget, *, note: str = "") -> str:
               "time to the criterion): " + (", ".join(wins) if wins else "nowhere") + ".", ""]
     lines += ["## Settings", "",
               "* `ethiplan`: the default options of `docs/training.md` (16 env copies, 5-step Double DQN, "
-              "Huber loss, ...), with the budget above.",
+              "Huber loss, ...), with the budget above and no confirmation on full-length episodes "
+              "(`eval_confirm: 0`: every contender meets the one criterion of the judge).",
               "* `algorithm1`: the same learner with " + ", ".join(f"`{k}: {v}`" for k, v in ALGORITHM1.items())
               + " (every departure of `docs/training.md`'s table undone, except the budget and the early stop).",
               ]
