@@ -102,3 +102,24 @@ def test_resume_purges_the_events_after_the_checkpoint(tmp_path: Path) -> None:
     assert sorted({int(m["env_steps"]) for m in rows}) == [400, 800]
     assert got == [(int(m["env_steps"]), pytest.approx(float(m["return"]), abs=1e-6)) for m in rows]
     assert len(list((run / "tb").iterdir())) == 3
+
+
+def test_confirmations_have_their_own_series(tmp_path: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from ethiplan.agent.checkpoint import RunFolder
+    from ethiplan.agent.tensorboard import LoggingFolder, open_writer
+
+    folder = RunFolder(tmp_path / "run")
+    folder.create(CORRIDOR, "{}\n")
+    writer, _ = open_writer(tmp_path / "run")
+    logged = LoggingFolder(folder, writer, trainer=None)
+    row = {"env_steps": 500, "success_rate": 1.0, "satisfaction_rate": 1.0, "violations": 0}
+    logged.append_eval(row)
+    logged.append_eval({**row, "success_rate": 0.5, "satisfaction_rate": 0.9, "confirmation": True})
+    logged.close()
+    acc = EventAccumulator(str(tmp_path / "run" / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    assert [e.value for e in acc.Scalars("eval/satisfaction_rate")] == [1.0]
+    assert [e.value for e in acc.Scalars("confirm/satisfaction_rate")] == pytest.approx([0.9])
+    assert [r["satisfaction_rate"] for r in _rows(tmp_path / "run" / "eval.csv")] == ["1.0", "0.9"]

@@ -95,8 +95,10 @@ class LoggingFolder:
     def append_eval(self, row: dict) -> None:
         self._folder.append_eval(row)
         step = int(row["env_steps"])
+        # A confirmation on full-length episodes (ethiplan.eval.callback) has its own series.
+        prefix = "confirm" if row.get("confirmation") else "eval"
         for key in ("success_rate", "satisfaction_rate", "violations"):
-            self._writer.add_scalar(f"eval/{key}", float(row[key]), step)
+            self._writer.add_scalar(f"{prefix}/{key}", float(row[key]), step)
 
     def flush(self) -> None:
         self._folder.flush()

@@ -100,7 +100,7 @@ class PeriodicEvaluation(Callback):
         if self.folder is not None:
             self.folder.append_eval(row)
             if confirmation is not None:
-                self.folder.append_eval({**confirmation, "best": 0})
+                self.folder.append_eval({**confirmation, "best": 0, "confirmation": True})
             if best:
                 self.folder.save_policy(trainer)
         return row
