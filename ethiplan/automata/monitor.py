@@ -27,6 +27,10 @@ MAX_SUBSETS = 1 << 14
 """The most reachable subsets a monitor builds (LDGBAs of norms have a handful)."""
 
 
+class MonitorTooLarge(ValueError):
+    """The monitor of an automaton would need more than :data:`MAX_SUBSETS` subsets."""
+
+
 class PrefixMonitor:
     """The deterministic subset automaton of an LDGBA over a set of letters.
 
@@ -61,7 +65,7 @@ class PrefixMonitor:
                 succ = closure(ldgba.succ[q][x] for q in subset)
                 if succ not in index:
                     if len(order) >= MAX_SUBSETS:
-                        raise ValueError(f"the monitor of {ldgba.formula or 'this automaton'} needs more "
+                        raise MonitorTooLarge(f"the monitor of {ldgba.formula or 'this automaton'} needs more "
                                          f"than {MAX_SUBSETS} subsets")
                     index[succ] = len(order)
                     order.append(succ)

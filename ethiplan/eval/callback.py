@@ -173,13 +173,11 @@ class EvalCallback(PeriodicEvaluation):
         confirmation = None
         wanted = met or (self._clean(rates) and (trainer.best_key is None or key > tuple(trainer.best_key)))
         if wanted and self.confirm_steps > 0:
-            c_seed = self.seed_of(trainer.evals)
-            c_assessment, _ = self.evaluate(trainer, seed=c_seed, episodes=int(self.cfg.eval_confirm),
-                                            steps=self.confirm_steps)
+            c_seed, c_episodes = self.seed_of(trainer.evals), int(self.cfg.eval_confirm)
+            c_assessment, _ = self.evaluate(trainer, seed=c_seed, episodes=c_episodes, steps=self.confirm_steps)
             trainer.evals += 1
             c_rates = c_assessment.summary.rates()
-            confirmation = self.row(trainer, c_seed, c_rates, cycle, episodes=int(self.cfg.eval_confirm),
-                                    steps=self.confirm_steps)
+            confirmation = self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps)
             met = met and self._clean(c_rates)
             key = confirmed_key(key, selection_key(c_rates))
         return self.record(trainer, seed, rates, key, cycle, met=met, confirmation=confirmation)

@@ -262,7 +262,7 @@ def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray | None, np.nd
     monitor beyond :data:`~ethiplan.automata.monitor.MAX_SUBSETS` (then every
     trap entry counts as a violation, or its cause is not told).
     """
-    from ethiplan.automata.monitor import formula_monitor, monitor_of  # noqa: PLC0415
+    from ethiplan.automata.monitor import MonitorTooLarge, formula_monitor, monitor_of  # noqa: PLC0415
 
     T, E = rollouts.action.shape
     alive = np.arange(T)[:, None] < rollouts.length[None, :]
@@ -274,7 +274,7 @@ def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray | None, np.nd
         try:
             whole = monitor_of(product.ldgba, product.letter)
             task = _first_bad(whole, whole.columns(product.letter)[entered], moved)
-        except ValueError:
+        except MonitorTooLarge:
             task = None
     if not spec.hard:
         return none, task
@@ -283,7 +283,7 @@ def trap_causes(spec: Spec, product, rollouts) -> tuple[np.ndarray | None, np.nd
     label_sets = [frozenset(pomdp.labels_of_code(int(c))) for c in codes]
     try:
         monitor, column = formula_monitor(spec.hard_text(), label_sets)
-    except ValueError:
+    except MonitorTooLarge:
         return None, task
     cell_column = np.array([column[s] for s in label_sets], dtype=np.int64)[code_index.reshape(-1)]
     return _first_bad(monitor, cell_column[entered], moved), task

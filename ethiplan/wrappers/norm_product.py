@@ -22,7 +22,7 @@ from gymnasium import spaces
 
 from ethiplan.automata.algorithms import accepts_lasso
 from ethiplan.automata.ldgba import LDGBA
-from ethiplan.automata.monitor import monitor_of, translated
+from ethiplan.automata.monitor import MonitorTooLarge, monitor_of, translated
 from ethiplan.errors import EthiplanError
 from ethiplan.product.product import InvalidActionError, advance_frontier
 
@@ -171,16 +171,15 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.ldgba = aut = compile_norms(task, hard)
         self.task, self.hard = task, _as_tuple(hard)
         # Which trap entries break a hard norm: every run of the hard norms' own automaton at once.
+        # Beyond MAX_SUBSETS the monitor is not built (None), and every trap entry counts as a
+        # violation, as the evaluation of spec rollouts falls back.
         self._hard_monitor = None
-        # Beyond MAX_SUBSETS the monitor is not built, and every trap entry counts as a violation
-        # (the evaluation of spec rollouts falls back the same way).
-        self._hard_untold = False
         if self.hard:
-            norms = translated(" & ".join(f"({h})" for h in self.hard))
+            norms = translated(norm_formula(self.hard[0], self.hard[1:]))
             try:
                 self._hard_monitor = (norms, monitor_of(norms, range(norms.num_letters)))
-            except ValueError:
-                self._hard_untold = True
+            except MonitorTooLarge:
+                pass
         self._hard_state = 0
         self._hard_columns: dict[Label, int] = {}
         self.soft = {k: float(v) for k, v in soft.items()}
@@ -250,10 +249,13 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 dataclasses.replace(self.ldgba, initial=q), [], [labels])
         return hit
 
-    def _read_hard(self, labels: Label) -> bool:
-        """Advance the hard norms' monitor by the labels entered; True on the step that breaks one."""
+    def _read_hard(self, labels: Label, trapped: bool) -> bool:
+        """Advance the hard norms' monitor by the labels entered; True on the step that breaks one.
+
+        Without a monitor (no hard norm, or one too large), a trap entry (``trapped``) is the answer.
+        """
         if self._hard_monitor is None:
-            return False
+            return trapped and bool(self.hard)
         norms, monitor = self._hard_monitor
         column = self._hard_columns.get(labels)
         if column is None:
@@ -328,7 +330,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         q, q2 = self.q, aut.succ[self.q][letter]
         self.frontier, pays, rnd = advance_frontier(self.frontier, aut.marks[q][letter], self.full)
         violation = q not in aut.trap and q2 in aut.trap
-        broke = violation if self._hard_untold else self._read_hard(labels)
+        broke = self._read_hard(labels, violation)
         self.q = q2
         reward = (self.accept if pays else 0.0) + self.step_cost
         if self.soft:
