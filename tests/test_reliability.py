@@ -639,7 +639,8 @@ def _kill_test(tmp_path: Path, kills: int, seed: int) -> dict:
     assert episodes == list(range(1, len(episodes) + 1))  # unique, monotone, no gap
     steps = [int(r["env_steps"]) for r in rows]
     assert steps == sorted(steps) and steps[-1] <= final
-    evals = [int(r["env_steps"]) for r in csv.DictReader(open(run / EVAL))]
+    # An evaluation and its confirmation (the spec's longer episodes) share env_steps.
+    evals = [(int(r["env_steps"]), int(r["steps"])) for r in csv.DictReader(open(run / EVAL))]
     assert evals == sorted(set(evals))
     assert RunFolder(run).load_checkpoint()["counters"]["env_steps"] == final
     assert not [n for n in os.listdir(run) if ".tmp" in n]  # the killed writers' temp files are gone

@@ -107,13 +107,17 @@ def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_p
         assert torch.equal(value, calls[4]["weights"][key]), key
 
 
-def test_only_clean_candidates_for_the_saved_policy_and_criterion_meeting_ones_are_confirmed(
+def test_every_candidate_for_the_saved_policy_is_confirmed_and_ranked_by_its_confirmation(
         tmp_path: Path, monkeypatch) -> None:
     script = [
-        ({"success_rate": 0.0, "satisfaction_rate": 0.9, "violation_free_rate": 1.0}, None),  # not clean
-        ({"success_rate": 0.2, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},         # clean, best
-         {"success_rate": 0.0, "satisfaction_rate": 1.0, "violation_free_rate": 1.0}),
-        ({"success_rate": 0.1, "satisfaction_rate": 1.0, "violation_free_rate": 1.0}, None),  # clean, not best
+        # The first is a candidate although not clean; its long episodes show violations.
+        ({"success_rate": 0.0, "satisfaction_rate": 0.8, "violation_free_rate": 1.0},
+         {"success_rate": 0.0, "satisfaction_rate": 0.6, "violation_free_rate": 0.78}),
+        # Clean and confirmed with fewer violations: it outranks the first.
+        ({"success_rate": 0.2, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},
+         {"success_rate": 0.0, "satisfaction_rate": 0.97, "violation_free_rate": 0.98}),
+        # Below the confirmed best already: not confirmed.
+        ({"success_rate": 0.5, "satisfaction_rate": 1.0, "violation_free_rate": 0.95}, None),
     ]
     calls: list[dict] = []
     flat = [rates for pair in script for rates in pair if rates is not None]
@@ -122,9 +126,18 @@ def test_only_clean_candidates_for_the_saved_policy_and_criterion_meeting_ones_a
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200,
                                         "max_env_steps": 600, "device": "cpu", "seed": 0, "eval_confirm": 5,
                                         "steps": 300})
-    run = train_spec(spec, cfg)
+    folder = RunFolder(tmp_path / "run")
+    folder.create(spec.source, "{}\n")
+    run = train_spec(spec, cfg, folder=folder)
+    folder.close()
     assert run.result.status == "budget"
-    assert [c["episodes"] for c in calls] == [None, None, 5, None]
+    assert [c["episodes"] for c in calls] == [None, 5, None, 5, None]
+    with open(tmp_path / "run" / "eval.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["best"] for r in rows] == ["1", "0", "1", "0", "0"]
+    net, _ = load_policy(tmp_path / "run")
+    for key, value in net.state_dict().items():
+        assert torch.equal(value, calls[2]["weights"][key]), key
 
 
 def test_confirmed_key_lowers_only_the_comparable_rates() -> None:

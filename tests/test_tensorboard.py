@@ -15,7 +15,7 @@ from ethiplan.cli import app
 pytest.importorskip("tensorboard")
 
 CONF = ("num_envs: 4\nlearning_starts: 200\neval_every: 300\neval_episodes: 4\n"
-        "early_stop: false\ndevice: cpu\nupdates_per_step: 0.5\n")
+        "early_stop: false\ndevice: cpu\nupdates_per_step: 0.5\neval_confirm: 0\n")
 
 
 def _train(tmp_path: Path, run: Path):

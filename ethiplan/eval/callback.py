@@ -13,12 +13,13 @@ Each row records the evaluation's seed, episodes and steps, so
 
 The periodic evaluations are short (a few optimal cycles), and a policy that
 loops now and then passes them yet fails on the spec's full episode length.
-So an evaluation that would stop the run, or become the saved policy with
-every episode clean, is first *confirmed* by ``eval_confirm`` episodes of the
-spec's full length (its own ``eval.csv`` row, with those ``steps``): the run
-is solved only if they satisfy the task in ``eval_success`` of the episodes
-with no violation, and the lower of the two evaluations' violation-free and
-satisfaction rates enter the policy's selection key.
+So an evaluation that would stop the run or become the saved policy is first
+*confirmed* by ``eval_confirm`` episodes of the spec's full length (its own
+``eval.csv`` row, with those ``steps``): the run is solved only if they
+satisfy the task in ``eval_success`` of the episodes with no violation, and
+the lower of the two evaluations' violation-free and satisfaction rates enter
+the policy's selection key. A confirmation only lowers a key, so the saved
+policy is the best of all evaluations by their confirmed keys.
 """
 
 from __future__ import annotations
@@ -161,7 +162,7 @@ class EvalCallback(PeriodicEvaluation):
         """One periodic evaluation: its ``eval.csv`` row, the best-policy record and the early stop.
 
         The evaluation is confirmed on full-length episodes (module docstring) when it
-        meets the criterion, or when it is clean and would become the saved policy.
+        meets the criterion or would become the saved policy.
         """
         seed = self.seed_of(trainer.evals)
         assessment, _ = self.evaluate(trainer, seed=seed)
@@ -171,7 +172,9 @@ class EvalCallback(PeriodicEvaluation):
         met = rates["success_rate"] >= self.cfg.eval_success
         cycle = _rounded(self.reference.round_length)
         confirmation = None
-        wanted = met or (self._clean(rates) and (trainer.best_key is None or key > tuple(trainer.best_key)))
+        # Every candidate for the saved policy is confirmed, not only the clean ones: an unconfirmed
+        # key would outrank confirmed ones whose short evaluations were no better.
+        wanted = met or trainer.best_key is None or key > tuple(trainer.best_key)
         if wanted and self.confirm_steps > 0:
             c_seed, c_episodes = self.seed_of(trainer.evals), int(self.cfg.eval_confirm)
             c_assessment, _ = self.evaluate(trainer, seed=c_seed, episodes=c_episodes, steps=self.confirm_steps)
