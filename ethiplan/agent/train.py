@@ -171,6 +171,11 @@ class Trainer:
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
         beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.visits = VisitCounts(beta) if beta > 0 else None
+        self.prefixes = None
+        if config.prefix_starts > 0 and getattr(self, "product", None) is not None and self.shield is None:
+            from ethiplan.agent.starts import PrefixStarts
+
+            self.prefixes = PrefixStarts(self.product, config.label_history) or None
         # counters
         self.env_steps = 0
         self.updates = 0
@@ -231,6 +236,7 @@ class Trainer:
         self.mask = info["action_mask"]
         self.z = info["q"] * self.num_frontiers + info["frontier"]
         N = self.cfg.num_envs
+        self._start_after_words(np.arange(N))
         # Steps of each copy's episode so far, counted here: not every env reports them.
         self.elapsed = np.zeros(N, dtype=np.int64)
         self.ep_return = np.zeros(N)
@@ -279,6 +285,20 @@ class Trainer:
     def epsilon(self) -> float:
         return self.cfg.epsilon_at(self.env_steps)
 
+    def _start_after_words(self, rows: np.ndarray) -> None:
+        """Start a ``prefix_starts`` fraction of the new episodes in ``rows`` after a word of labels."""
+        if self.prefixes is None:
+            return
+        rows = rows[self.rng.random(len(rows)) < self.cfg.prefix_starts]
+        if not len(rows):
+            return
+        z, windows = self.prefixes.draw(self.rng, len(rows))
+        mask = self.env.start_in(rows, z)
+        self.mask = self.mask.copy()
+        self.mask[rows] = mask
+        self.z[rows] = z
+        self.hist.labels[rows] = windows
+
     def act(self) -> np.ndarray:
         """One action per copy: random for the first p steps, then epsilon-greedy (line 9)."""
         N = self.cfg.num_envs
@@ -326,6 +346,8 @@ class Trainer:
             self.elapsed[ended] = 0
         self.mask = info["action_mask"]
         self.z = info["q"] * self.num_frontiers + info["frontier"]
+        if ended.any():
+            self._start_after_words(np.flatnonzero(ended))
         if self.env_steps >= cfg.learning_starts and self.replay.can_sample(cfg.n_step):
             self.update_credit += cfg.updates_per_step
             while self.update_credit >= 1.0:

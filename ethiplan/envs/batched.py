@@ -368,6 +368,18 @@ class BatchedProductEnv(VectorEnv):
         }
         return obs, info
 
+    def start_in(self, rows: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Move the episodes of copies ``rows``, not yet stepped, to automaton parts ``z``.
+
+        For training starts after a word of labels (:mod:`ethiplan.agent.starts`);
+        returns the action masks of the moved copies.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        if (self._t[rows] != 0).any():
+            raise RuntimeError("BatchedProductEnv.start_in: only a copy whose episode has not stepped yet")
+        self._z[rows] = z
+        return self._mask_rows(self._z[rows])
+
     def _check(self, a: np.ndarray) -> None:
         if a.shape != (self.num_envs,):
             raise InvalidActionError(

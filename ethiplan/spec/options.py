@@ -121,6 +121,9 @@ class TrainingOptions:
     explore_bonus: float = option(
         0.1, "count-based exploration bonus beta: the replayed reward adds beta x accept / sqrt(n), n the visits "
              "of the agent's view (last observation and label window); 0: none", low=0.0)
+    prefix_starts: float = option(
+        0.0, "fraction of training episodes that start after a random word of label sets: in the automaton state "
+             "it leads to, with the word as the label window (0: none)", low=0.0, high=1.0)
     absorbing_trap: bool = option(
         True, "a violation's target adds the trap's value (the step cost forever), not 0: ending an episode never "
               "saves costs")
