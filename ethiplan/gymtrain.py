@@ -93,6 +93,9 @@ def train_env(make_env: Callable[[], Any], options: TrainingOptions | Mapping[st
     if cfg.shield:
         raise ConfigError("train_env: the shield option needs a spec's product (ethiplan train --shield); "
                           "a wrapped env has no model to build it from")
+    if cfg.teacher:
+        raise ConfigError("train_env: the teacher option needs a spec's exact optimum (ethiplan train --teacher); "
+                          "a wrapped env has no model to compute it from")
     evaluation = EnvEvalCallback(make_env, cfg, satisfaction=satisfaction, consecutive=consecutive)
     source = vector_source(make_env, int(cfg.num_envs), int(cfg.seed))
     described = describe_env(source.env.envs[0])

@@ -98,3 +98,75 @@ def test_only_a_copy_that_has_not_stepped_can_be_moved() -> None:
     env.step(np.flatnonzero(info["action_mask"][0])[:1].repeat(2))
     with pytest.raises(RuntimeError, match="not stepped"):
         env.start_in(np.array([0]), np.array([env.product.initial_z]))
+
+
+# -- the privileged teacher ----------------------------------------------------------
+
+
+def test_the_teachers_potential_is_the_exact_optimal_value_and_zero_in_the_trap() -> None:
+    from ethiplan.agent.teacher import Teacher
+    from ethiplan.verify.analysis import analyse
+
+    spec = guarded()
+    product = compile_spec(spec).product
+    teacher = Teacher(spec, product, 0.9)
+    analysis = analyse(spec, product.ldgba, gamma=0.9, product=product)
+    n = product.num_cells
+    for z in range(product.num_z):
+        for cell in range(n):
+            want = 0.0 if product.trap_z[z] else analysis.solution.value[z * n + cell]
+            assert teacher.phi[z, cell] == pytest.approx(want)
+    # From the spec's start, the potential is the optimum that `check` reports.
+    start = product.start_cells[0]
+    assert teacher.phi[product.initial_z, start] == pytest.approx(analysis.optimal.value)
+
+
+def test_the_shaping_of_an_episode_telescopes_to_the_potentials_of_its_ends() -> None:
+    # Policy invariance (Ng et al. 1999): the discounted sum of the shaping terms of any run is
+    # gamma^T phi(s_T) - phi(s_0), whatever the actions; the trap's potential is 0.
+    from ethiplan.agent.teacher import Teacher
+    from ethiplan.envs.batched import BatchedProductEnv, step_end
+
+    spec = guarded()
+    product = compile_spec(spec).product
+    teacher = Teacher(spec, product, 0.95)
+    env = BatchedProductEnv(spec, num_envs=6, seed=4, random_start=True, product=product)
+    _, info = env.reset()
+    rng = np.random.default_rng(0)
+    z0 = info["q"] * product.num_frontiers + info["frontier"]
+    z, cell, start = z0.copy(), info["cell"].copy(), teacher.phi[z0, info["cell"]]
+    total, discount, alive = np.zeros(6), np.ones(6), np.ones(6, dtype=bool)
+    final = np.zeros(6)
+    for _step in range(60):
+        a = np.array([rng.choice(np.flatnonzero(m)) for m in info["action_mask"]])
+        obs, _reward, terminated, truncated, info = env.step(a)
+        _, end = step_end(obs, info)
+        z2 = end["q"] * product.num_frontiers + end["frontier"]
+        total += np.where(alive, discount * teacher.shaping(z, cell, z2, end["cell"]), 0.0)
+        discount = np.where(alive, discount * 0.95, discount)
+        final = np.where(alive, teacher.phi[z2, end["cell"]], final)
+        alive &= ~(terminated | truncated)
+        z, cell = info["q"] * product.num_frontiers + info["frontier"], info["cell"]
+    assert np.allclose(total, discount * final - start)
+
+
+def test_the_trainer_replays_the_task_reward_plus_the_teachers_shaping() -> None:
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 3, "teacher": True,
+                                        "explore_bonus": 0.0, "learning_starts": 10_000})
+    t = Trainer(spec, cfg)
+    phi, gamma = t.teacher.phi, float(cfg.gamma)
+    seen = 0
+    for _ in range(40):
+        z, cell, returns = t.z.copy(), t.cell.copy(), t.ep_return.copy()
+        t.step()
+        slot = (t.env_steps // 4 - 1) % t.replay.reward.shape[0]
+        going = ~t.replay.ended[slot]  # an ended episode's copy has restarted: its cell is another
+        reward = t.ep_return - returns  # the task's reward of the step
+        next_z = t.replay.next_z[slot].astype(np.int64)
+        want = reward + gamma * phi[next_z, t.cell] - phi[z, cell]
+        assert t.replay.reward[slot][going] == pytest.approx(want[going], abs=1e-5)
+        seen += int(going.sum())
+    assert seen >= 100

@@ -43,7 +43,7 @@ from ethiplan.agent.explore import VisitCounts
 from ethiplan.agent.history import Histories
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
 from ethiplan.agent.replay import Batch, Replay, small_int
-from ethiplan.agent.sources import Source, grid_source
+from ethiplan.agent.sources import Source, SourceError, grid_source
 from ethiplan.envs.batched import step_end
 from ethiplan.envs.rollout import random_valid_actions
 
@@ -172,10 +172,17 @@ class Trainer:
         beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.visits = VisitCounts(beta) if beta > 0 else None
         self.prefixes = None
-        if config.prefix_starts > 0 and getattr(self, "product", None) is not None and self.shield is None:
+        if config.prefix_starts > 0 and self.product is not None and self.shield is None:
             from ethiplan.agent.starts import PrefixStarts
 
             self.prefixes = PrefixStarts(self.product, config.label_history) or None
+        self.teacher = None
+        if config.teacher:
+            if self.product is None:
+                raise SourceError("teacher: a wrapped Gymnasium env has no exact optimum to teach from")
+            from ethiplan.agent.teacher import Teacher
+
+            self.teacher = Teacher(spec, self.product, float(config.gamma))
         # counters
         self.env_steps = 0
         self.updates = 0
@@ -235,6 +242,7 @@ class Trainer:
         self.hist.reset(self.source.reader.observed(obs, info))
         self.mask = info["action_mask"]
         self.z = info["q"] * self.num_frontiers + info["frontier"]
+        self.cell = info.get("cell")  # the true cell: the teacher's only (the agent never reads it)
         N = self.cfg.num_envs
         self._start_after_words(np.arange(N))
         # Steps of each copy's episode so far, counted here: not every env reports them.
@@ -329,6 +337,8 @@ class Trainer:
         trapped = None if self.source.trap_ends_only else terminated & end["violation"]
         # The exploration bonus goes to the replay only: the returns below are the task's.
         replayed = reward if self.visits is None else reward + self.visits.bonus(next_obs[:, -1], next_labels)
+        if self.teacher is not None:
+            replayed = replayed + self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
                         next_obs, next_labels, next_z, next_mask, trapped=trapped)
         self.env_steps += cfg.num_envs
@@ -346,6 +356,7 @@ class Trainer:
             self.elapsed[ended] = 0
         self.mask = info["action_mask"]
         self.z = info["q"] * self.num_frontiers + info["frontier"]
+        self.cell = info.get("cell")
         if ended.any():
             self._start_after_words(np.flatnonzero(ended))
         if self.env_steps >= cfg.learning_starts and self.replay.can_sample(cfg.n_step):

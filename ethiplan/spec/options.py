@@ -138,6 +138,10 @@ class TrainingOptions:
     log_every: int = option(2_000, "environment steps between progress reports", low=1, scope="run")
     shield: bool = option(False, "restrict every action to the belief-support shield of the hard norms "
                                  "(docs/shield.md)", scope="run", flag="--shield", flag_value=True)
+    teacher: bool = option(
+        False, "privileged teacher: the replayed reward adds gamma V(s') - V(s), V the exact optimal value of the "
+               "fully observable product state (docs/training.md; a diagnostic, not the paper's agent)", scope="run",
+        flag="--teacher", flag_value=True)
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
