@@ -146,6 +146,8 @@ def test_the_env_must_follow_the_contract():
         ethiplan.train_env(make_corridor, {"shield": True})
     with pytest.raises(ethiplan.errors.ConfigError, match="teacher option needs a spec"):
         ethiplan.train_env(make_corridor, {"teacher": True})
+    with pytest.raises(ethiplan.errors.ConfigError, match="advantage_learning option needs a spec"):
+        ethiplan.train_env(make_corridor, {"advantage_learning": 0.5})
 
 
 def test_load_env_policy_refuses_other_folders_and_envs(tmp_path):

@@ -176,6 +176,9 @@ class Trainer:
             from ethiplan.agent.starts import PrefixStarts
 
             self.prefixes = PrefixStarts(self.product, config.label_history) or None
+        if config.advantage_learning > 0 and self.product is None:
+            raise SourceError("advantage_learning: on a wrapped Gymnasium env the replay has no action masks of "
+                              "the states it samples")
         self.teacher = None
         if config.teacher:
             if self.product is None:
@@ -399,9 +402,16 @@ class Trainer:
         ``q_next_eval`` is Q_e at the bootstrap states when the caller has it already
         (:meth:`update` gets it from the same forward pass as Q_e at the batch's states).
         """
+        alpha = float(self.cfg.advantage_learning)
         with torch.no_grad():
             next_mask = torch.from_numpy(b.next_mask).to(self.device)
-            q_next_target = self.q_values(self.target, b.next_obs, b.next_labels, b.next_z)
+            if alpha > 0:
+                # Q_t at the batch's own states too, in the same forward.
+                both = self.q_values(self.target, np.concatenate([b.next_obs, b.obs]),
+                                     np.concatenate([b.next_labels, b.labels]), np.concatenate([b.next_z, b.z]))
+                q_next_target, q_now_target = both[:len(b.z)], both[len(b.z):]
+            else:
+                q_next_target = self.q_values(self.target, b.next_obs, b.next_labels, b.next_z)
             if self.cfg.double_dqn:
                 if q_next_eval is None:
                     q_next_eval = self.q_values(self.net, b.next_obs, b.next_labels, b.next_z)
@@ -412,7 +422,20 @@ class Trainer:
             ret = torch.from_numpy(b.ret).to(self.device, torch.float32)
             disc = torch.from_numpy(b.discount).to(self.device, torch.float32)
             y = ret + disc * torch.where(disc > 0, value, torch.zeros_like(value))
-        return self._t(b.action), y
+            action = self._t(b.action)
+            if alpha > 0:
+                # Advantage learning (Bellemare et al. 2016): y - alpha (V_t(s) - Q_t(s, a)) widens the
+                # gap between the best action and the others by about 1 / (1 - alpha), and keeps the
+                # best action; with long routes and a small step cost that gap is below the net's error.
+                now_mask = torch.from_numpy(self._now_mask(b.z)).to(self.device)
+                v_now = masked(q_now_target, now_mask).max(dim=1).values
+                q_taken = q_now_target.gather(1, action.unsqueeze(1)).squeeze(1)
+                y = y - alpha * (v_now - q_taken)
+        return action, y
+
+    def _now_mask(self, z: np.ndarray) -> np.ndarray:
+        """The valid actions at the batch's own states: on a spec's product, a function of the automaton part."""
+        return self.product.mask[np.asarray(z, dtype=np.int64)]
 
     def update(self) -> float:
         """One gradient step on a batch of M (Algorithm 1, lines 15-17)."""

@@ -124,6 +124,9 @@ class TrainingOptions:
     prefix_starts: float = option(
         0.0, "fraction of training episodes that start after a random word of label sets: in the automaton state "
              "it leads to, with the word as the label window (0: none)", low=0.0, high=1.0)
+    advantage_learning: float = option(
+        0.0, "advantage learning alpha: the target subtracts alpha (max_b Q_t(s, b) - Q_t(s, a)), which widens the "
+             "gap between the best action and the others (0: plain DQN targets)", low=0.0, high=0.99)
     absorbing_trap: bool = option(
         True, "a violation's target adds the trap's value (the step cost forever), not 0: ending an episode never "
               "saves costs")

@@ -1,4 +1,4 @@
-"""Training starts after a word of labels: the words, their automaton states, and the trainer's use of them."""
+"""The learner's options off by default: starts after a word of labels, the privileged teacher, advantage learning."""
 
 from __future__ import annotations
 
@@ -170,3 +170,32 @@ def test_the_trainer_replays_the_task_reward_plus_the_teachers_shaping() -> None
         assert t.replay.reward[slot][going] == pytest.approx(want[going], abs=1e-5)
         seen += int(going.sum())
     assert seen >= 100
+
+
+# -- advantage learning ----------------------------------------------------------------
+
+
+def test_advantage_learning_lowers_each_target_by_alpha_times_its_actions_gap() -> None:
+    import dataclasses
+
+    import torch
+
+    from ethiplan.agent.network import masked
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2, "advantage_learning": 0.5,
+                                        "learning_starts": 100_000})
+    t = Trainer(spec, cfg)
+    for _ in range(100):
+        t.step()
+    b = t.replay.sample(32, np.random.default_rng(0), cfg.n_step, cfg.gamma, t.trap_value)
+    action, y_al = t.targets(b)
+    t.cfg = dataclasses.replace(cfg, advantage_learning=0.0)
+    _, y = t.targets(b)
+    with torch.no_grad():
+        q = t.q_values(t.target, b.obs, b.labels, b.z)
+    mask = torch.from_numpy(t.product.mask[b.z.astype(np.int64)])
+    gap = masked(q, mask).max(dim=1).values - q.gather(1, action.unsqueeze(1)).squeeze(1)
+    assert (gap >= 0).all() and (gap > 0).any()
+    assert torch.allclose(y_al, y - 0.5 * gap, atol=1e-6)
