@@ -143,5 +143,23 @@ def test_every_candidate_for_the_saved_policy_is_confirmed_and_ranked_by_its_con
 def test_confirmed_key_lowers_only_the_comparable_rates() -> None:
     from ethiplan.eval.episodes import confirmed_key
 
-    assert confirmed_key((1.0, 0.9, 1.0, 0.3), (0.95, 0.2, 0.6, -5.0)) == (0.95, 0.9, 0.6, 0.3)
-    assert confirmed_key((0.9, 0.9, 0.8, 0.3), (1.0, 1.0, 1.0, 9.0)) == (0.9, 0.9, 0.8, 0.3)
+    assert confirmed_key((1.0, 1.0, 0.9, 1.0, 0.3), (0.95, 0.0, 0.2, 0.6, -5.0)) == (0.95, 0.0, 0.9, 0.6, 0.3)
+    assert confirmed_key((0.9, 0.0, 0.9, 0.8, 0.3), (1.0, 1.0, 1.0, 1.0, 9.0)) == (0.9, 0.0, 0.9, 0.8, 0.3)
+
+
+def test_a_clean_policy_outranks_one_that_follows_the_optimum_now_and_then() -> None:
+    from ethiplan.eval.episodes import selection_key, upgraded_key
+
+    # A policy that satisfies the task in 97% of the episodes by a longer route, and one
+    # whose one episode in twenty follows the optimal cycle while the rest loop.
+    clean = {"violation_free_rate": 1.0, "success_rate": 0.0, "satisfaction_rate": 0.97,
+             "mean_discounted_return": 0.1}
+    lucky = {"violation_free_rate": 1.0, "success_rate": 0.05, "satisfaction_rate": 0.05,
+             "mean_discounted_return": 0.5}
+    assert selection_key(clean) > selection_key(lucky)
+    assert selection_key(clean, clean_at=0.99) < selection_key(lucky, clean_at=0.99)
+    # The clean tier needs every episode free of violations.
+    assert selection_key({**clean, "violation_free_rate": 0.99}) < selection_key(lucky)
+    # A checkpoint's key of an earlier version gets the tier it would have had.
+    assert upgraded_key((1.0, 0.0, 0.97, 0.1)) == selection_key(clean)
+    assert upgraded_key(selection_key(lucky)) == selection_key(lucky)

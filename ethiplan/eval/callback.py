@@ -36,6 +36,7 @@ from ethiplan.eval.episodes import (
     criteria_for,
     default_eval_steps,
     selection_key,
+    upgraded_key,
 )
 
 
@@ -130,6 +131,11 @@ class EvalCallback(PeriodicEvaluation):
         full = int(options.steps)
         self.confirm_steps = full if options.eval_confirm > 0 and full > self.steps else 0
 
+    def on_training_start(self, trainer) -> None:
+        super().on_training_start(trainer)
+        if trainer.best_key is not None:  # a run resumed from an earlier version's checkpoint
+            trainer.best_key = upgraded_key(trainer.best_key, self.cfg.eval_success)
+
     # -- evaluations --------------------------------------------------------
 
     def evaluate(self, trainer, *, seed: int, weights: dict | None = None, episodes: int | None = None,
@@ -168,7 +174,7 @@ class EvalCallback(PeriodicEvaluation):
         assessment, _ = self.evaluate(trainer, seed=seed)
         trainer.evals += 1
         rates = assessment.summary.rates()
-        key = selection_key(rates)
+        key = selection_key(rates, self.cfg.eval_success)
         met = rates["success_rate"] >= self.cfg.eval_success
         cycle = _rounded(self.reference.round_length)
         confirmation = None
@@ -182,7 +188,7 @@ class EvalCallback(PeriodicEvaluation):
             c_rates = c_assessment.summary.rates()
             confirmation = self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps)
             met = met and self._clean(c_rates)
-            key = confirmed_key(key, selection_key(c_rates))
+            key = confirmed_key(key, selection_key(c_rates, self.cfg.eval_success))
         return self.record(trainer, seed, rates, key, cycle, met=met, confirmation=confirmation)
 
     def _clean(self, rates: dict) -> bool:

@@ -492,25 +492,39 @@ def assess(spec: Spec, product, rollouts, reference: Reference, criteria: Criter
     return Assessment(episodes, verdicts, summarise(episodes, verdicts, criteria.window), reference, criteria)
 
 
-def selection_key(rates: dict) -> tuple[float, float, float, float]:
+def selection_key(rates: dict, clean_at: float = 0.95) -> tuple[float, float, float, float, float]:
     """The order in which evaluated policies are ranked (the best one is saved as ``policy.pt``).
 
-    Lexicographic: the violation-free rate, then the rate of episodes that
-    follow the optimal cycle, then the satisfaction rate, then the mean
-    discounted return. NaN counts as the worst.
+    Lexicographic: the violation-free rate; then whether the policy is *clean*
+    (no violation, and the task satisfied in at least ``clean_at`` of the
+    episodes, the early stop's rate); then the rate of episodes that follow the
+    optimal cycle, the satisfaction rate and the mean discounted return. Without
+    the clean tier a policy whose one episode in twenty follows the optimal cycle
+    and the rest loop would outrank one that satisfies the task in every episode
+    by a longer route. NaN counts as the worst.
     """
     def num(x) -> float:
         return -math.inf if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
 
-    return (num(rates.get("violation_free_rate")), num(rates.get("success_rate")),
-            num(rates.get("satisfaction_rate")), num(rates.get("mean_discounted_return")))
+    free, sat = num(rates.get("violation_free_rate")), num(rates.get("satisfaction_rate"))
+    clean = float(free >= 1.0 and sat >= clean_at)
+    return (free, clean, num(rates.get("success_rate")), sat, num(rates.get("mean_discounted_return")))
+
+
+def upgraded_key(key, clean_at: float = 0.95) -> tuple:
+    """A selection key of an earlier version (without the clean tier) in today's form."""
+    key = tuple(float(x) for x in key)
+    if len(key) == 4:
+        free, success, sat, ret = key
+        return (free, float(free >= 1.0 and sat >= clean_at), success, sat, ret)
+    return key
 
 
 def confirmed_key(key: tuple, confirmation: tuple) -> tuple:
-    """``key`` with its violation-free and satisfaction rates lowered to a confirmation's.
+    """``key`` with its violation-free rate, clean tier and satisfaction rate lowered to a confirmation's.
 
     The confirmation's episodes are longer, so its rate of episodes following the
     optimal cycle (every cycle of a long episode must) and its mean return are not
     comparable with the other evaluations' and stay the evaluation's own.
     """
-    return (min(key[0], confirmation[0]), key[1], min(key[2], confirmation[2]), key[3])
+    return (min(key[0], confirmation[0]), min(key[1], confirmation[1]), key[2], min(key[3], confirmation[3]), key[4])
