@@ -1,4 +1,9 @@
-"""Shared test settings: a fixed terminal width so rich output is stable, and golden files.
+"""Shared test settings: a fixed terminal width so rich output is stable, fixed property-test examples, golden files.
+
+Property tests draw the same examples on every run (Hypothesis's ``derandomize``): a
+fresh clone once spent minutes on one random draw of a solver property test, and a
+run that passes here must pass in CI. ``HYPOTHESIS_PROFILE=explore`` draws fresh
+random examples for a local hunt.
 
 Golden files (``tests/golden/``) never write themselves: a missing or changed
 one fails the test. After an intended change, rewrite them with
@@ -11,6 +16,11 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("fixed", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "fixed"))
 
 os.environ.setdefault("COLUMNS", "100")
 os.environ.setdefault("TERM", "dumb")
