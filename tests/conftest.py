@@ -1,9 +1,8 @@
 """Shared test settings: a fixed terminal width so rich output is stable, fixed property-test examples, golden files.
 
-Property tests draw the same examples on every run (Hypothesis's ``derandomize``): a
-fresh clone once spent minutes on one random draw of a solver property test, and a
-run that passes here must pass in CI. ``HYPOTHESIS_PROFILE=explore`` draws fresh
-random examples for a local hunt.
+Property tests draw the same examples on every run (Hypothesis's ``derandomize``), so a
+run that passes here passes in CI with the same examples and the same time.
+``HYPOTHESIS_PROFILE=explore`` draws fresh random examples for a local hunt.
 
 Golden files (``tests/golden/``) never write themselves: a missing or changed
 one fails the test. After an intended change, rewrite them with
