@@ -104,3 +104,10 @@ def compile_spec(spec: Spec) -> Compiled:
         while len(_cache) > _CACHE_SIZE:
             _cache.popitem(last=False)
     return compiled
+
+
+def compiled_with(spec: Spec, product: Product) -> Compiled:
+    """The :class:`Compiled` form of ``spec`` around ``product``: :func:`compile_spec`'s, whose analyses are
+    shared, when ``product`` is its product; else one for that product (a product built by hand)."""
+    compiled = compile_spec(spec)
+    return compiled if compiled.product is product else Compiled(spec, product.ldgba, product)

@@ -57,14 +57,9 @@ def train_spec(spec, options, *, product=None, reference: Reference | None = Non
         trainer = Trainer(spec, options, product=product, shield=shield)
     product = trainer.product
     if reference is None:
-        from ethiplan.compile import compile_spec
+        from ethiplan.compile import compiled_with
 
-        compiled = compile_spec(spec)
-        if compiled.product is not product:  # a product built by hand: analyse that one
-            from ethiplan.compile import Compiled
-
-            compiled = Compiled(spec, product.ldgba, product)
-        reference = optimum_reference(compiled, float(options.gamma))
+        reference = optimum_reference(compiled_with(spec, product), float(options.gamma))
     evaluation = EvalCallback(spec, product, reference, options, folder=folder, shield=trainer.shield)
     result = train(spec, options, trainer=trainer, callbacks=[evaluation], callback=progress, stop=stop,
                    folder=folder)

@@ -32,9 +32,10 @@ class Teacher:
     """The shaping potential ``phi[z, cell]`` of a spec's product, and the shaping terms of steps."""
 
     def __init__(self, spec, product, gamma: float) -> None:
-        from ethiplan.verify.analysis import analyse
+        from ethiplan.compile import compiled_with
 
-        analysis = analyse(spec, product.ldgba, gamma=gamma, product=product)
+        # The evaluation's reference reads the same analysis: the model check runs once per run.
+        analysis = compiled_with(spec, product).analysis_at(gamma)
         if analysis.solution is None:
             raise EthiplanError(f"teacher: the spec has no optimum to teach ({analysis.reason or 'infeasible'})")
         n = product.num_cells
