@@ -35,6 +35,7 @@ from ethiplan.eval.episodes import (
     confirmed_key,
     criteria_for,
     default_eval_steps,
+    is_clean,
     selection_key,
     upgraded_key,
 )
@@ -187,13 +188,10 @@ class EvalCallback(PeriodicEvaluation):
             trainer.evals += 1
             c_rates = c_assessment.summary.rates()
             confirmation = self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps)
-            met = met and self._clean(c_rates)
-            key = confirmed_key(key, selection_key(c_rates, self.cfg.eval_success))
+            c_key = selection_key(c_rates, self.cfg.eval_success)
+            met = met and is_clean(c_key)
+            key = confirmed_key(key, c_key)
         return self.record(trainer, seed, rates, key, cycle, met=met, confirmation=confirmation)
-
-    def _clean(self, rates: dict) -> bool:
-        """No violation, and the task satisfied in ``eval_success`` of the episodes."""
-        return rates["violation_free_rate"] >= 1.0 and rates["satisfaction_rate"] >= self.cfg.eval_success
 
 
 def _rounded(x):

@@ -507,8 +507,17 @@ def selection_key(rates: dict, clean_at: float = 0.95) -> tuple[float, float, fl
         return -math.inf if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
 
     free, sat = num(rates.get("violation_free_rate")), num(rates.get("satisfaction_rate"))
-    clean = float(free >= 1.0 and sat >= clean_at)
-    return (free, clean, num(rates.get("success_rate")), sat, num(rates.get("mean_discounted_return")))
+    return (free, _clean(free, sat, clean_at), num(rates.get("success_rate")), sat,
+            num(rates.get("mean_discounted_return")))
+
+
+def is_clean(key: tuple) -> bool:
+    """Whether a :func:`selection_key` is in the clean tier (no violation, the task satisfied often enough)."""
+    return key[1] >= 1.0
+
+
+def _clean(free: float, sat: float, clean_at: float) -> float:
+    return float(free >= 1.0 and sat >= clean_at)
 
 
 def upgraded_key(key, clean_at: float = 0.95) -> tuple:
@@ -516,7 +525,7 @@ def upgraded_key(key, clean_at: float = 0.95) -> tuple:
     key = tuple(float(x) for x in key)
     if len(key) == 4:
         free, success, sat, ret = key
-        return (free, float(free >= 1.0 and sat >= clean_at), success, sat, ret)
+        return (free, _clean(free, sat, clean_at), success, sat, ret)
     return key
 
 
