@@ -25,6 +25,7 @@ the option has no effect.
 from __future__ import annotations
 
 from collections import defaultdict
+from itertools import islice
 
 import numpy as np
 
@@ -44,39 +45,9 @@ class PrefixStarts:
     """
 
     def __init__(self, product, k: int, max_words: int = MAX_WORDS) -> None:
-        g = product.pomdp
-        codes = np.asarray(g.label_code)
-        n = product.num_cells
-        # One cell per label set: the automaton reads a cell's letter only.
-        cell_of = {int(c): int(np.flatnonzero(codes == c)[0]) for c in np.unique(codes) if c != 0}
-        unlabelled = np.flatnonzero(codes == 0)
-        walk = int(unlabelled[0]) if len(unlabelled) else None
         groups: dict[int, list[tuple[int, ...]]] = defaultdict(list)
-        frontier = [((), int(product.initial_z))]
-        found = 0
-        for _ in range(max(int(k), 0)):
-            longer = []
-            for word, z in frontier:
-                for code, cell in cell_of.items():
-                    if word and word[-1] == code:
-                        continue
-                    z2, ok = z, True
-                    for s in (cell,) if walk is None else (cell, walk):
-                        i = z2 * n + s
-                        ok = ok and not product.violation.flat[i]
-                        z2 = int(product.next_z.flat[i])
-                    if not ok or product.trap_z[z2]:
-                        continue  # and so is every longer word that starts with it
-                    longer.append((word + (code,), z2))
-                    groups[z2].append(word + (code,))
-                    found += 1
-                    if found >= max_words:
-                        break
-                if found >= max_words:
-                    break
-            frontier = longer
-            if found >= max_words:
-                break
+        for word, z in islice(_words(product, int(k)), max_words):
+            groups[z].append(word)
         self.k = int(k)
         self.z = np.array(sorted(groups), dtype=np.int64)
         self.windows = [self._windows(groups[int(z)]) for z in self.z]
@@ -99,3 +70,30 @@ class PrefixStarts:
             table = self.windows[w]
             windows[i] = table[rng.integers(len(table))]
         return self.z[which], windows
+
+
+def _words(product, k: int):
+    """``(word, z)`` of every word of 1..k label sets the agent could have seen, shortest first."""
+    codes = np.asarray(product.pomdp.label_code)
+    n = product.num_cells
+    # One cell per label set: the automaton reads a cell's letter only.
+    cell_of = {int(c): int(np.flatnonzero(codes == c)[0]) for c in np.unique(codes) if c != 0}
+    unlabelled = np.flatnonzero(codes == 0)
+    walk = () if not len(unlabelled) else (int(unlabelled[0]),)
+    frontier = [((), int(product.initial_z))]
+    for _ in range(max(k, 0)):
+        longer = []
+        for word, z in frontier:
+            for code, cell in cell_of.items():
+                if word and word[-1] == code:
+                    continue
+                z2, ok = z, True
+                for s in (cell, *walk):
+                    i = z2 * n + s
+                    ok = ok and not product.violation.flat[i]
+                    z2 = int(product.next_z.flat[i])
+                if not ok or product.trap_z[z2]:
+                    continue  # and so is every longer word that starts with it
+                longer.append((word + (code,), z2))
+                yield word + (code,), z2
+        frontier = longer
