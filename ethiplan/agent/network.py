@@ -75,14 +75,16 @@ def _lstm_last(gates_x: torch.Tensor, w_hh: torch.Tensor, hidden: int) -> torch.
     Gate order i, f, o, g (``torch.nn.LSTM`` uses i, f, g, o: the three sigmoid
     gates first lets one sigmoid call cover them); initial h and c are zero.
     """
-    batch, steps = gates_x.shape[0], gates_x.shape[1]
-    H3 = 3 * hidden
+    batch = gates_x.shape[0]
+    # unbind and split, not slicing: a slice's backward fills a zero tensor of the whole
+    # input and copies into it (a third of an update's time at batch 128); these
+    # backwards only stack or concatenate the parts' gradients.
     h = c = None
-    for t in range(steps):
-        g = gates_x[:, t] if h is None else torch.addmm(gates_x[:, t], h, w_hh)
-        sig = torch.sigmoid(g[:, :H3])
-        i, f, o = sig[:, :hidden], sig[:, hidden:2 * hidden], sig[:, 2 * hidden:]
-        cand = i * torch.tanh(g[:, H3:])
+    for x in gates_x.unbind(1):
+        g = x if h is None else torch.addmm(x, h, w_hh)
+        gates, cand_in = g.split([3 * hidden, hidden], dim=1)
+        i, f, o = torch.sigmoid(gates).split(hidden, dim=1)
+        cand = i * torch.tanh(cand_in)
         c = cand if c is None else torch.addcmul(cand, f, c)
         h = o * torch.tanh(c)
     if h is None:
