@@ -314,7 +314,7 @@ def test_a_negative_seed_is_a_usage_error(trained, command) -> None:
 def test_eval_validates_config_yaml_with_the_one_validator(trained, tmp_path) -> None:
     spec, _, run = trained
     for i, (edit, message) in enumerate([
-            (lambda t: t.replace("batch: 32", "batch: -3"), "training option 'batch' must be at least 1, got -3"),
+            (lambda t: t.replace("batch: 64", "batch: -3"), "training option 'batch' must be at least 1, got -3"),
             (lambda t: t + "batchsize: 3\n", "unknown training option 'batchsize'")]):
         folder = copy_run(run, tmp_path / f"run{i}")
         (folder / MANIFEST).unlink()  # an older run folder: no hash to catch the edit first
@@ -323,7 +323,7 @@ def test_eval_validates_config_yaml_with_the_one_validator(trained, tmp_path) ->
         assert r.exit_code == 2 and f"{folder / 'config.yaml'}: {message}" in r.stderr, r.output
     # with a manifest, any edit of config.yaml is caught by its hash
     folder = copy_run(run, tmp_path / "run9")
-    (folder / "config.yaml").write_text((folder / "config.yaml").read_text().replace("batch: 32", "batch: 16"))
+    (folder / "config.yaml").write_text((folder / "config.yaml").read_text().replace("batch: 64", "batch: 16"))
     r = invoke("eval", spec, "--run", folder, "--episodes", 1)
     assert r.exit_code == 2 and "config.yaml: changed after the run started" in r.stderr
 

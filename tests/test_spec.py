@@ -53,7 +53,7 @@ def test_scenario1_means_what_its_comments_say() -> None:
     assert (spec.rewards.accept, spec.rewards.step) == (1.0, -0.01)
     assert spec.training["episodes"] == 25000 and spec.training["steps"] == 800
     assert spec.training["obs_history"] == 5 and spec.training["label_history"] == 3
-    assert spec.training["batch"] == 32 and spec.training["target_update"] == 50
+    assert spec.training["batch"] == 64 and spec.training["target_update"] == 50
     assert spec.training["gamma"] == 0.95
     # Positions point at the text, so later stages can report on it.
     line = spec.source.splitlines()[spec.task.span.line - 1]
@@ -100,10 +100,11 @@ def test_extra_specs_exercise_the_language() -> None:
     assert any(s.reward > 0 for spec in specs for s in spec.soft), "an encouraging soft norm"
 
 
-def test_training_table_defaults_are_the_papers() -> None:
+def test_training_table_defaults_are_the_papers_except_the_batch() -> None:
     d = defaults()
-    paper = dict(episodes=25000, steps=800, obs_history=5, label_history=3, batch=32, target_update=50, gamma=0.95)
+    paper = dict(episodes=25000, steps=800, obs_history=5, label_history=3, target_update=50, gamma=0.95)
     assert {k: d[k] for k in paper} == paper
+    assert d["batch"] == 64  # the paper's M is 32: a departure of docs/training.md's table
     assert d["learning_rate"] == 1e-3 and d["seed"] == 0 and d["random_start"] is True
     for f in SPEC_OPTIONS.values():
         assert f.metadata["doc"] and "\n" not in f.metadata["doc"], f.name

@@ -72,7 +72,7 @@ class TrainingOptions:
     steps: int = option(800, "steps per episode N", low=1, flag="--steps")
     obs_history: int = option(5, "length p of the observation sequence fed to the network", low=1)
     label_history: int = option(3, "length k of the label sequence fed to the network", low=1)
-    batch: int = option(32, "mini-batch size M of each training update", low=1)
+    batch: int = option(64, "mini-batch size M of each training update", low=1)
     target_update: int = option(50, "steps K between copies of Q_e into the target network Q_t", low=1)
     gamma: float = option(0.95, "discount factor gamma", low=0.0, high=1.0)
     learning_rate: float = option(1e-3, "learning rate alpha of the optimiser", low=0.0)
