@@ -49,6 +49,7 @@ import numpy as np
 
 from ethiplan.eval.stats import Estimate, json_number, mean_interval, rate_interval
 from ethiplan.spec.model import Cell, Spec
+from ethiplan.spec.options import DEFAULTS
 
 
 def regions_passed(spec: Spec, cells: Sequence[Cell]) -> tuple[str, ...]:
@@ -492,7 +493,7 @@ def assess(spec: Spec, product, rollouts, reference: Reference, criteria: Criter
     return Assessment(episodes, verdicts, summarise(episodes, verdicts, criteria.window), reference, criteria)
 
 
-def selection_key(rates: dict, clean_at: float = 0.95) -> tuple[float, float, float, float, float]:
+def selection_key(rates: dict, clean_at: float = DEFAULTS.eval_success) -> tuple[float, float, float, float, float]:
     """The order in which evaluated policies are ranked (the best one is saved as ``policy.pt``).
 
     Lexicographic: the violation-free rate; then whether the policy is *clean*
@@ -520,7 +521,7 @@ def _clean(free: float, sat: float, clean_at: float) -> float:
     return float(free >= 1.0 and sat >= clean_at)
 
 
-def upgraded_key(key, clean_at: float = 0.95) -> tuple:
+def upgraded_key(key, clean_at: float = DEFAULTS.eval_success) -> tuple:
     """A selection key of an earlier version (without the clean tier) in today's form."""
     key = tuple(float(x) for x in key)
     if len(key) == 4:
