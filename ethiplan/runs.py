@@ -146,6 +146,8 @@ class RunHandle:
         expected = {"num_cells": product.num_cells, "num_actions": product.num_actions,
                     "num_label_bits": len(self.spec.label_names), "obs_history": self.obs_history,
                     "label_history": self.label_history}
+        if not self.label_history:  # 0: derived from the spec when the run was trained; the policy holds it
+            del expected["label_history"]
         wrong = [f"{k} {getattr(shape, k)} (the spec needs {v})" for k, v in expected.items()
                  if getattr(shape, k) != v]
         if wrong:
@@ -226,6 +228,10 @@ def create_run(path: str | Path, compiled: Compiled, options: TrainingOptions, *
     unknown = sorted(set(extra or {}) - set(RUN_INFO_KEYS))
     if unknown:
         raise ValueError(f"create_run: extra keys {unknown} are not run information ({', '.join(RUN_INFO_KEYS)})")
+    from ethiplan.agent.memory import with_label_history
+
+    # config.yaml records the window the run trains with, derived or not.
+    options = with_label_history(options, compiled.spec, compiled.product)
     folder = RunFolder(path)
     folder.create(compiled.spec.source, to_yaml(options, extra))
     if shield is not None:

@@ -41,6 +41,7 @@ import torch.nn.functional as F
 from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.explore import VisitCounts
 from ethiplan.agent.history import Histories
+from ethiplan.agent.memory import with_label_history
 from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
 from ethiplan.agent.replay import Batch, Replay, small_int
 from ethiplan.agent.sources import Source, SourceError, grid_source
@@ -136,6 +137,8 @@ class Trainer:
                              f"{config.num_envs}")
         self.source = source
         self.env = source.env
+        # A run folder's options have it resolved already (its config.yaml records the k used).
+        config = self.cfg = with_label_history(config, spec, self.product)
         nF = source.num_frontiers
         self.num_frontiers = nF
         self.shape = NetworkShape(

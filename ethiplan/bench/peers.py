@@ -382,7 +382,9 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
     torch.set_num_threads(int(cfg.threads))
     WindowObservation, StepObservation = _wrappers()
     env = gym.make("ethiplan/Product-v0", spec=spec, product=product)
-    p, k = int(cfg.obs_history), int(cfg.label_history)
+    from ethiplan.agent.memory import label_history_of
+
+    p, k = int(cfg.obs_history), label_history_of(cfg, spec, product)
     settings = dict(PEER_SETTINGS[contender])
     policy_name = settings.pop("policy")
     common = {"gamma": float(cfg.gamma), "seed": int(cfg.seed), "device": "cpu", "verbose": 0}

@@ -155,6 +155,7 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
 
     import ethiplan
     from ethiplan.agent.checkpoint import RunFolder
+    from ethiplan.agent.memory import with_label_history
     from ethiplan.agent.train import Trainer
     from ethiplan.compile import compile_spec
     from ethiplan.errors import RunFolderError
@@ -189,6 +190,8 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
         reference = optimum_reference(compiled, float(cfg.gamma))  # refuses an infeasible spec, located
         # Built once per spec, cached in the run folder (shield.npz); a fresh folder gets it when it is created.
         shielded = setup_shield(compiled, cfg, folder_path if resume is not None else None) if cfg.shield else None
+        derived = not cfg.label_history
+        cfg = with_label_history(cfg, spec, compiled.product)
         trainer = Trainer(spec, cfg, product=compiled.product, shield=shielded.shield if shielded else None)
         if resumed is not None:
             folder = resumed.folder
@@ -233,6 +236,9 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
             stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.cycle_length:g} steps "
                          f"through {', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the "
                          "checkpoint)", markup=False, highlight=False, soft_wrap=True)
+            if derived:
+                stdout.print(f"label window: the last {cfg.label_history} label sets (derived from the spec; "
+                             "label_history sets it)", markup=False, highlight=False, soft_wrap=True)
             with display:
                 run = train_spec(spec, cfg, reference=reference, trainer=trainer, folder=folder,
                                  progress=display.update, stop=lambda: stop["requested"])

@@ -71,7 +71,9 @@ class TrainingOptions:
                            flag="--episodes")
     steps: int = option(800, "steps per episode N", low=1, flag="--steps")
     obs_history: int = option(5, "length p of the observation sequence fed to the network", low=1)
-    label_history: int = option(3, "length k of the label sequence fed to the network", low=1)
+    label_history: int = option(
+        3, "length k of the label sequence fed to the network (0: derived from the spec, the shortest k >= 3 whose "
+           "window tells the automaton state apart on the optimal policy's routes; docs/training.md)", low=0)
     batch: int = option(64, "mini-batch size M of each training update", low=1)
     target_update: int = option(50, "steps K between copies of Q_e into the target network Q_t", low=1)
     gamma: float = option(0.95, "discount factor gamma", low=0.0, high=1.0)

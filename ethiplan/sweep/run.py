@@ -144,6 +144,7 @@ def execute(spec_path: str | Path, seed: int, options: dict[str, Any] | None, fo
     """
     import torch
 
+    from ethiplan.agent.memory import with_label_history
     from ethiplan.compile import compile_spec
     from ethiplan.pipeline import optimum_reference, train_spec
     from ethiplan.runs import create_run, open_run
@@ -159,6 +160,7 @@ def execute(spec_path: str | Path, seed: int, options: dict[str, Any] | None, fo
     cfg = resolve(spec.training, None, overrides)
     compiled = compile_spec(spec)
     reference = optimum_reference(compiled, float(cfg.gamma))  # an infeasible spec fails here, located
+    cfg = with_label_history(cfg, spec, compiled.product)
     run_folder, attempt = None, 1
     found = versions()
     if folder is not None:
