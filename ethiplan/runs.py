@@ -146,8 +146,6 @@ class RunHandle:
         expected = {"num_cells": product.num_cells, "num_actions": product.num_actions,
                     "num_label_bits": len(self.spec.label_names), "obs_history": self.obs_history,
                     "label_history": self.label_history}
-        if not self.label_history:  # 0: derived from the spec when the run was trained; the policy holds it
-            del expected["label_history"]
         wrong = [f"{k} {getattr(shape, k)} (the spec needs {v})" for k, v in expected.items()
                  if getattr(shape, k) != v]
         if wrong:

@@ -116,9 +116,8 @@ def with_label_history(config, spec, product):
     """``config`` with its ``label_history`` resolved (:func:`label_history_of`): what a run folder records."""
     import dataclasses
 
-    if config.label_history:
-        return config
-    return dataclasses.replace(config, label_history=label_history_of(config, spec, product))
+    k = label_history_of(config, spec, product)
+    return config if k == config.label_history else dataclasses.replace(config, label_history=k)
 
 
 def derived_label_history(spec, product, gamma: float) -> int:
@@ -135,6 +134,7 @@ def spec_ambiguity(spec, product, gamma: float) -> np.ndarray:
     from ethiplan.agent.sources import GridReader
     from ethiplan.compile import compiled_with
     from ethiplan.envs.batched import BatchedProductEnv
+    from ethiplan.errors import EthiplanError
     from ethiplan.verify.policy import OptimalPolicy
 
     # The walk is a function of these (its seed is fixed): a process that trains one spec
@@ -143,7 +143,10 @@ def spec_ambiguity(spec, product, gamma: float) -> np.ndarray:
            product.num_actions)
     if key not in _CACHE:
         analysis = compiled_with(spec, product).analysis_at(float(gamma))
-        act = OptimalPolicy(analysis).act if analysis.optimal is not None and analysis.solution is not None else None
+        try:
+            act = OptimalPolicy(analysis).act
+        except EthiplanError:  # no optimum: uniformly random walks
+            act = None
         env = BatchedProductEnv(spec, num_envs=WALK_ENVS, seed=0, random_start=True, end_on_violation=True,
                                 steps=WALK_EPISODE, product=product)
         _CACHE[key] = window_ambiguity(env, GridReader(), act)
