@@ -14,7 +14,7 @@ from typing import Callable
 
 from ethiplan.agent.train import Progress, Trainer, TrainResult, train
 from ethiplan.eval.callback import EvalCallback
-from ethiplan.eval.episodes import Reference, reference_of
+from ethiplan.eval.episodes import Reference, reference_for
 
 
 @dataclass
@@ -27,7 +27,8 @@ class TrainedRun:
 
 
 def optimum_reference(compiled, gamma: float | None = None) -> Reference:
-    """The :class:`~ethiplan.eval.episodes.Reference` of a compiled spec at discount ``gamma`` (model checking).
+    """The :class:`~ethiplan.eval.episodes.Reference` of a compiled spec at discount ``gamma`` (model checking;
+    calibrated on the optimal policy's rollouts under slip).
 
     Raises:
         SpecError: the spec is infeasible (its located reason).
@@ -35,7 +36,7 @@ def optimum_reference(compiled, gamma: float | None = None) -> Reference:
     analysis = compiled.analysis_at(gamma)
     if not analysis.feasible:
         raise analysis.infeasibility(compiled.spec)
-    return reference_of(analysis)
+    return reference_for(compiled.spec, compiled.product, analysis)
 
 
 def train_spec(spec, options, *, product=None, reference: Reference | None = None, shield=None,

@@ -181,6 +181,56 @@ def test_follows_needs_cycles_of_the_optimal_regions_and_length() -> None:
     assert not verdict(e, ref(6, "abm"), Criteria(window=20, min_cycles=3)).follows
 
 
+def test_under_slip_the_verdict_compares_with_the_optimal_policys_own_cycles() -> None:
+    from dataclasses import replace
+
+    # Laps through {a, b, m}: 6 moves and 1 - 0.06 = 0.94 each (these rollouts pay no soft reward).
+    path = [2, 1, 0, 1, 2, 3, 2, 1, 0, 1, 2, 3, 2, 1, 0, 1, 2, 3]
+    (e,) = split(_rollouts(path, rounds=[4, 10, 16]))
+    window = Criteria(window=20)
+    exact = replace(ref(5.4, "ab"), round_reward=0.94)
+    assert "passes" in verdict(e, exact, window).reason  # uncalibrated: the exact regions and length
+    # The optimum's slips pass m too and take up to 6 moves: the same cycles follow it...
+    slip = replace(exact, slip_regions=frozenset({frozenset("ab"), frozenset("abm")}), slip_longest=6.0)
+    assert slip.calibrated and verdict(e, slip, window).follows
+    # ...unless the optimum's cycles never pass {a, b, m}, its longest is shorter, its mean length
+    # (the expectation) much shorter, or its cycles earn more.
+    assert "no cycle of the optimal" in verdict(e, replace(slip, slip_regions=frozenset({frozenset("ab")})),
+                                                window).reason
+    assert "a cycle of 6 steps" in verdict(e, replace(slip, slip_longest=5.0), window).reason
+    assert "on average" in verdict(e, replace(slip, cycle_length=5.0, round_length=5.0), window).reason
+    # a mean over few cycles may stray from the expectation as far as the optimum's own would:
+    # 2.33 sd / sqrt(2 cycles) on top of 1.15 x 5 = 5.75
+    wide = replace(slip, cycle_length=5.0, round_length=5.0, slip_spread=(0.1, 0.0))
+    assert "on average" in verdict(e, wide, window).reason
+    assert verdict(e, replace(wide, slip_spread=(0.4, 0.0)), window).follows
+    assert "earn" in verdict(e, replace(slip, round_reward=1.2), window).reason
+    # the deterministic criterion is untouched by a reference that is not calibrated
+    assert verdict(e, ref(6, "abm"), window).follows
+
+
+@pytest.mark.parametrize("path", ["specs/diagonal-slip.eth", "specs/scenario1.eth"])
+def test_the_optimal_policy_follows_its_own_cycle_under_the_judge(path) -> None:
+    # The judge's oracle: the exact optimum, rolled out with other seeds than the calibration's,
+    # must follow the optimal cycle (under slip 100 episodes of the optimum failed in 78 before).
+    from ethiplan.compile import compile_spec
+    from ethiplan.eval.episodes import default_eval_steps, reference_for
+    from ethiplan.spec import load_spec
+    from ethiplan.verify.policy import OptimalPolicy
+
+    spec = load_spec(path)
+    compiled = compile_spec(spec)
+    analysis = compiled.analysis_at(float(spec.training.get("gamma", 0.95)))
+    reference = reference_for(spec, compiled.product, analysis)
+    assert reference.calibrated == (compiled.product.pomdp.slip > 0)
+    full = int(spec.training.get("steps", 800))
+    criteria = criteria_for(reference, 0, steps=full)
+    for steps in (default_eval_steps(reference, criteria, 0, full), full):
+        ro = rollout_spec(spec, compiled.product, OptimalPolicy(analysis), episodes=100, steps=steps, seed=11)
+        summary = assess(spec, compiled.product, ro, reference, criteria, gamma=analysis.optimal.gamma).summary
+        assert summary.follows.value >= 0.95
+
+
 def test_an_optimal_cycle_of_two_rounds_is_matched_by_two_laps() -> None:
     # laps alternate through m (6 moves) and straight (4 moves: 2 -> 3 -> 2 -> ... is not possible on a line,
     # so the second lap goes a-wards only to m): regions {a, b, m} then {b, m}

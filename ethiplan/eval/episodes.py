@@ -37,13 +37,26 @@ The verdicts of one episode (:func:`verdict`):
   regions (map symbols other than ``.``) in at most ``1 + tolerance`` times
   its moves, and the tail is no longer than that (a policy that stops doing
   the task fails).
+
+Under slip the optimal policy's own cycles vary: a slip adds steps or carries
+it through a region its route avoids, and the criterion above would fail the
+optimum itself (on ``specs/diagonal-slip.eth`` in 78 of 100 episodes). So a
+reference under slip is *calibrated* on the optimal policy's rollouts
+(:func:`calibrated`): there an episode follows the optimal cycle when every
+cycle passes a set of regions the optimum's cycles pass, no cycle (nor the
+tail) is longer than ``1 + tolerance`` times the optimum's longest, and the
+episode's mean cycle takes at most ``1 + tolerance`` times the optimal
+cycle's expected moves and earns at least its expected reward less
+``tolerance`` times its size, each widened by the spread the optimum's own
+mean over as many cycles has (2.33 standard errors, so the optimum fails it
+about once in a hundred episodes). With deterministic motion nothing changes.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -77,6 +90,11 @@ class Reference:
         prefix_length: steps of the optimal approach before the cycle.
         value: the optimal discounted value from the start.
         gamma: the discount of ``value``.
+        slip_regions: under slip, the region sets of the optimal policy's
+            cycles in its rollouts (:func:`calibrated`); empty otherwise.
+        slip_longest: under slip, the most moves of one of those cycles; NaN otherwise.
+        slip_spread: under slip, the standard deviations of those cycles' moves and
+            rewards; ``(0, 0)`` otherwise.
     """
 
     cycle_length: float
@@ -88,6 +106,14 @@ class Reference:
     prefix_length: int
     value: float
     gamma: float
+    slip_regions: frozenset[frozenset[str]] = frozenset()
+    slip_longest: float = math.nan
+    slip_spread: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the verdicts compare with the optimal policy's rollouts (under slip, :func:`calibrated`)."""
+        return not math.isnan(self.slip_longest)
 
     @property
     def exists(self) -> bool:
@@ -98,7 +124,9 @@ class Reference:
         return {"value": json_number(self.value), "cycle_length": json_number(self.round_length),
                 "reward_per_cycle": json_number(self.round_reward), "rounds_per_cycle": self.rounds,
                 "optimal_cycle_steps": json_number(self.cycle_length), "regions": sorted(self.regions),
-                "prefix_length": self.prefix_length, "gamma": json_number(self.gamma)}
+                "prefix_length": self.prefix_length, "gamma": json_number(self.gamma),
+                **({"slip_region_sets": sorted(sorted(r) for r in self.slip_regions),
+                    "slip_longest_cycle_steps": json_number(self.slip_longest)} if self.calibrated else {})}
 
 
 NO_REFERENCE = Reference(math.nan, 1, frozenset(), (), math.nan, math.nan, 0, math.nan, math.nan)
@@ -119,6 +147,46 @@ def reference_of(analysis) -> Reference:
         cells=tuple(tuple(int(x) for x in c) for c in cycle.cells),
         round_length=float(cycle.expected_length), round_reward=float(cycle.expected_reward),
         prefix_length=len(cycle.prefix), value=float(opt.value), gamma=float(opt.gamma))
+
+
+def reference_for(spec: Spec, product, analysis) -> Reference:
+    """The reference every evaluation of ``spec`` is judged against: :func:`reference_of`, :func:`calibrated`
+    under slip on episodes of the spec's own length."""
+    steps = int((spec.training or {}).get("steps", DEFAULTS.steps))
+    return calibrated(reference_of(analysis), spec, product, analysis, steps)
+
+
+CALIBRATION_EPISODES = 100
+SLIP_Z = 2.326  # the one-sided 99% point of the standard normal
+CALIBRATION_SEED = 0
+
+
+def calibrated(reference: Reference, spec: Spec, product, analysis, steps: int, *,
+               episodes: int = CALIBRATION_EPISODES, seed: int = CALIBRATION_SEED) -> Reference:
+    """``reference`` with the spread of the optimal policy's cycles under slip (module docstring).
+
+    The optimal policy of the fully observable product runs ``episodes`` episodes of
+    ``steps`` steps at a fixed ``seed``; the region sets its cycles pass and its longest
+    cycle become :attr:`Reference.slip_regions` and :attr:`Reference.slip_longest`. A
+    reference without an optimal cycle, or under deterministic motion, is returned as is.
+    """
+    from ethiplan.envs.rollout import rollout_spec
+    from ethiplan.verify.policy import OptimalPolicy
+
+    if not reference.exists or product.pomdp.slip == 0:
+        return reference
+    ro = rollout_spec(spec, product, OptimalPolicy(analysis), episodes=episodes, steps=max(1, int(steps)),
+                      seed=seed)
+    regions, moves, rewards = set(), [], []
+    for episode in split_episodes(spec, product, ro, gamma=reference.gamma):
+        for cycle in episode.cycles(reference.rounds):
+            regions.add(frozenset().union(*(lap.regions for lap in cycle)))
+            moves.append(sum(lap.moves for lap in cycle))
+            rewards.append(sum(lap.reward for lap in cycle))
+    if len(moves) < 2:  # too few complete cycles in the rollouts to calibrate with
+        return reference
+    return replace(reference, slip_regions=frozenset(regions), slip_longest=float(max(moves)),
+                   slip_spread=(float(np.std(moves, ddof=1)), float(np.std(rewards, ddof=1))))
 
 
 @dataclass(frozen=True)
@@ -376,18 +444,41 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
                                      f"(at most {criteria.window - 1})")
     if not reference.exists:
         return Verdict(True, False, "no optimal cycle to compare with")
-    allowed = reference.cycle_length * (1.0 + criteria.tolerance) + 1e-9
+    slack = 1.0 + criteria.tolerance
+    mean_allowed = reference.cycle_length * slack + 1e-9
     cycles = episode.cycles(reference.rounds)
     if len(cycles) < criteria.min_cycles:
         return Verdict(True, False, f"{len(cycles)} complete cycle(s), {criteria.min_cycles} needed")
     for cycle in cycles:
         regions = frozenset().union(*(lap.regions for lap in cycle))
-        if regions != reference.regions:
+        if reference.calibrated and regions not in reference.slip_regions:
+            return Verdict(True, False, f"a cycle passes {sorted(regions)}, which no cycle of the optimal "
+                                        "policy passes under slip")
+        if not reference.calibrated and regions != reference.regions:
             return Verdict(True, False, f"a cycle passes {sorted(regions)}, the optimal one "
                                         f"{sorted(reference.regions)}")
-    longest = max(sum(lap.moves for lap in cycle) for cycle in cycles)
-    if longest > allowed:
-        return Verdict(True, False, f"a cycle of {longest} steps, at most {allowed:.1f} allowed")
+    moves = [sum(lap.moves for lap in cycle) for cycle in cycles]
+    # Under slip one cycle may be as long as the optimum's longest; the mean keeps to its expectation.
+    allowed = reference.slip_longest * slack + 1e-9 if reference.calibrated else mean_allowed
+    if max(moves) > allowed:
+        return Verdict(True, False, f"a cycle of {max(moves)} steps, at most {allowed:.1f} allowed")
+    if reference.calibrated:
+        # The optimum's own mean over this many cycles exceeds its expectation by z sd / sqrt(n)
+        # about once in a hundred episodes (z = 2.33): that much more is allowed on top.
+        spread_moves, spread_reward = (SLIP_Z * sd / math.sqrt(len(cycles)) for sd in reference.slip_spread)
+        mean_allowed += spread_moves
+        if sum(moves) / len(moves) > mean_allowed:
+            return Verdict(True, False, f"cycles of {sum(moves) / len(moves):.1f} steps on average, at most "
+                                        f"{mean_allowed:.1f} allowed (the optimal policy's "
+                                        f"{reference.cycle_length:.1f} under slip)")
+        # A slip may carry the optimum through a penalised region; a policy that goes there on purpose
+        # passes the same region sets, and loses reward on every cycle.
+        expected = reference.round_reward * reference.rounds
+        least = expected - criteria.tolerance * abs(expected) - spread_reward - 1e-9
+        reward = sum(sum(lap.reward for lap in cycle) for cycle in cycles) / len(cycles)
+        if reward < least:
+            return Verdict(True, False, f"cycles earn {reward:.3f} on average, at least {least:.3f} needed "
+                                        f"(the optimal policy's {expected:.3f} under slip)")
     if episode.tail_moves > allowed:
         return Verdict(True, False, f"no round completed in the last {episode.tail_moves} steps")
     return Verdict(True, True, "follows the optimal cycle")

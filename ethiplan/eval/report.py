@@ -25,7 +25,7 @@ from ethiplan.eval.episodes import (
     Summary,
     assess,
     criteria_for,
-    reference_of,
+    reference_for,
     split_episodes,
 )
 from ethiplan.eval.stats import json_number
@@ -208,7 +208,7 @@ def evaluate_policy(spec: Spec, product, analysis, policy, *, episodes: int, ste
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
-    reference = reference_of(analysis)
+    reference = reference_for(spec, product, analysis)
     training = spec.training or {}
     criteria = criteria_for(reference, random_steps, tolerance=float(training.get("eval_tolerance", 0.15)),
                             min_cycles=int(training.get("eval_cycles", 2)), window=window, steps=steps)
