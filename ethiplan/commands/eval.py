@@ -149,7 +149,8 @@ def rows(report) -> list[tuple[str, str]]:
         ("reward / cycle", _pm(s.lap_reward, "{:.3f}") + f"  (optimum {opt.round_reward:.3f}, ratio "
                                                           f"{_ratio(report.cycle_reward_ratio)})"),
         ("follows the optimal cycle", f"{s.follows_count}/{report.episodes} = " + _pm(s.follows)
-         + f"  (regions {', '.join(sorted(opt.regions)) or 'none'})"),
+         + f"  (regions {', '.join(sorted(opt.regions)) or 'none'}"
+         + ("; under slip, against the optimal policy's own cycles)" if opt.calibrated else ")")),
     ]
     if report.selected is not None:
         sel = report.selected
