@@ -22,7 +22,7 @@ training episode completed, averaged per 50,000 env steps.
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -47,7 +47,7 @@ def tabular_rounds(spec, *, budget: int = 300_000, init: float = 0.0, optimism: 
                    decay: float = 0.7, view: bool = False, label_window: int = 3, seed: int = 1,
                    num_envs: int = 16, epsilon_decay_steps: int = DEFAULTS.epsilon_decay_steps) -> TabularRun:
     """Train a Q-table on ``spec``'s product env for ``budget`` env steps (module docstring)."""
-    from ethiplan.envs.batched import BatchedProductEnv
+    from ethiplan.envs.batched import BatchedProductEnv, step_end
 
     training = spec.training or {}
     gamma = float(training.get("gamma", DEFAULTS.gamma))
@@ -74,6 +74,7 @@ def tabular_rounds(spec, *, budget: int = 300_000, init: float = 0.0, optimism: 
     def optimistic(key):
         return row(table, key, init) + optimism * decay ** row(tried, key, 0.0)
 
+    schedule = replace(DEFAULTS, epsilon_decay_steps=max(1, int(epsilon_decay_steps)))  # the learner's epsilon
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
     keys = [state(i, obs["observed"][i], info) for i in range(N)]
@@ -81,8 +82,7 @@ def tabular_rounds(spec, *, budget: int = 300_000, init: float = 0.0, optimism: 
     finished: list[tuple[int, float]] = []
     t = 0
     while t < budget:
-        eps = DEFAULTS.epsilon_start + min(1.0, t / max(1, epsilon_decay_steps)) * (
-            DEFAULTS.epsilon_end - DEFAULTS.epsilon_start)
+        eps = schedule.epsilon_at(t)
         mask = info["action_mask"]
         actions = np.empty(N, dtype=np.int64)
         for i in range(N):
@@ -91,18 +91,12 @@ def tabular_rounds(spec, *, budget: int = 300_000, init: float = 0.0, optimism: 
             else:
                 actions[i] = int(np.argmax(np.where(mask[i], optimistic(keys[i]), -np.inf)))
         obs, reward, terminated, truncated, info = env.step(actions)
-        end = info.get("final_info", info)
-        end_obs = obs["observed"].copy()
-        end_label = obs["label"].copy()
-        if "final_obs" in info:
-            for i in np.flatnonzero(info["_final_obs"]):
-                end_obs[i] = info["final_obs"][i]["observed"]
-                end_label[i] = info["final_obs"][i]["label"]
+        last, end = step_end(obs, info)  # where an episode ended, its last state
         for i in range(N):
-            label = int(end_label[i])
+            label = int(last["label"][i])
             if label and not (windows[i] and windows[i][-1] == label):
                 windows[i] = (windows[i] + (label,))[-label_window:]
-            nxt = state(i, end_obs[i], end)
+            nxt = state(i, last["observed"][i], end)
             boot = 0.0
             if not terminated[i]:
                 boot = gamma * float(np.max(np.where(end["action_mask"][i], optimistic(nxt), -np.inf)))
