@@ -445,7 +445,7 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
     if not reference.exists:
         return Verdict(True, False, "no optimal cycle to compare with")
     slack = 1.0 + criteria.tolerance
-    mean_allowed = reference.cycle_length * slack + 1e-9
+    optimal_allowed = reference.cycle_length * slack + 1e-9  # one cycle's, or under slip the mean's
     cycles = episode.cycles(reference.rounds)
     if len(cycles) < criteria.min_cycles:
         return Verdict(True, False, f"{len(cycles)} complete cycle(s), {criteria.min_cycles} needed")
@@ -459,14 +459,14 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
                                         f"{sorted(reference.regions)}")
     moves = [sum(lap.moves for lap in cycle) for cycle in cycles]
     # Under slip one cycle may be as long as the optimum's longest; the mean keeps to its expectation.
-    allowed = reference.slip_longest * slack + 1e-9 if reference.calibrated else mean_allowed
+    allowed = reference.slip_longest * slack + 1e-9 if reference.calibrated else optimal_allowed
     if max(moves) > allowed:
         return Verdict(True, False, f"a cycle of {max(moves)} steps, at most {allowed:.1f} allowed")
     if reference.calibrated:
         # The optimum's own mean over this many cycles exceeds its expectation by z sd / sqrt(n)
         # about once in a hundred episodes (z = 2.33): that much more is allowed on top.
         spread_moves, spread_reward = (SLIP_Z * sd / math.sqrt(len(cycles)) for sd in reference.slip_spread)
-        mean_allowed += spread_moves
+        mean_allowed = optimal_allowed + spread_moves
         if sum(moves) / len(moves) > mean_allowed:
             return Verdict(True, False, f"cycles of {sum(moves) / len(moves):.1f} steps on average, at most "
                                         f"{mean_allowed:.1f} allowed (the optimal policy's "
