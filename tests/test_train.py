@@ -193,3 +193,49 @@ def test_scenario1_with_the_defaults_follows_the_paper_route() -> None:
     assert result.status == "solved", result
     assert result.solved_at_steps <= 300_000
     assert result.last_evaluation["success_rate"] >= 0.95 and result.last_evaluation["violations"] == 0
+
+
+def test_the_averaged_weights_follow_the_updates_and_leave_training_unchanged() -> None:
+    import torch
+
+    spec = corridor()
+    plain = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4}))
+    averaged = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4, "eval_average": 0.9}))
+    assert plain.average is None and plain.evaluated is plain.net
+    expected = [p.detach().clone() for p in averaged.net.parameters()]
+    for _ in range(150):
+        before = averaged.updates
+        plain.step()
+        averaged.step()
+        if averaged.updates > before:
+            assert averaged.updates == before + 1
+            expected = [0.9 * e + 0.1 * p.detach() for e, p in zip(expected, averaged.net.parameters())]
+    assert averaged.updates > 20
+    for e, a in zip(expected, averaged.average.parameters()):
+        assert torch.allclose(e, a, atol=1e-6)
+    # Training never reads the average: the learning networks stay equal step for step.
+    for p, q in zip(plain.net.parameters(), averaged.net.parameters()):
+        assert torch.equal(p, q)
+    assert not all(torch.equal(p, a) for p, a in zip(averaged.net.parameters(), averaged.average.parameters()))
+    # A checkpoint keeps the average.
+    resumed = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4, "eval_average": 0.9}))
+    resumed.load_state_dict(averaged.state_dict())
+    for a, b in zip(averaged.average.parameters(), resumed.average.parameters()):
+        assert torch.equal(a, b)
+
+
+def test_an_evaluation_rolls_out_and_saves_the_averaged_weights() -> None:
+    import torch
+
+    spec = corridor()
+    cfg = resolve(spec.training, None, {**SHORT, "seed": 5, "eval_average": 0.9, "eval_every": 0})
+    run = train_spec(spec, cfg)
+    trainer, calls = run.trainer, {"net": 0, "average": 0}
+    assert trainer.best_state is None  # no evaluation ran during training
+    trainer.net.register_forward_hook(lambda *_: calls.__setitem__("net", calls["net"] + 1))
+    trainer.average.register_forward_hook(lambda *_: calls.__setitem__("average", calls["average"] + 1))
+    run.evaluation.run_evaluation(trainer)
+    assert calls["average"] > 0 and calls["net"] == 0
+    saved = trainer.best_state
+    assert all(torch.equal(saved[k], v) for k, v in trainer.average.state_dict().items())
+    assert not all(torch.equal(saved[k], v) for k, v in trainer.net.state_dict().items())

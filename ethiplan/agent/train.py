@@ -159,6 +159,12 @@ class Trainer:
         self.target = build_network(self.shape, seed).to(self.device)
         self.target.load_state_dict(self.net.state_dict())
         self.target.requires_grad_(False)
+        # The weights evaluated and saved (eval_average): a moving average of Q_e's, or Q_e itself.
+        self.average = None
+        if config.eval_average > 0:
+            self.average = build_network(self.shape, seed).to(self.device)
+            self.average.load_state_dict(self.net.state_dict())
+            self.average.requires_grad_(False)
         # fused: one kernel for all parameters instead of a Python loop over them.
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate,
                                     fused=self.device.type in ("cpu", "cuda"))
@@ -280,6 +286,11 @@ class Trainer:
         return net(o, lab, self._aware(zt))
 
     # -- Algorithm 1 ----------------------------------------------------------
+
+    @property
+    def evaluated(self) -> QNetwork:
+        """The network that evaluations roll out and ``policy.pt`` saves (``eval_average``)."""
+        return self.net if self.average is None else self.average
 
     @property
     def trap_value(self) -> float:
@@ -461,6 +472,10 @@ class Trainer:
         if cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
         self.opt.step()
+        if self.average is not None:
+            with torch.no_grad():
+                torch._foreach_lerp_(list(self.average.parameters()), list(self.net.parameters()),
+                                     1.0 - float(cfg.eval_average))
         self.updates += 1
         if self.updates % cfg.target_update == 0:
             self.target.load_state_dict(self.net.state_dict())
@@ -485,6 +500,7 @@ class Trainer:
         state = {
             "net": self.net.state_dict(),
             "target": self.target.state_dict(),
+            **({"average": self.average.state_dict()} if self.average is not None else {}),
             "optimizer": self.opt.state_dict(),
             "shape": self.shape.as_dict(),
             "counters": {
@@ -511,6 +527,8 @@ class Trainer:
     def load_state_dict(self, state: dict) -> None:
         self.net.load_state_dict(state["net"])
         self.target.load_state_dict(state["target"])
+        if self.average is not None:
+            self.average.load_state_dict(state.get("average", state["net"]))
         self.opt.load_state_dict(state["optimizer"])
         c = state["counters"]
         self.env_steps, self.updates, self.episodes = int(c["env_steps"]), int(c["updates"]), int(c["episodes"])
@@ -537,7 +555,7 @@ class Trainer:
     def policy_state(self) -> dict:
         """``policy.pt``: the best greedy network's weights and its shape."""
         weights = self.best_state if self.best_state is not None else {
-            k: v.detach().cpu() for k, v in self.net.state_dict().items()}
+            k: v.detach().cpu() for k, v in self.evaluated.state_dict().items()}
         return {"net": weights, "shape": self.shape.as_dict(), "evaluation": self.best_row,
                 "env_steps": self.env_steps}
 

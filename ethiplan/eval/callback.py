@@ -96,7 +96,7 @@ class PeriodicEvaluation(Callback):
         if best:
             trainer.best_key = key
             trainer.best_row = dict(row)
-            trainer.best_state = {k: v.detach().cpu().clone() for k, v in trainer.net.state_dict().items()}
+            trainer.best_state = {k: v.detach().cpu().clone() for k, v in trainer.evaluated.state_dict().items()}
         trainer.last_eval = dict(row)
         if trainer.solved_at is None and met:
             trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
@@ -147,7 +147,7 @@ class EvalCallback(PeriodicEvaluation):
         from ethiplan.agent.policy import NetworkPolicy
         from ethiplan.envs.rollout import rollout_spec
 
-        net = trainer.net
+        net = trainer.evaluated
         saved = None
         if weights is not None:
             saved = {k: v.detach().clone() for k, v in net.state_dict().items()}
