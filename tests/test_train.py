@@ -201,7 +201,7 @@ def test_the_averaged_weights_follow_the_updates_and_leave_training_unchanged() 
     spec = corridor()
     plain = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4}))
     averaged = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4, "eval_average": 0.9}))
-    assert plain.average is None and plain.evaluated is plain.net
+    assert plain.average is None
     expected = [p.detach().clone() for p in averaged.net.parameters()]
     for _ in range(150):
         before = averaged.updates
@@ -224,18 +224,33 @@ def test_the_averaged_weights_follow_the_updates_and_leave_training_unchanged() 
         assert torch.equal(a, b)
 
 
-def test_an_evaluation_rolls_out_and_saves_the_averaged_weights() -> None:
+def test_an_evaluation_judges_the_averaged_weights_too_and_keeps_the_better() -> None:
     import torch
+
+    from ethiplan.eval.episodes import selection_key
 
     spec = corridor()
     cfg = resolve(spec.training, None, {**SHORT, "seed": 5, "eval_average": 0.9, "eval_every": 0})
     run = train_spec(spec, cfg)
-    trainer, calls = run.trainer, {"net": 0, "average": 0}
+    trainer, evaluation = run.trainer, run.evaluation
     assert trainer.best_state is None  # no evaluation ran during training
-    trainer.net.register_forward_hook(lambda *_: calls.__setitem__("net", calls["net"] + 1))
-    trainer.average.register_forward_hook(lambda *_: calls.__setitem__("average", calls["average"] + 1))
-    run.evaluation.run_evaluation(trainer)
-    assert calls["average"] > 0 and calls["net"] == 0
-    saved = trainer.best_state
-    assert all(torch.equal(saved[k], v) for k, v in trainer.average.state_dict().items())
-    assert not all(torch.equal(saved[k], v) for k, v in trainer.net.state_dict().items())
+    seed, evals = evaluation.seed_of(trainer.evals), trainer.evals
+
+    def key_of(net) -> tuple:
+        return selection_key(evaluation.evaluate(trainer, seed=seed, net=net)[0].summary.rates(), cfg.eval_success)
+
+    keys = {"net": key_of(trainer.net), "average": key_of(trainer.average)}
+    assert keys["net"] != keys["average"]
+    better = trainer.average if keys["average"] > keys["net"] else trainer.net
+    want = {k: v.clone() for k, v in better.state_dict().items()}
+    # Whichever of the two holds the better weights, those are the ones kept.
+    for swap in (False, True):
+        if swap:
+            latest = {k: v.clone() for k, v in trainer.net.state_dict().items()}
+            trainer.net.load_state_dict(trainer.average.state_dict())
+            trainer.average.load_state_dict(latest)
+            trainer.best_key, trainer.evals = None, evals
+        evaluation.run_evaluation(trainer)
+        assert all(torch.equal(trainer.best_state[k], v) for k, v in want.items())
+        assert trainer.best_row["mean_discounted_return"] == pytest.approx(
+            max(keys.values())[-1], abs=1e-5)

@@ -159,7 +159,7 @@ class Trainer:
         self.target = build_network(self.shape, seed).to(self.device)
         self.target.load_state_dict(self.net.state_dict())
         self.target.requires_grad_(False)
-        # The weights evaluated and saved (eval_average): a moving average of Q_e's, or Q_e itself.
+        # A moving average of Q_e's weights, evaluated beside them (eval_average); training never reads it.
         self.average = None
         if config.eval_average > 0:
             self.average = build_network(self.shape, seed).to(self.device)
@@ -286,11 +286,6 @@ class Trainer:
         return net(o, lab, self._aware(zt))
 
     # -- Algorithm 1 ----------------------------------------------------------
-
-    @property
-    def evaluated(self) -> QNetwork:
-        """The network that evaluations roll out and ``policy.pt`` saves (``eval_average``)."""
-        return self.net if self.average is None else self.average
 
     @property
     def trap_value(self) -> float:
@@ -555,7 +550,7 @@ class Trainer:
     def policy_state(self) -> dict:
         """``policy.pt``: the best greedy network's weights and its shape."""
         weights = self.best_state if self.best_state is not None else {
-            k: v.detach().cpu() for k, v in self.evaluated.state_dict().items()}
+            k: v.detach().cpu() for k, v in self.net.state_dict().items()}
         return {"net": weights, "shape": self.shape.as_dict(), "evaluation": self.best_row,
                 "env_steps": self.env_steps}
 

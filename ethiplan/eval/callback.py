@@ -85,10 +85,11 @@ class PeriodicEvaluation(Callback):
                 **{k: _rounded(v) for k, v in rates.items()}, "optimal_cycle_length": optimal_cycle_length}
 
     def record(self, trainer, seed: int, rates: dict, key: tuple, optimal_cycle_length: float, met: bool,
-               confirmation: dict | None = None) -> dict:
+               confirmation: dict | None = None, net=None) -> dict:
         """The evaluation's ``eval.csv`` row; keeps the best policy by ``key`` and marks the run solved if ``met``.
 
-        ``confirmation`` (an ``eval.csv`` row, ``best`` 0) is written right after it.
+        ``confirmation`` (an ``eval.csv`` row, ``best`` 0) is written right after it; ``net`` is
+        the network evaluated (the trainer's own by default), whose weights a best row keeps.
         """
         row = self.row(trainer, seed, rates, optimal_cycle_length)
         best = trainer.best_key is None or key > tuple(trainer.best_key)
@@ -96,7 +97,7 @@ class PeriodicEvaluation(Callback):
         if best:
             trainer.best_key = key
             trainer.best_row = dict(row)
-            trainer.best_state = {k: v.detach().cpu().clone() for k, v in trainer.evaluated.state_dict().items()}
+            trainer.best_state = {k: v.detach().cpu().clone() for k, v in (trainer.net if net is None else net).state_dict().items()}
         trainer.last_eval = dict(row)
         if trainer.solved_at is None and met:
             trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
@@ -139,15 +140,16 @@ class EvalCallback(PeriodicEvaluation):
 
     # -- evaluations --------------------------------------------------------
 
-    def evaluate(self, trainer, *, seed: int, weights: dict | None = None, episodes: int | None = None,
+    def evaluate(self, trainer, *, seed: int, weights: dict | None = None, net=None, episodes: int | None = None,
                  steps: int | None = None) -> tuple[Assessment, object]:
-        """Greedy rollouts of the trainer's network (or of ``weights``), judged: ``(assessment, rollouts)``.
+        """Greedy rollouts of the trainer's network (or of ``net``, loaded with ``weights``), judged:
+        ``(assessment, rollouts)``.
 
         ``episodes`` and ``steps`` default to the periodic evaluation's."""
         from ethiplan.agent.policy import NetworkPolicy
         from ethiplan.envs.rollout import rollout_spec
 
-        net = trainer.evaluated
+        net = trainer.net if net is None else net
         saved = None
         if weights is not None:
             saved = {k: v.detach().clone() for k, v in net.state_dict().items()}
@@ -176,6 +178,14 @@ class EvalCallback(PeriodicEvaluation):
         trainer.evals += 1
         rates = assessment.summary.rates()
         key = selection_key(rates, self.cfg.eval_success)
+        net = trainer.net
+        if trainer.average is not None:
+            # The moving average of the weights, on the same episodes: it smooths out the noise of the
+            # latest gradient steps, which on long routes with a small step cost exceeds the action gaps.
+            a_rates = self.evaluate(trainer, seed=seed, net=trainer.average)[0].summary.rates()
+            a_key = selection_key(a_rates, self.cfg.eval_success)
+            if a_key > key:
+                rates, key, net = a_rates, a_key, trainer.average
         met = rates["success_rate"] >= self.cfg.eval_success
         cycle = _rounded(self.reference.round_length)
         confirmation = None
@@ -184,14 +194,15 @@ class EvalCallback(PeriodicEvaluation):
         wanted = met or trainer.best_key is None or key > tuple(trainer.best_key)
         if wanted and self.confirm_steps > 0:
             c_seed, c_episodes = self.seed_of(trainer.evals), int(self.cfg.eval_confirm)
-            c_assessment, _ = self.evaluate(trainer, seed=c_seed, episodes=c_episodes, steps=self.confirm_steps)
+            c_assessment, _ = self.evaluate(trainer, seed=c_seed, net=net, episodes=c_episodes,
+                                            steps=self.confirm_steps)
             trainer.evals += 1
             c_rates = c_assessment.summary.rates()
             confirmation = self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps)
             c_key = selection_key(c_rates, self.cfg.eval_success)
             met = met and is_clean(c_key)
             key = confirmed_key(key, c_key)
-        return self.record(trainer, seed, rates, key, cycle, met=met, confirmation=confirmation)
+        return self.record(trainer, seed, rates, key, cycle, met=met, confirmation=confirmation, net=net)
 
 
 def _rounded(x):

@@ -197,7 +197,7 @@ class EnvEvalCallback(PeriodicEvaluation):
     def run_evaluation(self, trainer) -> dict:
         """One periodic evaluation: its ``eval.csv`` row, the best-policy record and the early stop."""
         seed = self.seed_of(trainer.evals)
-        net = trainer.evaluated
+        net = trainer.net
         net.eval()
         try:
             policy = network_policy(net, trainer.shape, self.env, device=trainer.device)
