@@ -252,5 +252,7 @@ def test_an_evaluation_judges_the_averaged_weights_too_and_keeps_the_better() ->
             trainer.best_key, trainer.evals = None, evals
         evaluation.run_evaluation(trainer)
         assert all(torch.equal(trainer.best_state[k], v) for k, v in want.items())
+        slot = "average" if keys["average"] > keys["net"] else "latest"
+        assert trainer.best_row["weights"] == (slot if not swap else ({"average", "latest"} - {slot}).pop())
         assert trainer.best_row["mean_discounted_return"] == pytest.approx(
             max(keys.values())[-1], abs=1e-5)

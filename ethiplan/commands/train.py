@@ -337,7 +337,8 @@ def _report(run, folder, spec, product, cfg) -> None:
     if best is not None:
         stdout.print(f"saved policy (policy.pt): the evaluation at {int(best['env_steps']):,d} steps "
                      f"(seed {best['seed']}): follows the optimal cycle {best['success_rate']:.0%}, satisfies the "
-                     f"task {best['satisfaction_rate']:.0%}, violations {best['violations']}",
+                     f"task {best['satisfaction_rate']:.0%}, violations {best['violations']}"
+                     + (" (the moving average of the weights)" if best.get("weights") == "average" else ""),
                      markup=False, highlight=False, soft_wrap=True)
     seed = int(cfg.seed) + 12345
     assessment, ro = evaluation.evaluate(trainer, seed=seed, weights=trainer.best_state)

@@ -92,6 +92,9 @@ class PeriodicEvaluation(Callback):
         the network evaluated (the trainer's own by default), whose weights a best row keeps.
         """
         row = self.row(trainer, seed, rates, optimal_cycle_length)
+        if trainer.average is not None:
+            # Not an eval.csv column (its columns are fixed): the saved row in policy.pt and run.json says it.
+            row["weights"] = "average" if net is trainer.average else "latest"
         best = trainer.best_key is None or key > tuple(trainer.best_key)
         row["best"] = int(best)
         if best:
