@@ -100,7 +100,8 @@ class PeriodicEvaluation(Callback):
         if best:
             trainer.best_key = key
             trainer.best_row = dict(row)
-            trainer.best_state = {k: v.detach().cpu().clone() for k, v in (trainer.net if net is None else net).state_dict().items()}
+            weights = (trainer.net if net is None else net).state_dict()
+            trainer.best_state = {k: v.detach().cpu().clone() for k, v in weights.items()}
         trainer.last_eval = dict(row)
         if trainer.solved_at is None and met:
             trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
