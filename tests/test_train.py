@@ -224,7 +224,9 @@ def test_the_averaged_weights_follow_the_updates_and_leave_training_unchanged() 
         assert torch.equal(a, b)
 
 
-def test_an_evaluation_judges_the_averaged_weights_too_and_keeps_the_better() -> None:
+def test_once_a_clean_policy_is_found_evaluations_judge_the_averaged_weights_too_and_keep_the_better() -> None:
+    import math
+
     import torch
 
     from ethiplan.eval.episodes import selection_key
@@ -234,14 +236,20 @@ def test_an_evaluation_judges_the_averaged_weights_too_and_keeps_the_better() ->
     run = train_spec(spec, cfg)
     trainer, evaluation = run.trainer, run.evaluation
     assert trainer.best_state is None  # no evaluation ran during training
+    calls = {"average": 0}
+    trainer.average.register_forward_hook(lambda *_: calls.__setitem__("average", calls["average"] + 1))
+    # Before any clean evaluation the average is not judged.
+    evaluation.run_evaluation(trainer)
+    assert calls["average"] == 0 and trainer.last_eval["weights"] == "latest"
     seed, evals = evaluation.seed_of(trainer.evals), trainer.evals
 
     def key_of(net) -> tuple:
         return selection_key(evaluation.evaluate(trainer, seed=seed, net=net)[0].summary.rates(), cfg.eval_success)
 
-    keys = {"net": key_of(trainer.net), "average": key_of(trainer.average)}
-    assert keys["net"] != keys["average"]
-    better = trainer.average if keys["average"] > keys["net"] else trainer.net
+    keys = {"latest": key_of(trainer.net), "average": key_of(trainer.average)}
+    assert keys["latest"] != keys["average"]
+    better = trainer.average if keys["average"] > keys["latest"] else trainer.net
+    slot = "average" if better is trainer.average else "latest"
     want = {k: v.clone() for k, v in better.state_dict().items()}
     # Whichever of the two holds the better weights, those are the ones kept.
     for swap in (False, True):
@@ -249,10 +257,12 @@ def test_an_evaluation_judges_the_averaged_weights_too_and_keeps_the_better() ->
             latest = {k: v.clone() for k, v in trainer.net.state_dict().items()}
             trainer.net.load_state_dict(trainer.average.state_dict())
             trainer.average.load_state_dict(latest)
-            trainer.best_key, trainer.evals = None, evals
+            slot = ({"average", "latest"} - {slot}).pop()
+        # A recorded clean evaluation, ranked below anything by its violation-free rate.
+        trainer.best_key, trainer.evals = (0.0, 1.0, -math.inf, -math.inf, -math.inf), evals
+        calls["average"] = 0
         evaluation.run_evaluation(trainer)
+        assert calls["average"] > 0
+        assert trainer.best_row["weights"] == slot
         assert all(torch.equal(trainer.best_state[k], v) for k, v in want.items())
-        slot = "average" if keys["average"] > keys["net"] else "latest"
-        assert trainer.best_row["weights"] == (slot if not swap else ({"average", "latest"} - {slot}).pop())
-        assert trainer.best_row["mean_discounted_return"] == pytest.approx(
-            max(keys.values())[-1], abs=1e-5)
+        assert trainer.best_row["mean_discounted_return"] == pytest.approx(max(keys.values())[-1], abs=1e-5)

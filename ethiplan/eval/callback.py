@@ -183,9 +183,11 @@ class EvalCallback(PeriodicEvaluation):
         rates = assessment.summary.rates()
         key = selection_key(rates, self.cfg.eval_success)
         net = trainer.net
-        if trainer.average is not None:
+        if trainer.average is not None and trainer.best_key is not None and is_clean(trainer.best_key):
             # The moving average of the weights, on the same episodes: it smooths out the noise of the
             # latest gradient steps, which on long routes with a small step cost exceeds the action gaps.
+            # Only once a policy satisfies the task cleanly: the search is then for the optimal route
+            # among routes that differ by a few steps, and an earlier evaluation would cost time for nothing.
             a_rates = self.evaluate(trainer, seed=seed, net=trainer.average)[0].summary.rates()
             a_key = selection_key(a_rates, self.cfg.eval_success)
             if a_key > key:
