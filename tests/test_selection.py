@@ -68,9 +68,10 @@ def scripted_pairs(script, calls: list):
     """An ``EvalCallback.evaluate`` that plays ``script``'s (evaluation, confirmation) rates in turn."""
     flat = [rates for pair in script for rates in pair]
 
-    def evaluate(self, trainer, *, seed, weights=None, episodes=None, steps=None):
+    def evaluate(self, trainer, *, seed, weights=None, net=None, episodes=None, steps=None):
+        net = trainer.net if net is None else net
         calls.append({"seed": seed, "episodes": episodes, "steps": steps, "env_steps": trainer.env_steps,
-                      "weights": {k: v.detach().clone() for k, v in trainer.net.state_dict().items()}})
+                      "weights": {k: v.detach().clone() for k, v in net.state_dict().items()}})
         rates = {**flat[len(calls) - 1], "violations": 0, "mean_return": 0.0, "mean_cycle_length": 8.0,
                  "mean_discounted_return": 0.1 * len(calls)}
         return SimpleNamespace(summary=SimpleNamespace(rates=lambda: rates)), None
