@@ -156,7 +156,9 @@ def rows(report) -> list[tuple[str, str]]:
         sel = report.selected
         out.append(("policy selected at", f"training evaluation at {int(sel['env_steps']):,d} env steps (seed "
                                           f"{sel['seed']}: follows {float(sel['success_rate']):.0%}, satisfies "
-                                          f"{float(sel['satisfaction_rate']):.0%}, violations {sel['violations']})"))
+                                          f"{float(sel['satisfaction_rate']):.0%}, violations {sel['violations']})"
+                                          + ("; the moving average of the weights" if sel.get("weights") == "average"
+                                             else "")))
     return out
 
 
