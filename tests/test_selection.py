@@ -27,7 +27,7 @@ SCRIPT = [
 def test_the_saved_policy_is_the_best_evaluation_not_the_first(tmp_path: Path, monkeypatch) -> None:
     weights_at: list[dict] = []
 
-    def scripted_evaluate(self, trainer, *, seed, weights=None, episodes=None, steps=None):
+    def scripted_evaluate(self, trainer, *, seed, weights=None, net=None, episodes=None, steps=None):
         assert episodes is None and steps is None  # no confirmation asked for
         rates = {**SCRIPT[len(weights_at)], "violations": 0, "mean_return": 0.0, "mean_cycle_length": 8.0}
         weights_at.append({k: v.detach().clone() for k, v in trainer.net.state_dict().items()})
@@ -35,7 +35,8 @@ def test_the_saved_policy_is_the_best_evaluation_not_the_first(tmp_path: Path, m
 
     monkeypatch.setattr(EvalCallback, "evaluate", scripted_evaluate)
     spec = corridor()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200,
+    # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 1000, "device": "cpu", "seed": 0, "eval_confirm": 0})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
@@ -83,7 +84,8 @@ def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_p
     calls: list[dict] = []
     monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(CONFIRMED_SCRIPT, calls))
     spec = corridor()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200,
+    # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
                                         "steps": 300})
     folder = RunFolder(tmp_path / "run")
@@ -124,7 +126,8 @@ def test_every_candidate_for_the_saved_policy_is_confirmed_and_ranked_by_its_con
     flat = [rates for pair in script for rates in pair if rates is not None]
     monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs([(r,) for r in flat], calls))
     spec = corridor()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200,
+    # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 600, "device": "cpu", "seed": 0, "eval_confirm": 5,
                                         "steps": 300})
     folder = RunFolder(tmp_path / "run")

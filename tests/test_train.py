@@ -199,7 +199,7 @@ def test_the_averaged_weights_follow_the_updates_and_leave_training_unchanged() 
     import torch
 
     spec = corridor()
-    plain = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4}))
+    plain = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4, "eval_average": 0}))
     averaged = Trainer(spec, resolve(spec.training, None, {**SHORT, "seed": 4, "eval_average": 0.9}))
     assert plain.average is None
     expected = [p.detach().clone() for p in averaged.net.parameters()]

@@ -161,7 +161,7 @@ class Trainer:
         self.target.requires_grad_(False)
         # A moving average of Q_e's weights, evaluated beside them (eval_average); training never reads it.
         self.average = None
-        if config.eval_average > 0:
+        if config.eval_average > 0 and self.product is not None:
             self.average = build_network(self.shape, seed).to(self.device)
             self.average.load_state_dict(self.net.state_dict())
             self.average.requires_grad_(False)

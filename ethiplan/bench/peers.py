@@ -313,9 +313,10 @@ def load(spec_id: str):
 def _options(spec, contender: str, seed: int, budget: Budget):
     from ethiplan.spec.options import resolve
 
-    # eval_confirm 0: every contender is judged by the one short criterion of the Judge.
+    # eval_confirm 0: every contender is judged by the one short criterion of the Judge; eval_average 0:
+    # one policy per evaluation, as the peers get (two on the same episodes would be two tries).
     overrides = {"seed": seed, "device": "cpu", "max_env_steps": budget.steps, "time_limit": 0.0,
-                 "eval_every": budget.eval_every, "checkpoint_every": 0, "eval_confirm": 0}
+                 "eval_every": budget.eval_every, "checkpoint_every": 0, "eval_confirm": 0, "eval_average": 0.0}
     if contender == "algorithm1":
         overrides.update(ALGORITHM1)
     return resolve(spec.training, None, overrides)

@@ -130,9 +130,9 @@ class TrainingOptions:
         0.0, "advantage learning alpha: the target subtracts alpha (max_b Q_t(s, b) - Q_t(s, a)), which widens the "
              "gap between the best action and the others (0: plain DQN targets)", low=0.0, high=0.99)
     eval_average: float = option(
-        0.0, "also evaluate an exponential moving average of the network's weights (this decay per gradient step) "
-             "on each evaluation's episodes; the better of the two by the selection key counts (0: the latest "
-             "weights only)", low=0.0, high=0.9999)
+        0.999, "once an evaluation was clean, also evaluate an exponential moving average of the network's weights "
+               "(this decay per gradient step) on each evaluation's episodes; the better of the two by the selection "
+               "key counts (0: the latest weights only; a spec's own product env only)", low=0.0, high=0.9999)
     absorbing_trap: bool = option(
         True, "a violation's target adds the trap's value (the step cost forever), not 0: ending an episode never "
               "saves costs")
