@@ -468,6 +468,7 @@ class Trainer:
             torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
         self.opt.step()
         if self.average is not None:
+            # One multi-tensor kernel for all parameters, as torch.optim's own foreach paths.
             with torch.no_grad():
                 torch._foreach_lerp_(list(self.average.parameters()), list(self.net.parameters()),
                                      1.0 - float(cfg.eval_average))
