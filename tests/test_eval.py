@@ -368,3 +368,20 @@ def test_training_evaluations_and_ethiplan_eval_agree(tmp_path) -> None:
     assert data["metrics"]["satisfaction_rate"]["value"] == pytest.approx(float(row["satisfaction_rate"]))
     assert data["metrics"]["violations"] == int(row["violations"])
     assert data["selected_by"]["seed"] == int(row["seed"])
+
+
+@pytest.mark.parametrize("weights", ["average", "latest"])
+def test_eval_names_the_moving_average_when_the_run_saved_it(shuttle_run, weights) -> None:
+    import torch
+
+    path, run = shuttle_run
+    state = torch.load(run / "policy.pt", weights_only=True)
+    state["evaluation"] = {"env_steps": 5008, "seed": 13, "success_rate": 1.0, "satisfaction_rate": 1.0,
+                           "violations": 0, "weights": weights}
+    torch.save(state, run / "policy.pt")
+    result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 40)
+    assert result.exit_code == 0, result.output
+    assert "training evaluation at 5,008 env steps" in result.stdout
+    assert ("moving average of the weights" in result.stdout) == (weights == "average")
+    data = json.loads(invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 40, "--json").stdout)
+    assert data["selected_by"]["weights"] == weights
