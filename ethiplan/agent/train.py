@@ -496,7 +496,6 @@ class Trainer:
         state = {
             "net": self.net.state_dict(),
             "target": self.target.state_dict(),
-            **({"average": self.average.state_dict()} if self.average is not None else {}),
             "optimizer": self.opt.state_dict(),
             "shape": self.shape.as_dict(),
             "counters": {
@@ -513,6 +512,8 @@ class Trainer:
             "best_row": self.best_row,
             "last_eval": self.last_eval,
         }
+        if self.average is not None:
+            state["average"] = self.average.state_dict()
         if self.visits is not None:
             state["visits"] = {k: torch.from_numpy(v) for k, v in self.visits.state_dict().items()}
         if with_replay:
