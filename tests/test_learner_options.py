@@ -1,4 +1,5 @@
-"""The learner's options off by default: starts after a word of labels, the privileged teacher, advantage learning."""
+"""The learner's options off by default: starts after a word of labels, the privileged teacher, advantage learning,
+self-imitation."""
 
 from __future__ import annotations
 
@@ -199,3 +200,89 @@ def test_advantage_learning_lowers_each_target_by_alpha_times_its_actions_gap() 
     gap = masked(q, mask).max(dim=1).values - q.gather(1, action.unsqueeze(1)).squeeze(1)
     assert (gap >= 0).all() and (gap > 0).any()
     assert torch.allclose(y_al, y - 0.5 * gap, atol=1e-6)
+
+
+# -- self-imitation -----------------------------------------------------------------
+
+
+def test_the_replay_writes_each_ended_episodes_discounted_returns_and_leaves_running_ones_unknown() -> None:
+    from ethiplan.agent.replay import Replay
+
+    T, N, g = 6, 2, 0.9
+    r = Replay(T * N, N, p=1, k=1, num_actions=2, returns=True)
+    rewards = np.array([[1.0, -1.0], [2.0, 0.5], [3.0, 0.25], [4.0, 1.0], [5.0, 2.0], [6.0, 3.0],
+                        [7.0, 4.0], [8.0, 5.0]])
+    for t, rew in enumerate(rewards):
+        r.add(np.zeros((N, 1)), np.zeros((N, 1)), np.zeros(N), np.zeros(N), rew + 10.0, np.zeros(N, bool),
+              np.zeros(N, bool), np.zeros((N, 1)), np.zeros((N, 1)), np.zeros(N), np.ones((N, 2), bool),
+              task_reward=rew)
+        if t == 2:  # copy 1's episode of steps 0-2 ends, with the value 7 after it
+            r.close_episodes(np.array([1]), np.array([0]), np.array([7.0]), g)
+    # copy 0's episode of 8 steps is longer than the ring of 6: its last 6 steps get returns
+    r.close_episodes(np.array([0]), np.array([0]), np.array([-2.0]), g)
+    for t in range(2, 8):
+        want = sum(g ** (j - t) * rewards[j, 0] for j in range(t, 8)) + g ** (8 - t) * -2.0
+        assert r.earned[t % T, 0] == pytest.approx(want)
+    for t in range(3, 8):  # copy 1's second episode is still running
+        assert r.earned[t % T, 1] == -np.inf
+    r2 = Replay(T * N, N, p=1, k=1, num_actions=2, returns=True)
+    for t, rew in enumerate(rewards[:3]):
+        r2.add(np.zeros((N, 1)), np.zeros((N, 1)), np.zeros(N), np.zeros(N), rew, np.zeros(N, bool),
+               np.zeros(N, bool), np.zeros((N, 1)), np.zeros((N, 1)), np.zeros(N), np.ones((N, 2), bool))
+    r2.close_episodes(np.array([1]), np.array([0]), np.array([7.0]), g)
+    assert r2.earned[:3, 1] == pytest.approx([-1 + g * 0.5 + g**2 * 0.25 + g**3 * 7, 0.5 + g * 0.25 + g**2 * 7,
+                                              0.25 + g * 7])
+    assert Replay(T * N, N, p=1, k=1, num_actions=2).earned is None  # kept only when asked for
+
+
+def test_the_trainer_keeps_the_task_return_each_training_episode_earned_after_each_step() -> None:
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 5, "self_imitation": 1.0,
+                                        "steps": 30, "learning_starts": 10_000, "explore_bonus": 0.1})
+    t = Trainer(spec, cfg)
+    gamma, trap = float(cfg.gamma), t.trap_value
+    rewards = [[] for _ in range(4)]  # each copy's rewards in its running episode, with their slots
+    checked = 0
+    for _ in range(200):
+        before = t.ep_return.copy()
+        rows = t.step()
+        slot = (t.replay.written - 1) % t.replay.T
+        reward = t.ep_return - before
+        for row in rows:  # an ended episode's ep_return was reset: its reward is its return's rest
+            e = row["env"]
+            reward[e] = row["return"] - sum(x for x, _ in rewards[e])
+        for e in range(4):
+            rewards[e].append((reward[e], slot))
+        for row in rows:
+            e = row["env"]
+            trapped = row["violations"] > 0
+            tail = trap if trapped or row["length"] == 30 else 0.0
+            steps = rewards[e]
+            for i, (_, s) in enumerate(steps):
+                want = sum(gamma ** (j - i) * x for j, (x, _) in enumerate(steps) if j >= i)
+                want += gamma ** (len(steps) - i) * tail
+                assert t.replay.earned[s, e] == pytest.approx(want, abs=1e-4)
+                checked += 1
+            rewards[e] = []
+    assert checked >= 150
+    # the replayed reward carries the exploration bonus; the returns are the task's alone
+    assert (t.replay.reward[:t.replay.written] > t.replay.task_reward[:t.replay.written]).any()
+
+
+def test_a_run_resumed_with_self_imitation_from_a_checkpoint_without_it_starts_with_unknown_returns() -> None:
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    opts = {"num_envs": 2, "device": "cpu", "seed": 1, "steps": 20, "learning_starts": 50}
+    t = Trainer(spec, resolve(spec.training, None, opts))
+    for _ in range(60):
+        t.step()
+    resumed = Trainer(spec, resolve(spec.training, None, {**opts, "self_imitation": 1.0}))
+    resumed.load_state_dict(t.state_dict())
+    assert resumed.replay.written == t.replay.written
+    assert (resumed.replay.earned == -np.inf).all()
+    for _ in range(40):  # its episodes end and get returns; the updates take the term
+        resumed.step()
+    assert np.isfinite(resumed.replay.earned).any()

@@ -14,6 +14,11 @@ with a constant (the trap's value after a violation, else 0), a *truncated*
 one (the time limit) from its stored final window. On the grid every
 termination is the trap; a wrapped env also terminates where the run ends
 satisfied (a goal), so there the trap steps are stored apart (``trap_flags``). Everything is vectorised over the batch.
+
+With ``returns`` the ring also keeps each step's task reward and, once its
+episode has ended (:meth:`Replay.close_episodes`), the discounted return the
+episode earned from that step on: the lower bound of a self-imitation term
+(``Batch.earned``; minus infinity while the episode runs).
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ class Batch:
     next_labels: np.ndarray
     next_z: np.ndarray
     next_mask: np.ndarray
+    earned: np.ndarray | None = None
+    """the discounted task return the episode earned from the sampled step (-inf: not ended yet); ``returns`` only"""
 
 
 def small_int(n: int) -> type:
@@ -66,7 +73,7 @@ class Replay:
 
     def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int, *,
                  obs_shape: tuple[int, ...] = (), obs_dtype=np.int16, label_dtype=np.int16, z_dtype=np.int16,
-                 trap_flags: bool = False) -> None:
+                 trap_flags: bool = False, returns: bool = False) -> None:
         self.num_envs = num_envs
         self.T = T = max(1, capacity // num_envs)
         N = num_envs
@@ -84,6 +91,11 @@ class Replay:
         # Without trap flags every termination is the trap: one array serves both.
         self.trapped = np.zeros((T, N), dtype=bool) if trap_flags else self.terminated
         self.fields = self.FIELDS + (("trapped",) if trap_flags else ())
+        self.task_reward = self.earned = None
+        if returns:
+            self.task_reward = np.zeros((T, N), dtype=np.float32)
+            self.earned = np.full((T, N), -np.inf, dtype=np.float32)
+            self.fields += ("task_reward", "earned")
         self.written = 0
 
     @property
@@ -92,9 +104,13 @@ class Replay:
         return min(self.written, self.T) * self.num_envs
 
     def add(self, obs, labels, z, action, reward, terminated, ended, next_obs, next_labels, next_z, next_mask,
-            trapped=None) -> None:
-        """Store one step of every copy (arrays with first axis N); ``trapped`` with ``trap_flags`` only."""
+            trapped=None, task_reward=None) -> None:
+        """Store one step of every copy (arrays with first axis N); ``trapped`` with ``trap_flags`` only,
+        ``task_reward`` (the reward without any exploration bonus) with ``returns`` only."""
         i = self.written % self.T
+        if self.earned is not None:
+            self.task_reward[i] = reward if task_reward is None else task_reward
+            self.earned[i] = -np.inf
         if trapped is not None:
             assert self.trapped is not self.terminated, "replay: trap flags given to a ring without them"
             self.trapped[i] = trapped
@@ -110,6 +126,29 @@ class Replay:
         self.next_z[i] = next_z
         self.next_mask[i] = next_mask
         self.written += 1
+
+    def close_episodes(self, cols: np.ndarray, starts: np.ndarray, tail: np.ndarray, gamma: float) -> None:
+        """Write the returns of the episodes that just ended in columns ``cols``.
+
+        Copy ``cols[i]``'s episode began at step ``starts[i]`` (a value of :attr:`written`) and its
+        last step is the newest one; ``tail[i]`` is the value after its end. Step t of an episode of
+        L steps earns ``sum_{t <= j < L} gamma^(j - t) r_j + gamma^(L - t) tail``. An episode longer
+        than the ring keeps the returns of the steps still held.
+        """
+        for e, start, end_value in zip(np.asarray(cols).tolist(), np.asarray(starts).tolist(),
+                                       np.asarray(tail, dtype=np.float64).tolist()):
+            L = min(self.written - int(start), self.T)
+            if L <= 0:
+                continue
+            slots = np.arange(self.written - L, self.written) % self.T
+            r = self.task_reward[slots, e].tolist()
+            # A plain backward pass: one per finished episode, exact at any gamma and length.
+            g = np.empty(L)
+            acc = float(end_value)
+            for t in range(L - 1, -1, -1):
+                acc = r[t] + gamma * acc
+                g[t] = acc
+            self.earned[slots, e] = g
 
     def can_sample(self, n_step: int) -> bool:
         return self.written >= n_step
@@ -156,6 +195,7 @@ class Replay:
             next_labels=self.next_labels[last, e],
             next_z=self.next_z[last, e],
             next_mask=self.next_mask[last, e],
+            earned=None if self.earned is None else self.earned[first, e],
         )
 
     def state_dict(self) -> dict:
@@ -166,6 +206,9 @@ class Replay:
 
     def load_state_dict(self, state: dict) -> None:
         for name in self.fields:
+            if name in ("task_reward", "earned") and name not in state:
+                # A checkpoint of a run without returns: the held episodes' returns stay unknown.
+                continue
             target = getattr(self, name)
             src = np.asarray(state[name])
             if src.shape != target.shape:

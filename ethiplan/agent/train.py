@@ -174,7 +174,7 @@ class Trainer:
                              obs_dtype=np.float32 if features else small_int(source.num_cells + 1),
                              label_dtype=small_int(1 << source.num_label_bits),
                              z_dtype=small_int(source.automaton_states * nF),
-                             trap_flags=not source.trap_ends_only)
+                             trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
                               features=source.obs_features)
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
@@ -263,6 +263,8 @@ class Trainer:
         self.ep_accepting = np.zeros(N, dtype=np.int64)
         self.ep_rounds = np.zeros(N, dtype=np.int64)
         self.ep_violations = np.zeros(N, dtype=np.int64)
+        # Where each copy's episode began in the replay (its returns are written when it ends).
+        self.episode_start = np.full(N, self.replay.written, dtype=np.int64)
 
     # -- tensors ------------------------------------------------------------
 
@@ -352,7 +354,9 @@ class Trainer:
         if self.teacher is not None:
             replayed = replayed + self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
-                        next_obs, next_labels, next_z, next_mask, trapped=trapped)
+                        next_obs, next_labels, next_z, next_mask, trapped=trapped, task_reward=reward)
+        if self.replay.earned is not None and ended.any():
+            self._close_episodes(ended, terminated, trapped)
         self.env_steps += cfg.num_envs
         self.elapsed += 1
         self.ep_return += reward
@@ -377,6 +381,19 @@ class Trainer:
                 self.update_credit -= 1.0
                 self.update()
         return rows
+
+    def _close_episodes(self, ended: np.ndarray, terminated: np.ndarray, trapped: np.ndarray | None) -> None:
+        """The returns the finished episodes earned, for the self-imitation term.
+
+        After the trap the value is the trap's (as in the targets); after the time limit it is the
+        same, the step cost forever, which makes the return a lower bound wherever the policy could
+        at least keep paying the step cost; after an env's own goal it is 0.
+        """
+        cols = np.flatnonzero(ended)
+        trap = terminated if trapped is None else trapped
+        tail = np.where(terminated[cols] & ~trap[cols], 0.0, self.trap_value)
+        self.replay.close_episodes(cols, self.episode_start[cols], tail, float(self.cfg.gamma))
+        self.episode_start[cols] = self.replay.written
 
     def _finish(self, rows: np.ndarray) -> list[dict]:
         out = []
@@ -462,6 +479,14 @@ class Trainer:
         action, y = self.targets(b, q_next_eval)
         q = q_all.gather(1, action.unsqueeze(1)).squeeze(1)
         loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+        if b.earned is not None:
+            # Self-imitation (Oh et al. 2018): where an episode earned more from (s, a) than Q says,
+            # pull Q up to it; never down. Returns not yet known are -inf and add nothing.
+            earned = torch.from_numpy(b.earned).to(self.device, torch.float32)
+            gap = (earned - q).clamp(min=0.0)
+            zero = torch.zeros_like(gap)
+            sil = F.smooth_l1_loss(gap, zero) if cfg.huber else F.mse_loss(gap, zero)
+            loss = loss + float(cfg.self_imitation) * sil
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
