@@ -286,3 +286,37 @@ def test_a_run_resumed_with_self_imitation_from_a_checkpoint_without_it_starts_w
     for _ in range(40):  # its episodes end and get returns; the updates take the term
         resumed.step()
     assert np.isfinite(resumed.replay.earned).any()
+
+
+def test_the_self_imitation_term_pulls_q_up_to_a_higher_earned_return_and_never_down() -> None:
+    import dataclasses
+
+    import torch
+    import torch.nn.functional as F
+
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 4, "self_imitation": 2.0,
+                                        "steps": 20, "learning_starts": 100_000})
+    t = Trainer(spec, cfg)
+    for _ in range(60):
+        t.step()
+    M = cfg.batch  # the batch an update takes
+    b = t.replay.sample(M, np.random.default_rng(0), cfg.n_step, cfg.gamma, t.trap_value)
+    with torch.no_grad():
+        q = t.q_values(t.net, b.obs, b.labels, b.z).gather(1, t._t(b.action).unsqueeze(1)).squeeze(1)
+        _, y = t.targets(b)
+    td = float(F.smooth_l1_loss(q, y))
+    earned = q.numpy() + np.where(np.arange(M) % 2 == 0, 0.5, -0.5)  # half above Q, half below
+    earned[:4] = -np.inf  # episodes still running
+    above = np.maximum(earned - q.numpy(), 0.0)
+    want = td + 2.0 * float(F.smooth_l1_loss(torch.from_numpy(above), torch.zeros(M)))
+    t.replay.sample = lambda *args, **kwargs: dataclasses.replace(b, earned=earned.astype(np.float32))
+    assert t.update() == pytest.approx(want, rel=1e-5)
+    unknown = np.full(M, -np.inf, dtype=np.float32)
+    with torch.no_grad():  # after that update: the TD loss alone where no return is known
+        q = t.q_values(t.net, b.obs, b.labels, b.z).gather(1, t._t(b.action).unsqueeze(1)).squeeze(1)
+        _, y = t.targets(b)
+    t.replay.sample = lambda *args, **kwargs: dataclasses.replace(b, earned=unknown)
+    assert t.update() == pytest.approx(float(F.smooth_l1_loss(q, y)), rel=1e-5)
