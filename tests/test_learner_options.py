@@ -288,7 +288,8 @@ def test_a_run_resumed_with_self_imitation_from_a_checkpoint_without_it_starts_w
     assert np.isfinite(resumed.replay.earned).any()
 
 
-def test_the_self_imitation_term_pulls_q_up_to_a_higher_earned_return_and_never_down() -> None:
+def test_the_self_imitation_term_pulls_q_up_to_a_higher_earned_return_and_never_down_once_a_policy_is_clean() -> None:
+    import copy
     import dataclasses
 
     import torch
@@ -303,6 +304,7 @@ def test_the_self_imitation_term_pulls_q_up_to_a_higher_earned_return_and_never_
     for _ in range(60):
         t.step()
     M = cfg.batch  # the batch an update takes
+    snapshot = copy.deepcopy(t.state_dict())  # state_dict tensors alias the live weights
     b = t.replay.sample(M, np.random.default_rng(0), cfg.n_step, cfg.gamma, t.trap_value)
     with torch.no_grad():
         q = t.q_values(t.net, b.obs, b.labels, b.z).gather(1, t._t(b.action).unsqueeze(1)).squeeze(1)
@@ -313,6 +315,12 @@ def test_the_self_imitation_term_pulls_q_up_to_a_higher_earned_return_and_never_
     above = np.maximum(earned - q.numpy(), 0.0)
     want = td + 2.0 * float(F.smooth_l1_loss(torch.from_numpy(above), torch.zeros(M)))
     t.replay.sample = lambda *args, **kwargs: dataclasses.replace(b, earned=earned.astype(np.float32))
+    assert not t.found_clean_policy  # no evaluation yet: the TD loss alone
+    assert t.update() == pytest.approx(td, rel=1e-5)
+    t.load_state_dict(snapshot)
+    t.replay.sample = lambda *args, **kwargs: dataclasses.replace(b, earned=earned.astype(np.float32))
+    t.best_key = (1.0, 1.0, 0.0, 1.0, 0.5)  # a clean evaluation (violation-free, satisfied)
+    assert t.found_clean_policy
     assert t.update() == pytest.approx(want, rel=1e-5)
     unknown = np.full(M, -np.inf, dtype=np.float32)
     with torch.no_grad():  # after that update: the TD loss alone where no return is known

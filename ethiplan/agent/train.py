@@ -47,6 +47,7 @@ from ethiplan.agent.replay import Batch, Replay, small_int
 from ethiplan.agent.sources import Source, SourceError, grid_source
 from ethiplan.envs.batched import step_end
 from ethiplan.envs.rollout import random_valid_actions
+from ethiplan.eval.episodes import is_clean
 
 
 
@@ -459,6 +460,11 @@ class Trainer:
                 y = y - alpha * (v_now - q_taken)
         return action, y
 
+    @property
+    def found_clean_policy(self) -> bool:
+        """Whether an evaluation so far was clean: no violation, the task satisfied (its selection key's tier)."""
+        return self.best_key is not None and is_clean(self.best_key)
+
     def _now_mask(self, z: np.ndarray) -> np.ndarray:
         """The valid actions at the batch's own states: on a spec's product, a function of the automaton part."""
         return self.product.mask[np.asarray(z, dtype=np.int64)]
@@ -479,7 +485,7 @@ class Trainer:
         action, y = self.targets(b, q_next_eval)
         q = q_all.gather(1, action.unsqueeze(1)).squeeze(1)
         loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
-        if b.earned is not None:
+        if b.earned is not None and self.found_clean_policy:
             # Self-imitation (Oh et al. 2018): where an episode earned more from (s, a) than Q says,
             # pull Q up to it; never down. Returns not yet known are -inf and add nothing.
             earned = torch.from_numpy(b.earned).to(self.device, torch.float32)

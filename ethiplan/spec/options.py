@@ -130,8 +130,9 @@ class TrainingOptions:
         0.0, "advantage learning alpha: the target subtracts alpha (max_b Q_t(s, b) - Q_t(s, a)), which widens the "
              "gap between the best action and the others (0: plain DQN targets)", low=0.0, high=0.99)
     self_imitation: float = option(
-        0.0, "weight of a self-imitation term: Q(s, a) is pushed up to the discounted task return the run's own "
-             "episode earned from (s, a) where it exceeds it (Oh et al. 2018; 0: none)", low=0.0)
+        0.0, "weight of a self-imitation term from the first clean evaluation on: Q(s, a) is pushed up to the "
+             "discounted task return the run's own episode earned from (s, a) where it exceeds it (Oh et al. 2018; "
+             "0: none)", low=0.0)
     eval_average: float = option(
         0.999, "once an evaluation was clean, also evaluate an exponential moving average of the network's weights "
                "(this decay per gradient step) on each evaluation's episodes; the better of the two by the selection "
