@@ -319,8 +319,7 @@ def test_the_self_imitation_term_pulls_q_up_to_a_higher_earned_return_and_never_
     assert t.update() == pytest.approx(td, rel=1e-5)
     t.load_state_dict(snapshot)
     t.replay.sample = lambda *args, **kwargs: dataclasses.replace(b, earned=earned.astype(np.float32))
-    t.best_key = (1.0, 1.0, 0.0, 1.0, 0.5)  # a clean evaluation (violation-free, satisfied)
-    assert t.found_clean_policy
+    t.found_clean_policy = True  # as the evaluation callback says after a clean evaluation
     assert t.update() == pytest.approx(want, rel=1e-5)
     unknown = np.full(M, -np.inf, dtype=np.float32)
     with torch.no_grad():  # after that update: the TD loss alone where no return is known
@@ -328,3 +327,46 @@ def test_the_self_imitation_term_pulls_q_up_to_a_higher_earned_return_and_never_
         _, y = t.targets(b)
     t.replay.sample = lambda *args, **kwargs: dataclasses.replace(b, earned=unknown)
     assert t.update() == pytest.approx(float(F.smooth_l1_loss(q, y)), rel=1e-5)
+
+
+def test_the_evaluations_open_the_self_imitation_term_at_the_first_clean_one_and_a_resume_keeps_it(
+        tmp_path: Path, monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    from agent_fixtures import corridor
+    from ethiplan.agent.checkpoint import RunFolder
+    from ethiplan.eval.callback import EvalCallback
+    from ethiplan.pipeline import train_spec
+
+    script = [  # the second satisfies the task with a violation, the third is the first clean one
+        {"satisfaction_rate": 0.0, "violation_free_rate": 1.0},
+        {"satisfaction_rate": 1.0, "violation_free_rate": 0.9},
+        {"satisfaction_rate": 1.0, "violation_free_rate": 1.0},
+        {"satisfaction_rate": 0.5, "violation_free_rate": 1.0},
+    ]
+    seen: list[bool] = []
+
+    def scripted_evaluate(self, trainer, *, seed, weights=None, net=None, episodes=None, steps=None):
+        seen.append(trainer.found_clean_policy)  # before this evaluation is recorded
+        rates = {**script[len(seen) - 1], "success_rate": 0.0, "violations": 0, "mean_return": 0.0,
+                 "mean_discounted_return": 0.0, "mean_cycle_length": 8.0}
+        return SimpleNamespace(summary=SimpleNamespace(rates=lambda: rates)), None
+
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_evaluate)
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
+                                        "max_env_steps": 800, "device": "cpu", "seed": 0, "eval_confirm": 0,
+                                        "self_imitation": 1.0, "checkpoint_every": 200})
+    folder = RunFolder(tmp_path / "run")
+    folder.create(spec.source, "{}\n")
+    run = train_spec(spec, cfg, folder=folder)
+    folder.close()
+    assert seen == [False, False, False, True]
+    assert run.trainer.found_clean_policy
+    from ethiplan.agent.train import Trainer
+
+    resumed = Trainer(spec, cfg)
+    resumed.load_state_dict(run.trainer.state_dict())
+    assert not resumed.found_clean_policy
+    EvalCallback(spec, resumed.product, run.evaluation.reference, cfg).on_training_start(resumed)
+    assert resumed.found_clean_policy

@@ -47,7 +47,6 @@ from ethiplan.agent.replay import Batch, Replay, small_int
 from ethiplan.agent.sources import Source, SourceError, grid_source
 from ethiplan.envs.batched import step_end
 from ethiplan.envs.rollout import random_valid_actions
-from ethiplan.eval.episodes import is_clean
 
 
 
@@ -209,6 +208,9 @@ class Trainer:
         self.best_row: dict | None = None
         self.best_state: dict | None = None
         self.solved_at: tuple[int, float] | None = None
+        # Whether an evaluation so far was clean (no violation, the task satisfied): the evaluation
+        # callback says so from best_key; the self-imitation term waits for it.
+        self.found_clean_policy = False
         self.evals = 0
         self.last_eval: dict | None = None
         self.loss_ema = math.nan
@@ -386,9 +388,9 @@ class Trainer:
     def _close_episodes(self, ended: np.ndarray, terminated: np.ndarray, trapped: np.ndarray | None) -> None:
         """The returns the finished episodes earned, for the self-imitation term.
 
-        After the trap the value is the trap's (as in the targets); after the time limit it is the
-        same, the step cost forever, which makes the return a lower bound wherever the policy could
-        at least keep paying the step cost; after an env's own goal it is 0.
+        The value after the end: the trap's after a violation (as in the targets); the same, the step
+        cost forever, after the time limit, a pessimistic stand-in for the rest of the episode; 0 after
+        an env's own goal.
         """
         cols = np.flatnonzero(ended)
         trap = terminated if trapped is None else trapped
@@ -459,11 +461,6 @@ class Trainer:
                 q_taken = q_now_target.gather(1, action.unsqueeze(1)).squeeze(1)
                 y = y - alpha * (v_now - q_taken)
         return action, y
-
-    @property
-    def found_clean_policy(self) -> bool:
-        """Whether an evaluation so far was clean: no violation, the task satisfied (its selection key's tier)."""
-        return self.best_key is not None and is_clean(self.best_key)
 
     def _now_mask(self, z: np.ndarray) -> np.ndarray:
         """The valid actions at the batch's own states: on a spec's product, a function of the automaton part."""

@@ -57,6 +57,12 @@ class PeriodicEvaluation(Callback):
 
     def on_training_start(self, trainer) -> None:
         self._last = trainer.env_steps
+        self.note_clean(trainer)
+
+    @staticmethod
+    def note_clean(trainer) -> None:
+        """Tell the trainer whether its best evaluation so far is clean (its self-imitation term waits for one)."""
+        trainer.found_clean_policy = trainer.best_key is not None and is_clean(tuple(trainer.best_key))
 
     def on_step(self, trainer) -> str | None:
         cfg = self.cfg
@@ -103,6 +109,7 @@ class PeriodicEvaluation(Callback):
             weights = (trainer.net if net is None else net).state_dict()
             trainer.best_state = {k: v.detach().cpu().clone() for k, v in weights.items()}
         trainer.last_eval = dict(row)
+        self.note_clean(trainer)
         if trainer.solved_at is None and met:
             trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
         if self.folder is not None:
@@ -141,6 +148,7 @@ class EvalCallback(PeriodicEvaluation):
         super().on_training_start(trainer)
         if trainer.best_key is not None:  # a run resumed from an earlier version's checkpoint
             trainer.best_key = upgraded_key(trainer.best_key, self.cfg.eval_success)
+            self.note_clean(trainer)
 
     # -- evaluations --------------------------------------------------------
 
