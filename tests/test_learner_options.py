@@ -276,7 +276,7 @@ def test_a_run_resumed_with_self_imitation_from_a_checkpoint_without_it_starts_w
 
     spec = guarded()
     opts = {"num_envs": 2, "device": "cpu", "seed": 1, "steps": 20, "learning_starts": 50}
-    t = Trainer(spec, resolve(spec.training, None, opts))
+    t = Trainer(spec, resolve(spec.training, None, {**opts, "self_imitation": 0.0}))
     for _ in range(60):
         t.step()
     resumed = Trainer(spec, resolve(spec.training, None, {**opts, "self_imitation": 1.0}))

@@ -130,7 +130,7 @@ class TrainingOptions:
         0.0, "advantage learning alpha: the target subtracts alpha (max_b Q_t(s, b) - Q_t(s, a)), which widens the "
              "gap between the best action and the others (0: plain DQN targets)", low=0.0, high=0.99)
     self_imitation: float = option(
-        0.0, "weight of a self-imitation term from the first clean evaluation on: Q(s, a) is pushed up to the "
+        1.0, "weight of a self-imitation term from the first clean evaluation on: Q(s, a) is pushed up to the "
              "discounted task return the run's own episode earned from (s, a) where it exceeds it (Oh et al. 2018; "
              "0: none)", low=0.0)
     eval_average: float = option(
