@@ -260,6 +260,7 @@ def test_once_a_clean_policy_is_found_evaluations_judge_the_averaged_weights_too
             slot = ({"average", "latest"} - {slot}).pop()
         # A recorded clean evaluation, ranked below anything by its violation-free rate.
         trainer.best_key, trainer.evals = (0.0, 1.0, -math.inf, -math.inf, -math.inf), evals
+        evaluation.note_clean(trainer)  # as the callback does when it records a best key
         calls["average"] = 0
         evaluation.run_evaluation(trainer)
         assert calls["average"] > 0

@@ -209,7 +209,8 @@ class Trainer:
         self.best_state: dict | None = None
         self.solved_at: tuple[int, float] | None = None
         # Whether an evaluation so far was clean (no violation, the task satisfied): the evaluation
-        # callback says so from best_key; the self-imitation term waits for it.
+        # callback says so from best_key; the moving average's evaluations and the self-imitation
+        # term wait for it.
         self.found_clean_policy = False
         self.evals = 0
         self.last_eval: dict | None = None

@@ -191,7 +191,7 @@ class EvalCallback(PeriodicEvaluation):
         rates = assessment.summary.rates()
         key = selection_key(rates, self.cfg.eval_success)
         net = trainer.net
-        if trainer.average is not None and trainer.best_key is not None and is_clean(trainer.best_key):
+        if trainer.average is not None and trainer.found_clean_policy:
             # The moving average of the weights, on the same episodes: it smooths out the noise of the
             # latest gradient steps, which on long routes with a small step cost exceeds the action gaps.
             # Only once a policy satisfies the task cleanly: the search is then for the optimal route
