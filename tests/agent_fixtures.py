@@ -63,11 +63,15 @@ def guarded():
     return parse_spec(GUARDED, "guarded.eth")
 
 
-def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_name: str = "spec.eth"):
-    """A run folder as `ethiplan train` writes it (spec, config, an untrained policy); returns the product."""
+def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_name: str = "spec.eth",
+              coordinates: int = 0):
+    """A run folder as `ethiplan train` writes it (spec, config, an untrained policy); returns the product.
+
+    ``coordinates``: the ``obs_coordinates`` octaves of the policy's network (0: none).
+    """
     import torch
 
-    from ethiplan.agent.network import NetworkShape, build_network
+    from ethiplan.agent.network import NetworkShape, build_network, coordinate_features, coordinate_table
     from ethiplan.product.product import build_product, translate_spec
     from ethiplan.spec import options, parse_spec
 
@@ -82,6 +86,9 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
                          label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
                          fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers,
                          automaton_states=product.ldgba.num_states if aware else 0,
-                         acceptance_sets=product.num_sets if aware else 0)
-    torch.save({"net": build_network(shape, seed).state_dict(), "shape": shape.as_dict()}, folder / "policy.pt")
+                         acceptance_sets=product.num_sets if aware else 0,
+                         coordinate_features=coordinate_features(coordinates))
+    table = coordinate_table(product.pomdp.cells, s.grid.height, s.grid.width, coordinates) if coordinates else None
+    torch.save({"net": build_network(shape, seed, table).state_dict(), "shape": shape.as_dict()},
+               folder / "policy.pt")
     return product

@@ -252,3 +252,74 @@ def test_trap_value_is_the_step_cost_forever() -> None:
     assert t.trap_value == pytest.approx(-0.01 / (1 - 0.9))
     t.cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "absorbing_trap": False})
     assert t.trap_value == 0.0
+
+
+# -- cell coordinates (obs_coordinates) --------------------------------------
+
+
+def test_coordinate_table_is_the_scaled_row_and_column_and_their_octaves() -> None:
+    import math
+
+    from ethiplan.agent.network import coordinate_features, coordinate_table
+
+    cells = [(0, 0), (0, 4), (2, 1), (1, 3)]
+    table = coordinate_table(cells, 3, 5, 3)
+    assert table.shape == (len(cells) + 1, coordinate_features(3)) == (5, 10)
+    assert (table[-1] == 0).all()  # the padding symbol's row
+    for row, (r, c) in zip(table.tolist(), cells):
+        y, x = 2 * r / 2 - 1, 2 * c / 4 - 1
+        want = [y, x]
+        for j in range(2):
+            a = math.pi * 2 ** j
+            want += [math.sin(a * y), math.sin(a * x), math.cos(a * y), math.cos(a * x)]
+        assert row == pytest.approx(want, abs=1e-6)
+    assert coordinate_table(cells, 3, 5, 1).shape == (5, 2) and coordinate_features(0) == 0
+    with pytest.raises(ValueError, match="octaves"):
+        coordinate_table(cells, 3, 5, 0)
+
+
+def test_coordinates_add_a_linear_map_of_the_cells_features_to_its_embedding_row() -> None:
+    """Q with coordinates is Q of the plain network whose embedding rows add W x features (an exact rewrite)."""
+    from ethiplan.agent.network import coordinate_features, coordinate_table
+
+    cells = [(r, c) for r in range(2) for c in range(5)]
+    table = coordinate_table(cells, 2, 5, 2)
+    with_coords = build_network(shape(coordinate_features=coordinate_features(2)), seed=4, coordinates=table)
+    plain = build_network(shape(), seed=4)
+    state = {k: v for k, v in with_coords.state_dict().items() if k not in ("cell_coordinates", "obs_coordinates.weight")}
+    with torch.no_grad():
+        state["obs_gates.weight"] = state["obs_gates.weight"] + table @ with_coords.obs_coordinates.weight.T
+    plain.load_state_dict(state)
+    obs = torch.tensor([[10, 10, 2, 3, 4], [0, 9, 9, 1, 5]])
+    labels = torch.tensor([[0, 0, 1], [0, 2, 6]])
+    assert torch.allclose(with_coords(obs, labels), plain(obs, labels), atol=1e-6)
+    # the coordinates matter: the same weights without them give other values
+    zeroed = build_network(shape(coordinate_features=coordinate_features(2)), seed=4,
+                           coordinates=torch.zeros_like(table))
+    assert not torch.allclose(with_coords(obs, labels), zeroed(obs, labels))
+    with pytest.raises(ValueError, match="coordinate table"):
+        build_network(shape(coordinate_features=6), seed=4)
+
+
+def test_the_trainer_feeds_each_cells_coordinates_and_its_policy_keeps_them(tmp_path) -> None:
+    from ethiplan.agent.checkpoint import load_policy
+    from ethiplan.agent.network import coordinate_table
+    from ethiplan.agent.train import Trainer
+
+    spec = corridor()
+    t = Trainer(spec, resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2,
+                                                    "obs_coordinates": 2, "learning_starts": 50}))
+    want = coordinate_table(t.product.pomdp.cells, spec.grid.height, spec.grid.width, 2)
+    for net in (t.net, t.target, t.average):
+        assert torch.equal(net.cell_coordinates, want)
+    for _ in range(40):
+        t.step()
+    torch.save(t.policy_state(), tmp_path / "policy.pt")
+    net, loaded = load_policy(tmp_path / "policy.pt")
+    assert loaded == t.shape and torch.equal(net.cell_coordinates, want)
+    obs = torch.as_tensor(t.hist.obs, dtype=torch.long)
+    labels = torch.as_tensor(t.hist.labels, dtype=torch.long)
+    with torch.no_grad():
+        assert torch.equal(net(obs, labels), t.net(obs, labels))
+    off = Trainer(spec, resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2}))
+    assert off.shape.coordinate_features == 0 and not hasattr(off.net, "cell_coordinates")

@@ -21,23 +21,25 @@ from tests.agent_fixtures import GUARDED, write_run  # noqa: E402
 JUMPY = GUARDED.replace("task G F (a & F b)", "task F G b | G F a")
 
 
-def make_run(folder: Path, text: str, aware: bool) -> tuple[Path, object]:
-    return folder, write_run(folder, text, aware=aware, seed=3, spec_name="x.eth")
+def make_run(folder: Path, text: str, aware: bool, coordinates: int = 0) -> tuple[Path, object]:
+    return folder, write_run(folder, text, aware=aware, seed=3, spec_name="x.eth", coordinates=coordinates)
 
 
-@pytest.mark.parametrize("aware", [False, True], ids=["task-unaware", "automaton-aware"])
-def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool) -> None:
+@pytest.mark.parametrize("aware, coordinates", [(False, 0), (True, 0), (False, 3)],
+                         ids=["task-unaware", "automaton-aware", "cell-coordinates"])
+def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coordinates: int) -> None:
     import onnxruntime as ort
 
     from ethiplan.agent.checkpoint import load_policy
 
-    run, product = make_run(tmp_path / "run", JUMPY, aware)
+    run, product = make_run(tmp_path / "run", JUMPY, aware, coordinates)
     assert product.num_actions > product.num_physical  # an epsilon-action to mask
     out = tmp_path / "policy.onnx"
     res = CliRunner().invoke(app, ["export", str(run), "--onnx", str(out)])
     assert res.exit_code == 0, res.output
     info = json.loads((tmp_path / "policy.json").read_text())
     net, shape = load_policy(run)
+    assert shape.coordinate_features == (10 if coordinates else 0)
     n = 1000
     rng = np.random.default_rng(0)
     obs = rng.integers(0, shape.num_cells + 1, (n, shape.obs_history))

@@ -16,6 +16,14 @@ Two implementation choices, both exact re-writings of Fig. 1, not approximations
   short sequences and small batches this is about 1.5x faster on a CPU than
   ``torch.nn.LSTM`` (measured: 2.8 vs 3.9 ms per batch-32 update, one thread).
 
+With ``obs_coordinates`` the observed cell also enters through its place on
+the map: fixed features of its row and column (scaled to [-1, 1], and their
+sines and cosines at a few octaves; :func:`coordinate_table`) times a learnt
+matrix are added to its embedding row. A one-hot cell says nothing of its
+neighbours, so every cell's values are learnt on their own; the coordinates
+let the values of nearby cells start alike. They are the observation's own
+information, re-encoded: the agent sees nothing more.
+
 A wrapped env with vector observations (``Box``, :mod:`ethiplan.agent.sources`)
 replaces the embedding by a linear input layer of the same ``4 * hidden``
 gate pre-activations (``obs_features > 0``); the rest is the same network.
@@ -54,6 +62,8 @@ class NetworkShape:
     obs_features: int = 0
     """0: observations are indices ``0..num_cells-1`` (an embedding); else the length of an
     observation vector (a linear input layer)."""
+    coordinate_features: int = 0
+    """Length of each cell's coordinate features (:func:`coordinate_table`; 0: none)."""
 
     @property
     def aware(self) -> bool:
@@ -105,6 +115,10 @@ class QNetwork(nn.Module):
         else:
             # One-hot observation x W_ih + b: an embedding row (cells, then the padding row).
             self.obs_gates = nn.Embedding(shape.num_cells + 1, 4 * H)
+        if shape.coordinate_features:
+            # Fixed per cell (set by the trainer, saved with the weights); the padding row is 0.
+            self.register_buffer("cell_coordinates", torch.zeros(shape.num_cells + 1, shape.coordinate_features))
+            self.obs_coordinates = nn.Linear(shape.coordinate_features, 4 * H, bias=False)
         self.obs_w_hh = nn.Parameter(torch.empty(H, 4 * H))
         self.label_gates = nn.Linear(self.label_bits, 4 * HL)
         self.label_w_hh = nn.Parameter(torch.empty(HL, 4 * HL))
@@ -121,6 +135,8 @@ class QNetwork(nn.Module):
     def _init_lstm(self) -> None:
         # torch.nn.LSTM's init: U(-1/sqrt(H), 1/sqrt(H)) for every weight and bias.
         extra = ((self.obs_gates.bias, self.shape.obs_hidden),) if self.shape.obs_features else ()
+        if self.shape.coordinate_features:  # the coordinates are more inputs of the same LSTM
+            extra += ((self.obs_coordinates.weight, self.shape.obs_hidden),)
         for weight, hidden in ((self.obs_gates.weight, self.shape.obs_hidden), *extra,
                                (self.obs_w_hh, self.shape.obs_hidden),
                                (self.label_gates.weight, self.shape.label_hidden),
@@ -146,13 +162,42 @@ class QNetwork(nn.Module):
     def forward_bits(self, obs: torch.Tensor, bits: torch.Tensor, aware: torch.Tensor | None = None) -> torch.Tensor:
         """:meth:`forward` with the label codes already split into bits ``(B, k, label_bits)``
         (the ONNX export computes them without a shift, which ONNX lacks for int64)."""
-        h_obs = _lstm_last(self.obs_gates(obs), self.obs_w_hh, self.shape.obs_hidden)
+        gates = self.obs_gates(obs)
+        if self.shape.coordinate_features:
+            gates = gates + self.obs_coordinates(self.cell_coordinates[obs])
+        h_obs = _lstm_last(gates, self.obs_w_hh, self.shape.obs_hidden)
         h_lab = _lstm_last(self.label_gates(bits), self.label_w_hh, self.shape.label_hidden)
         parts = [h_obs, h_lab]
         if self.shape.aware:
             assert aware is not None, "an automaton-aware network needs the automaton features"
             parts.append(aware)
         return self.head(torch.cat(parts, dim=-1))
+
+
+def coordinate_table(cells, height: int, width: int, octaves: int) -> torch.Tensor:
+    """The coordinate features of each cell, ``(len(cells) + 1, 2 + 4 * (octaves - 1))``.
+
+    Row and column scaled to [-1, 1] over the map, then ``sin`` and ``cos`` of
+    ``pi 2^j`` times each for ``j < octaves - 1`` (the Fourier features of
+    Tancik et al. 2020: the finer octaves tell neighbours apart, the raw
+    coordinates give the direction). The last row, the padding symbol's, is 0.
+    """
+    if octaves < 1:
+        raise ValueError(f"coordinate_table: octaves must be >= 1, got {octaves}")
+    rc = torch.tensor([[r, c] for r, c in cells], dtype=torch.float64).reshape(-1, 2)
+    extent = torch.tensor([max(height - 1, 1), max(width - 1, 1)], dtype=torch.float64)
+    x = 2.0 * rc / extent - 1.0
+    parts = [x]
+    for j in range(octaves - 1):
+        angle = math.pi * (2 ** j) * x
+        parts += [torch.sin(angle), torch.cos(angle)]
+    table = torch.cat(parts, dim=1)
+    return torch.cat([table, table.new_zeros(1, table.shape[1])]).float()
+
+
+def coordinate_features(octaves: int) -> int:
+    """The length of :func:`coordinate_table`'s rows (0 for ``octaves`` 0)."""
+    return 0 if octaves <= 0 else 2 + 4 * (octaves - 1)
 
 
 def aware_features(q: torch.Tensor, frontier: torch.Tensor, shape: NetworkShape) -> torch.Tensor:
@@ -175,12 +220,20 @@ def greedy(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return masked(q, mask).argmax(dim=-1)
 
 
-def build_network(shape: NetworkShape, seed: int) -> QNetwork:
+def build_network(shape: NetworkShape, seed: int, coordinates: torch.Tensor | None = None) -> QNetwork:
     """A freshly initialised network, its weights a function of ``seed`` only.
 
-    The global torch generator is forked and restored, so no other random
-    state is touched or read.
+    ``coordinates`` is the :func:`coordinate_table` of a shape with
+    ``coordinate_features``. The global torch generator is forked and restored,
+    so no other random state is touched or read.
     """
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return QNetwork(shape)
+        net = QNetwork(shape)
+    if shape.coordinate_features:
+        if coordinates is None or tuple(coordinates.shape) != tuple(net.cell_coordinates.shape):
+            got = None if coordinates is None else tuple(coordinates.shape)
+            raise ValueError(f"build_network: the shape needs a coordinate table of shape "
+                             f"{tuple(net.cell_coordinates.shape)}, got {got}")
+        net.cell_coordinates.copy_(coordinates)
+    return net

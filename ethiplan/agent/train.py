@@ -42,7 +42,8 @@ from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.explore import VisitCounts
 from ethiplan.agent.history import Histories
 from ethiplan.agent.memory import with_label_history
-from ethiplan.agent.network import NetworkShape, QNetwork, aware_features, build_network, greedy, masked
+from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_features,
+                                    coordinate_table, greedy, masked)
 from ethiplan.agent.replay import Batch, Replay, small_int
 from ethiplan.agent.sources import Source, SourceError, grid_source
 from ethiplan.envs.batched import step_end
@@ -154,15 +155,21 @@ class Trainer:
             automaton_states=source.automaton_states if config.automaton_aware else 0,
             acceptance_sets=source.acceptance_sets if config.automaton_aware else 0,
             obs_features=source.obs_features,
+            coordinate_features=coordinate_features(config.obs_coordinates) if self.product is not None else 0,
         )
-        self.net = build_network(self.shape, seed).to(self.device)
-        self.target = build_network(self.shape, seed).to(self.device)
+        coordinates = None
+        if self.shape.coordinate_features:
+            grid = spec.grid
+            coordinates = coordinate_table(self.product.pomdp.cells, grid.height, grid.width,
+                                           config.obs_coordinates)
+        self.net = build_network(self.shape, seed, coordinates).to(self.device)
+        self.target = build_network(self.shape, seed, coordinates).to(self.device)
         self.target.load_state_dict(self.net.state_dict())
         self.target.requires_grad_(False)
         # A moving average of Q_e's weights, evaluated beside them (eval_average); training never reads it.
         self.average = None
         if config.eval_average > 0 and self.product is not None:
-            self.average = build_network(self.shape, seed).to(self.device)
+            self.average = build_network(self.shape, seed, coordinates).to(self.device)
             self.average.load_state_dict(self.net.state_dict())
             self.average.requires_grad_(False)
         # fused: one kernel for all parameters instead of a Python loop over them.
