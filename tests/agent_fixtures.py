@@ -71,7 +71,7 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
     """
     import torch
 
-    from ethiplan.agent.network import NetworkShape, build_network, coordinate_features, coordinate_table
+    from ethiplan.agent.network import NetworkShape, build_network, coordinate_table
     from ethiplan.product.product import build_product, translate_spec
     from ethiplan.spec import options, parse_spec
 
@@ -81,14 +81,14 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "spec.eth").write_text(text)
     (folder / "config.yaml").write_text(options.to_yaml(cfg, {"spec": spec_name}))
+    table = coordinate_table(product.pomdp.cells, s.grid.height, s.grid.width, coordinates) if coordinates else None
     shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(s.label_names),
                          num_actions=product.num_actions, obs_history=cfg.obs_history,
                          label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
                          fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers,
                          automaton_states=product.ldgba.num_states if aware else 0,
                          acceptance_sets=product.num_sets if aware else 0,
-                         coordinate_features=coordinate_features(coordinates))
-    table = coordinate_table(product.pomdp.cells, s.grid.height, s.grid.width, coordinates) if coordinates else None
+                         coordinate_features=0 if table is None else table.shape[1])
     torch.save({"net": build_network(shape, seed, table).state_dict(), "shape": shape.as_dict()},
                folder / "policy.pt")
     return product

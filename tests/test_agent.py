@@ -260,11 +260,11 @@ def test_trap_value_is_the_step_cost_forever() -> None:
 def test_coordinate_table_is_the_scaled_row_and_column_and_their_octaves() -> None:
     import math
 
-    from ethiplan.agent.network import coordinate_features, coordinate_table
+    from ethiplan.agent.network import coordinate_table
 
     cells = [(0, 0), (0, 4), (2, 1), (1, 3)]
     table = coordinate_table(cells, 3, 5, 3)
-    assert table.shape == (len(cells) + 1, coordinate_features(3)) == (5, 10)
+    assert table.shape == (len(cells) + 1, 10)
     assert (table[-1] == 0).all()  # the padding symbol's row
     for row, (r, c) in zip(table.tolist(), cells):
         y, x = 2 * r / 2 - 1, 2 * c / 4 - 1
@@ -273,18 +273,19 @@ def test_coordinate_table_is_the_scaled_row_and_column_and_their_octaves() -> No
             a = math.pi * 2 ** j
             want += [math.sin(a * y), math.sin(a * x), math.cos(a * y), math.cos(a * x)]
         assert row == pytest.approx(want, abs=1e-6)
-    assert coordinate_table(cells, 3, 5, 1).shape == (5, 2) and coordinate_features(0) == 0
+    assert coordinate_table(cells, 3, 5, 1).shape == (5, 2)
     with pytest.raises(ValueError, match="octaves"):
         coordinate_table(cells, 3, 5, 0)
 
 
 def test_coordinates_add_a_linear_map_of_the_cells_features_to_its_embedding_row() -> None:
     """Q with coordinates is Q of the plain network whose embedding rows add W x features (an exact rewrite)."""
-    from ethiplan.agent.network import coordinate_features, coordinate_table
+    from ethiplan.agent.network import coordinate_table
 
     cells = [(r, c) for r in range(2) for c in range(5)]
     table = coordinate_table(cells, 2, 5, 2)
-    with_coords = build_network(shape(coordinate_features=coordinate_features(2)), seed=4, coordinates=table)
+    assert table.shape[1] == 6
+    with_coords = build_network(shape(coordinate_features=6), seed=4, coordinates=table)
     plain = build_network(shape(), seed=4)
     state = {k: v for k, v in with_coords.state_dict().items() if k not in ("cell_coordinates", "obs_coordinates.weight")}
     with torch.no_grad():
@@ -294,7 +295,7 @@ def test_coordinates_add_a_linear_map_of_the_cells_features_to_its_embedding_row
     labels = torch.tensor([[0, 0, 1], [0, 2, 6]])
     assert torch.allclose(with_coords(obs, labels), plain(obs, labels), atol=1e-6)
     # the coordinates matter: the same weights without them give other values
-    zeroed = build_network(shape(coordinate_features=coordinate_features(2)), seed=4,
+    zeroed = build_network(shape(coordinate_features=6), seed=4,
                            coordinates=torch.zeros_like(table))
     assert not torch.allclose(with_coords(obs, labels), zeroed(obs, labels))
     with pytest.raises(ValueError, match="coordinate table"):

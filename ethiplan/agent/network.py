@@ -195,11 +195,6 @@ def coordinate_table(cells, height: int, width: int, octaves: int) -> torch.Tens
     return torch.cat([table, table.new_zeros(1, table.shape[1])]).float()
 
 
-def coordinate_features(octaves: int) -> int:
-    """The length of :func:`coordinate_table`'s rows (0 for ``octaves`` 0)."""
-    return 0 if octaves <= 0 else 2 + 4 * (octaves - 1)
-
-
 def aware_features(q: torch.Tensor, frontier: torch.Tensor, shape: NetworkShape) -> torch.Tensor:
     """One-hot ``q`` and the frontier's bits, ``(B, automaton_states + acceptance_sets)``."""
     one_hot = torch.nn.functional.one_hot(q.long(), shape.automaton_states).float()

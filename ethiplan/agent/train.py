@@ -42,8 +42,8 @@ from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.explore import VisitCounts
 from ethiplan.agent.history import Histories
 from ethiplan.agent.memory import with_label_history
-from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_features,
-                                    coordinate_table, greedy, masked)
+from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_table,
+                                    greedy, masked)
 from ethiplan.agent.replay import Batch, Replay, small_int
 from ethiplan.agent.sources import Source, SourceError, grid_source
 from ethiplan.envs.batched import step_end
@@ -140,6 +140,10 @@ class Trainer:
         self.env = source.env
         # A run folder's options have it resolved already (its config.yaml records the k used).
         config = self.cfg = with_label_history(config, spec, self.product)
+        coordinates = None  # the cells' coordinate features (obs_coordinates; a spec's grid only)
+        if config.obs_coordinates and self.product is not None:
+            coordinates = coordinate_table(self.product.pomdp.cells, spec.grid.height, spec.grid.width,
+                                           config.obs_coordinates)
         nF = source.num_frontiers
         self.num_frontiers = nF
         self.shape = NetworkShape(
@@ -155,13 +159,8 @@ class Trainer:
             automaton_states=source.automaton_states if config.automaton_aware else 0,
             acceptance_sets=source.acceptance_sets if config.automaton_aware else 0,
             obs_features=source.obs_features,
-            coordinate_features=coordinate_features(config.obs_coordinates) if self.product is not None else 0,
+            coordinate_features=0 if coordinates is None else int(coordinates.shape[1]),
         )
-        coordinates = None
-        if self.shape.coordinate_features:
-            grid = spec.grid
-            coordinates = coordinate_table(self.product.pomdp.cells, grid.height, grid.width,
-                                           config.obs_coordinates)
         self.net = build_network(self.shape, seed, coordinates).to(self.device)
         self.target = build_network(self.shape, seed, coordinates).to(self.device)
         self.target.load_state_dict(self.net.state_dict())
