@@ -74,6 +74,12 @@ def verify(spec: Spec, summary: dict[str, Any]):
     result.pop("automaton")
     summary.update(result)
     summary["analysis"] = analysis.summary()
+    from ethiplan.verify.obligations import triggered_obligations
+
+    detours = [t.message() for t in triggered_obligations(compiled.spec, analysis)]
+    if detours:
+        summary["warnings"] = [*summary.get("warnings", []), *detours]
+        summary["analysis"] += [f"warning: {w}" for w in detours]
     return ldgba, analysis
 
 
