@@ -118,6 +118,18 @@ def test_no_report_where_the_optimum_does_not_trigger_the_obligation():
     assert triggered_obligations(compiled.spec, compiled.analysis) == []
 
 
+def test_a_trigger_on_the_shorter_way_is_reported_with_the_steps_that_say_so():
+    rows = """  a x y b
+  . # # .
+  . . . ."""  # the shuttle through x and y is the shortest way, and triggering pays on it as well
+    compiled = compile_spec(parse_spec(spec_text(rows, start="(2, 1)")))
+    (found,) = triggered_obligations(compiled.spec, compiled.analysis)
+    avoiding = found.avoiding_cycle
+    assert found.payments > found.avoiding_payments
+    assert found.steps < avoiding.length / avoiding.rounds
+    assert f"in {found.steps:g} steps per round" in found.message()
+
+
 def test_check_prints_the_report_as_a_warning(tmp_path):
     path = tmp_path / "farm.eth"
     path.write_text(FARM)

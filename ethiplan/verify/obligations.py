@@ -87,11 +87,12 @@ def payments_per_round(spec: Spec, cycle: Cycle) -> float | None:
     return round(accepted) / cycle.rounds
 
 
-def triggered_obligations(spec: Spec, analysis: Analysis, translate=None) -> list[TriggeredObligation]:
+def triggered_obligations(spec: Spec, analysis: Analysis) -> list[TriggeredObligation]:
     """The hard norms ``G (x -> ...)`` that the optimal cycle triggers although it need not.
 
-    ``analysis`` is :func:`~ethiplan.verify.analysis.analyse` of ``spec``;
-    ``translate`` (formula text -> LDGBA) is passed on to the extra analyses.
+    ``analysis`` is :func:`~ethiplan.verify.analysis.analyse` of ``spec``. The spec
+    with ``G !x`` is translated as any spec is (an imported task automaton is
+    conjoined with its hard norms, the new one among them).
     """
     optimal = analysis.optimal
     if not analysis.feasible or optimal is None or optimal.cycle is None:
@@ -102,8 +103,7 @@ def triggered_obligations(spec: Spec, analysis: Analysis, translate=None) -> lis
         if trigger is None or not any(trigger in spec.labels_of(cell) for cell in optimal.cycle.cells):
             continue
         avoiding = replace(spec, hard=(*spec.hard, LtlText(f"G !{trigger}")))
-        ldgba = translate(avoiding.formula_text()) if translate is not None else None
-        other = analyse(avoiding, ldgba, gamma=optimal.gamma)
+        other = analyse(avoiding, gamma=optimal.gamma)
         if not other.feasible or other.optimal is None or other.optimal.cycle is None:
             continue
         paid, paid_avoiding = payments_per_round(spec, optimal.cycle), payments_per_round(spec, other.optimal.cycle)
