@@ -59,6 +59,9 @@ def summarize(spec: Spec) -> dict[str, Any]:
 def verify(spec: Spec, summary: dict[str, Any]):
     """Translate the spec's formula and model-check it; add the results to ``summary``.
 
+    Hard norms ``G (x -> ...)`` that the optimum triggers and is paid more for, though it
+    could avoid them, add warnings (:mod:`ethiplan.verify.obligations`).
+
     Returns the LDGBA (for ``--hoa``) and the :class:`~ethiplan.verify.Analysis`.
     """
     from ethiplan.automata import automaton_summary

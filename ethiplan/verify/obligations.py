@@ -13,8 +13,9 @@ spec's author meant.
 
 :func:`triggered_obligations` finds where that happens: for each hard norm
 ``G (x -> ...)`` whose trigger ``x`` holds on a cell of the optimal cycle, it
-model-checks the spec with ``G !x`` added. When that spec is feasible, its optimum completes rounds, and the optimal cycle is paid more
-acceptance rewards per round than that one, the trigger was avoidable and part
+model-checks the spec with ``G !x`` added. When that spec is feasible, its
+optimum completes rounds, and the optimal cycle is paid more acceptance
+rewards per round than that one, the trigger was avoidable and part
 of the optimum's value comes from it: both cycles, their payments and steps per
 round and both values are reported (``ethiplan check`` prints them as a
 warning). Whether the trigger is a detour taken for the payment or on the
