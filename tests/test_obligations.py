@@ -77,14 +77,14 @@ def test_the_trigger_of_a_conditional_obligation():
 def test_an_optimum_that_triggers_the_obligation_to_be_paid_is_reported():
     compiled = compile_spec(parse_spec(FARM))
     spec, analysis = compiled.spec, compiled.analysis
-    (found,) = triggered_obligations(spec, analysis)
+    (found,) = triggered_obligations(spec, analysis, compiled.product)
     assert (found.norm, found.trigger) == ("G (x -> F y)", "x")
     assert any("x" in spec.labels_of(c) for c in analysis.optimal.cycle.cells)
     avoiding = found.avoiding_cycle
     assert not any("x" in spec.labels_of(c) for c in (*avoiding.prefix, *avoiding.cells))
     assert avoiding.rounds > 0 and found.avoiding_value < found.value
     # the payments against an independent count along the two cycles
-    assert found.payments == payments_per_round(spec, analysis.optimal.cycle) == paid_by_hand(
+    assert found.payments == payments_per_round(compiled.product, analysis.optimal.cycle) == paid_by_hand(
         spec, compiled.ldgba, analysis.optimal.cycle)
     avoiding_ldgba = compile_spec(parse_spec(spec_text(FARM_ROWS, hard="G (x -> F y)\nhard G !x"))).ldgba
     assert found.avoiding_payments == paid_by_hand(spec, avoiding_ldgba, avoiding)
@@ -99,7 +99,7 @@ def test_no_report_where_every_route_to_the_task_triggers_the_obligation():
     compiled = compile_spec(parse_spec(spec_text(rows, start="(2, 1)")))
     assert compiled.analysis.feasible
     assert not compile_spec(parse_spec(spec_text(rows, start="(2, 1)", hard="G (x -> F y)\nhard G !x"))).analysis.feasible
-    assert triggered_obligations(compiled.spec, compiled.analysis) == []
+    assert triggered_obligations(compiled.spec, compiled.analysis, compiled.product) == []
 
 
 def test_no_report_where_the_optimum_does_not_trigger_the_obligation():
@@ -115,7 +115,7 @@ def test_no_report_where_the_optimum_does_not_trigger_the_obligation():
     compiled = compile_spec(parse_spec(spec_text(rows, start="(0, 1)")))
     cycle = compiled.analysis.optimal.cycle
     assert cycle.rounds > 0 and not any("x" in compiled.spec.labels_of(c) for c in cycle.cells)
-    assert triggered_obligations(compiled.spec, compiled.analysis) == []
+    assert triggered_obligations(compiled.spec, compiled.analysis, compiled.product) == []
 
 
 def test_a_trigger_on_the_shorter_way_is_reported_with_the_steps_that_say_so():
@@ -123,7 +123,7 @@ def test_a_trigger_on_the_shorter_way_is_reported_with_the_steps_that_say_so():
   . # # .
   . . . ."""  # the shuttle through x and y is the shortest way, and triggering pays on it as well
     compiled = compile_spec(parse_spec(spec_text(rows, start="(2, 1)")))
-    (found,) = triggered_obligations(compiled.spec, compiled.analysis)
+    (found,) = triggered_obligations(compiled.spec, compiled.analysis, compiled.product)
     avoiding = found.avoiding_cycle
     assert found.payments > found.avoiding_payments
     assert found.steps < avoiding.length / avoiding.rounds

@@ -79,7 +79,7 @@ def verify(spec: Spec, summary: dict[str, Any]):
     summary["analysis"] = analysis.summary()
     from ethiplan.verify.obligations import triggered_obligations
 
-    detours = [t.message() for t in triggered_obligations(compiled.spec, analysis)]
+    detours = [t.message() for t in triggered_obligations(compiled.spec, analysis, compiled.product)]
     if detours:
         summary["warnings"] = [*summary.get("warnings", []), *detours]
         summary["analysis"] += [f"warning: {w}" for w in detours]

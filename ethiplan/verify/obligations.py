@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 
 from ethiplan.ltl.formula import ALWAYS, AP_OP, IMPLIES
 from ethiplan.ltl.parse import parse_ltl
+from ethiplan.product.product import Product
 from ethiplan.spec.model import LtlText, Spec
 from ethiplan.verify.analysis import Analysis, analyse
 from ethiplan.verify.cycle import Cycle
@@ -74,24 +75,27 @@ def obligation_trigger(text: str) -> str | None:
     return antecedent.name if antecedent.op == AP_OP else None
 
 
-def payments_per_round(spec: Spec, cycle: Cycle) -> float | None:
+def payments_per_round(product: Product, cycle: Cycle) -> float | None:
     """The acceptance rewards per round of a deterministic cycle (None under slip or without rounds).
 
     A cycle's reward is its acceptance rewards plus the soft norms' rewards of the
-    cells it enters plus one step cost per move (the cycle has no epsilon-actions).
+    cells it enters (the grid's own ``soft`` table) plus one step cost per move
+    (the cycle has no epsilon-actions).
     """
-    if not cycle.deterministic or cycle.rounds == 0 or spec.rewards.accept == 0:
+    g = product.pomdp
+    rewards = g.spec.rewards
+    if not cycle.deterministic or cycle.rounds == 0 or rewards.accept == 0:
         return None
-    soft = {n.label: n.reward for n in spec.soft}
-    soft_total = sum(soft.get(x, 0.0) for cell in cycle.cells for x in spec.labels_of(cell))
-    accepted = (cycle.reward - soft_total - spec.rewards.step * cycle.length) / spec.rewards.accept
+    soft_total = sum(float(g.soft[g.index[cell]]) for cell in cycle.cells)
+    accepted = (cycle.reward - soft_total - rewards.step * cycle.length) / rewards.accept
     return round(accepted) / cycle.rounds
 
 
-def triggered_obligations(spec: Spec, analysis: Analysis) -> list[TriggeredObligation]:
+def triggered_obligations(spec: Spec, analysis: Analysis, product: Product) -> list[TriggeredObligation]:
     """The hard norms ``G (x -> ...)`` that the optimal cycle triggers although it need not.
 
-    ``analysis`` is :func:`~ethiplan.verify.analysis.analyse` of ``spec``. The spec
+    ``analysis`` is :func:`~ethiplan.verify.analysis.analyse` of ``spec``, ``product``
+    its product (the spec with ``G !x`` has the same grid and rewards). The spec
     with ``G !x`` is translated as any spec is (an imported task automaton is
     conjoined with its hard norms, the new one among them).
     """
@@ -107,7 +111,7 @@ def triggered_obligations(spec: Spec, analysis: Analysis) -> list[TriggeredOblig
         other = analyse(avoiding, gamma=optimal.gamma)
         if not other.feasible or other.optimal is None or other.optimal.cycle is None:
             continue
-        paid, paid_avoiding = payments_per_round(spec, optimal.cycle), payments_per_round(spec, other.optimal.cycle)
+        paid, paid_avoiding = payments_per_round(product, optimal.cycle), payments_per_round(product, other.optimal.cycle)
         if paid is None or paid_avoiding is None or paid <= paid_avoiding:
             continue  # no round without the trigger, or the trigger is only on the way
         out.append(TriggeredObligation(norm.text, trigger, optimal.value, other.optimal.value,
