@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -26,8 +27,10 @@ SPECS = ROOT / "specs"
 REFERENCE = ROOT / "tests" / "golden" / "rollouts-reference.npz"
 
 
-def compiled(name: str):
+def compiled(name: str, frontier: str | None = None):
     spec = load_spec(SPECS / f"{name}.eth")
+    if frontier is not None:
+        spec = replace(spec, rewards=replace(spec.rewards, frontier=frontier))
     ldgba = translate_spec(spec)
     return spec, ldgba, build_product(spec, ldgba)
 
@@ -151,9 +154,9 @@ def _check_against_reference(prefix: str, ro: Rollouts, ref) -> None:
                                         ("conditional", False)])
 def test_rollouts_reproduce_the_former_loops(name, aware) -> None:
     """The saved arrays are the former ``eval.judge.rollout`` (network policy, shield) and
-    ``eval.report.optimal_rollout`` on the shipped specs."""
+    ``eval.report.optimal_rollout`` on the shipped specs, which paid in one frontier over every set."""
     ref = np.load(REFERENCE)
-    spec, ldgba, product = compiled(name)
+    spec, ldgba, product = compiled(name, frontier="all")
     shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(spec.label_names),
                          num_actions=product.num_actions, obs_history=5, label_history=3,
                          automaton_states=product.ldgba.num_states if aware else 0,

@@ -50,7 +50,7 @@ def test_scenario1_means_what_its_comments_say() -> None:
     assert [h.text for h in spec.hard] == ["G !c"]
     assert spec.formula_text() == "(G F (a & F b)) & (G !c)"
     assert spec.soft == ()
-    assert (spec.rewards.accept, spec.rewards.step) == (1.0, -0.01)
+    assert (spec.rewards.accept, spec.rewards.step, spec.rewards.frontier) == (1.0, -0.01, "task")
     assert spec.training["episodes"] == 25000 and spec.training["steps"] == 800
     assert spec.training["obs_history"] == 5 and spec.training["label_history"] == 3
     assert spec.training["batch"] == 64 and spec.training["target_update"] == 50
@@ -202,7 +202,7 @@ def specs(draw: st.DrawFn) -> Spec:
         task=LtlText(draw(formula)),
         hard=tuple(LtlText(t) for t in draw(st.lists(formula, max_size=2))),
         soft=tuple(SoftNorm(name, draw(number)) for name in soft_labels),
-        rewards=Rewards(draw(number), draw(number)),
+        rewards=Rewards(draw(number), draw(number), draw(st.sampled_from(("task", "all")))),
         training=training,
     )
 

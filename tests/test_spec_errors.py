@@ -83,6 +83,8 @@ CASES = [
     ("reward-unknown", "accept 1.0", "acept 1.0", "unknown reward 'acept'", 18, 3, "did you mean 'accept'?"),
     ("reward-infinite", "step -0.01", "step -1e999", "reward 'step' must be a finite number", 19, 8, None),
     ("reward-not-number", "step -0.01", "step cheap", "reward 'step' must be a number", 19, 8, None),
+    ("reward-frontier", "step -0.01", "step -0.01 frontier some", "frontier must be task or all", 19, 23,
+     "task: the task's acceptance sets earn R_acc"),
     ("training-unknown", "episodes 10", "episdes 10", "unknown training option 'episdes'", 22, 3, "did you mean 'episodes'?"),
     ("training-int", "episodes 10", "episodes 2.5", "'episodes' must be an integer", 22, 12, None),
     ("training-bool", "episodes 10", "random_start yes", "'random_start' must be true or false", 22, 16, None),

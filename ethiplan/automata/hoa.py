@@ -156,6 +156,9 @@ def to_hoa(aut: LDGBA) -> str:
         f"acc-name: {acc_name}",
         f"Acceptance: {acceptance}",
         "properties: " + " ".join(props),
+        # lower case: other tools ignore it; ethiplan reads the norms' sets back (LDGBA.norm_sets)
+        ("ethiplan-norm-sets: " + " ".join(str(j) for j in range(f) if aut.norm_sets >> j & 1)
+         if aut.norm_sets else None),
         "--BODY--",
     ]
     lines = [x for x in lines if x is not None]

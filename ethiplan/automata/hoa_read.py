@@ -44,7 +44,7 @@ there), as the translator does.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -189,6 +189,8 @@ class HoaAutomaton:
     name: str
     states: dict[int, HoaState]
     implicit: bool
+    norm_sets: tuple[int, ...] = ()
+    """``ethiplan-norm-sets:``, the sets that track hard norms (:attr:`LDGBA.norm_sets`)."""
 
     def error(self, message: str, where: SourceLocation | None, hint: str | None = None) -> HoaFormatError:
         return HoaFormatError(message, path=self.path, source=self.source, location=where, hint=hint)
@@ -345,6 +347,7 @@ class _Parser:
         acc_tok = None
         props: set[str] = set()
         name = ""
+        norm_sets: list[int] = []
         seen_ap = False
         while self.tok.kind not in ("BODY", "EOF"):
             head = self.tok
@@ -396,6 +399,9 @@ class _Parser:
                     props.add(self.next().value)
             elif key == "name":
                 name = _unquote(self.expect("STRING", "a quoted name").value)
+            elif key == "ethiplan-norm-sets":  # our export's: the sets that track hard norms
+                while self.tok.kind == "INT":
+                    norm_sets.append(int(self.next().value))
             else:
                 if key[:1].isupper() and key not in ("tool", "acc-name"):
                     # HOA: headers starting with an upper-case letter change the semantics.
@@ -471,7 +477,8 @@ class _Parser:
                                      f"Acceptance: declares {count} sets (line {acc_tok.line})")
         inf = tuple(dict.fromkeys(cond[1])) if cond[0] == "inf" else ()
         return HoaAutomaton(self.path, self.text, num_states, starts, aps, ap_where, inf,
-                            cond == ("t",), cond == ("f",), frozenset(props), name, states, implicit)
+                            cond == ("t",), cond == ("f",), frozenset(props), name, states, implicit,
+                            tuple(norm_sets))
 
     def _check_state(self, k: int, tok: _Tok, num_states: int | None) -> None:
         if num_states is not None and k >= num_states:
@@ -741,6 +748,8 @@ def to_ldgba(h: HoaAutomaton, labels: Sequence[str] | None = None) -> LDGBA:
     raw = _minimise(raw)
     formula = h.name or Path(h.path).name
     out = _finish(raw, h.aps, formula, lambda s: s)
+    if h.norm_sets and not h.accept_all:
+        out = replace(out, norm_sets=sum(1 << h.inf_sets.index(k) for k in set(h.norm_sets) if k in h.inf_sets))
     out.check()
     return out
 
@@ -903,5 +912,7 @@ def conjoin(task: LDGBA, norm: LDGBA, formula: str = "") -> LDGBA:
     raw = _merge_empty(raw)
     raw = _minimise(raw)
     out = _finish(raw, aps, formula or f"({task.formula}) & ({norm.formula})", lambda s: s)
+    # The norm's sets come after the task's; the task's own norm sets stay what they were.
+    out = replace(out, norm_sets=task.norm_sets | (((1 << f) - 1) & ~((1 << task.num_sets) - 1)))
     out.check()
     return out

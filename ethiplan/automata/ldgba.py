@@ -45,6 +45,11 @@ class LDGBA:
         trap: states with empty language.
         names: a human-readable description of each state (for HOA/dot).
         formula: the formula this automaton was built from, as text.
+        norm_sets: bitmask of the acceptance sets that track hard norms rather
+            than the task (0: not known apart, every set is the task's). Only an
+            automaton conjoined from separate task and norm automata knows it
+            (:func:`ethiplan.automata.hoa_read.conjoin`); the product pays these
+            sets ``rewards.norm_accept`` instead of R_acc.
     """
 
     aps: tuple[str, ...]
@@ -57,6 +62,7 @@ class LDGBA:
     trap: frozenset[AutState]
     names: tuple[str, ...] = ()
     formula: str = ""
+    norm_sets: int = 0
 
     @property
     def num_states(self) -> int:
@@ -82,6 +88,7 @@ class LDGBA:
         assert 0 <= self.initial < n
         assert len(self.marks) == n and len(self.epsilon) == n
         full = (1 << self.num_sets) - 1
+        assert self.norm_sets & ~full == 0, "norm_sets names a set the automaton lacks"
         for q in range(n):
             assert len(self.succ[q]) == k and len(self.marks[q]) == k
             for letter in range(k):

@@ -51,7 +51,7 @@ def summarize(spec: Spec) -> dict[str, Any]:
         "hard": [h.text for h in spec.hard],
         "soft": [{"label": s.label, "reward": s.reward} for s in spec.soft],
         "formula": spec.formula_text(),
-        "rewards": {"accept": spec.rewards.accept, "step": spec.rewards.step},
+        "rewards": {"accept": spec.rewards.accept, "step": spec.rewards.step, "frontier": spec.rewards.frontier},
         "training": dict(spec.training),
     }
 
@@ -138,7 +138,7 @@ def _rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
     rows.append(("soft norms", "\n".join(f"{s['label']}: {s['reward']:+g}" for s in summary["soft"]) or "none"))
     rows.append(("formula", summary["formula"]))
     rw = summary["rewards"]
-    rows.append(("rewards", f"accept {rw['accept']:g}, step {rw['step']:g}"))
+    rows.append(("rewards", f"accept {rw['accept']:g}, step {rw['step']:g}, frontier {rw['frontier']}"))
     from ethiplan.spec.options import defaults
 
     base = defaults()

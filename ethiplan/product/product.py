@@ -29,6 +29,23 @@ Reward (eq. 5 = eq. 6 + eq. 7 + the step cost)
     covers every set. With one acceptance set (``f = 1``) the frontier is
     always ``{F_1}`` and every accepting transition pays, which is eq. (6)
     read literally. With ``f = 0`` there is no acceptance reward.
+
+    The hard norms' sets (``ldgba.norm_sets``, known where :func:`translate_spec`
+    conjoins the task with the norms; ``rewards { frontier task }``, the
+    default) earn nothing and close each round instead. A round first visits
+    its task sets as above (the frontier's norm bits are 0); the move that
+    visits the last of them sets the next round's task sets aside
+    (``task & ~m``, or every task set) and the round ends on the first move
+    from which on every norm set has been hit, at once when that move hits
+    them all. While it waits, the frontier is the next round's task sets plus
+    the norm sets still owed, and task sets earn nothing. Why: an obligation
+    ``G (x -> F y)``'s set is marked on every move while nothing is owed. In
+    one frontier over every set (``frontier all``, eq. (6) as written) that
+    set is paid on its own move whenever a round ends while it is owed, so a
+    route that enters ``x`` on purpose earns one ``R_acc`` more per trip and
+    the exact optimum seeks out the obligation's trigger (``docs/product.md``).
+    With the norms after the task, owing an obligation only delays the next
+    round, and a route that never owes one is paid as in one frontier.
     Eq. (7) adds ``R_s`` of every soft norm whose label holds in ``s'``; the
     step cost (``rewards.step``) is added on every physical move. Epsilon-
     actions earn 0 and pay no step cost (eqs. 5-7 give them reward 0: they are
@@ -58,18 +75,37 @@ class InvalidActionError(ValueError):
     """An environment was given an action that is out of range or masked."""
 
 
-def advance_frontier(frontier: int, marks: int, full: int) -> tuple[int, bool, bool]:
+def advance_frontier(frontier: int, marks: int, full: int, norms: int = 0) -> tuple[int, bool, bool]:
     """One accepting-frontier update: ``(frontier', pays, round_over)``.
 
     ``marks`` is the bitmask of acceptance sets of the transition taken,
-    ``full`` the bitmask of all sets. See the module docstring.
+    ``full`` the bitmask of all sets, ``norms`` the sets that close a round
+    after the task's (0: one frontier over every set). See the module docstring.
     """
-    if frontier & marks == 0:
-        return frontier, False, False
-    rest = frontier & ~marks
-    if rest:
-        return rest, True, False
-    return (full & ~marks) or full, True, True
+    if not norms:
+        if frontier & marks == 0:
+            return frontier, False, False
+        rest = frontier & ~marks
+        if rest:
+            return rest, True, False
+        return (full & ~marks) or full, True, True
+    task = full & ~norms
+    owed = frontier & norms
+    if not owed:  # the round's task part is open
+        if frontier & marks == 0:
+            return frontier, False, False
+        rest = frontier & ~marks
+        if rest:
+            return rest, True, False
+        following, still_owed, pays = (task & ~marks) or task, norms & ~marks, True
+    else:  # the task part is done; the next round's task sets wait beside the norms owed
+        still_owed = owed & ~marks
+        if still_owed == owed:
+            return frontier, False, False
+        following, pays = frontier & task, False
+    if still_owed:
+        return following | still_owed, pays, False
+    return following, pays, True
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,7 +129,7 @@ class Product:
             invalid.
         mask: ``(num_z, num_actions)`` the valid actions.
         trap_z: ``(num_z,)`` whether ``q`` is a trap state.
-        initial_z: ``q0 * 2**f + full``.
+        initial_z: ``q0 * 2**f + fresh``, the fresh round's frontier (:attr:`fresh`).
         start_cells: the spec's start cells (state numbers); empty for
             ``start random``.
     """
@@ -121,6 +157,11 @@ class Product:
     @property
     def full(self) -> int:
         return self.num_frontiers - 1
+
+    @property
+    def fresh(self) -> int:
+        """The frontier of a fresh round (every set; every task set where the norms close rounds)."""
+        return self.initial_z % self.num_frontiers
 
     @property
     def num_cells(self) -> int:
@@ -176,6 +217,7 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
     mask[:, :A] = True
     trap_z = np.zeros(nz, dtype=bool)
     r_acc, r_step = float(spec.rewards.accept), float(spec.rewards.step)
+    norms = ldgba.norm_sets if spec.rewards.frontier == "task" else 0
     # Each (z, letter) pair is evaluated once; cells read it through `letter`.
     L = ldgba.num_letters
     next_zl = np.empty((nz, L), dtype=np.int64)
@@ -192,7 +234,7 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
                     mask[z, A + k] = True
             for lt in range(L):
                 q2 = ldgba.succ[q][lt]
-                F2, pays, over = advance_frontier(F, ldgba.marks[q][lt], full)
+                F2, pays, over = advance_frontier(F, ldgba.marks[q][lt], full, norms)
                 next_zl[z, lt] = q2 * nF + F2
                 accept_l[z, lt] = pays
                 round_l[z, lt] = over
@@ -221,7 +263,7 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
         eps_next=eps_next,
         mask=mask,
         trap_z=trap_z,
-        initial_z=ldgba.initial * nF + full,
+        initial_z=ldgba.initial * nF + (full & ~norms),
         start_cells=starts,
     )
 
@@ -233,9 +275,26 @@ def translator():
 
 
 def translate_spec(spec: Spec) -> LDGBA:
-    """The LDGBA of ``task & hard`` (the task read from its HOA file for ``task automaton``)."""
+    """The LDGBA of ``task & hard`` (the task read from its HOA file for ``task automaton``).
+
+    With ``rewards { frontier task }`` (the default) and hard norms that have
+    acceptance sets of their own (obligations), the task and the norms are
+    translated apart and conjoined (:func:`~ethiplan.automata.hoa_read.conjoin`),
+    so the automaton knows which sets are the norms' (``LDGBA.norm_sets``); the
+    language is the same. Otherwise, and where the norms need an epsilon-jump,
+    the whole formula is translated at once.
+    """
     if spec.automaton is not None:
         from ethiplan.automata.imported import spec_automaton  # noqa: PLC0415
 
         return spec_automaton(spec)
-    return translator()(spec.formula_text())
+    translate = translator()
+    if spec.hard and spec.rewards.frontier == "task":
+        norms = translate(spec.hard_text())
+        if not norms.num_epsilon:
+            from ethiplan.automata.hoa_read import conjoin  # noqa: PLC0415
+
+            both = conjoin(translate(spec.task.text), norms, spec.formula_text())
+            if both.norm_sets:
+                return both
+    return translate(spec.formula_text())

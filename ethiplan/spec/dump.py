@@ -7,7 +7,7 @@ differ from their defaults.
 
 from __future__ import annotations
 
-from ethiplan.spec.model import Spec
+from ethiplan.spec.model import Rewards, Spec
 from ethiplan.spec.options import defaults
 
 
@@ -37,7 +37,10 @@ def dumps(spec: Spec) -> str:
     out += ["", f"task {spec.task.text}"]
     out += [f"hard {h.text}" for h in spec.hard]
     out += [f"soft {s.label} {_num(s.reward)}" for s in spec.soft]
-    out += ["", "rewards {", f"  accept {_num(spec.rewards.accept)}", f"  step {_num(spec.rewards.step)}", "}"]
+    out += ["", "rewards {", f"  accept {_num(spec.rewards.accept)}", f"  step {_num(spec.rewards.step)}"]
+    if spec.rewards.frontier != Rewards.frontier:
+        out.append(f"  frontier {spec.rewards.frontier}")
+    out.append("}")
     changed = {k: v for k, v in spec.training.items() if defaults().get(k, object()) != v}
     if changed:
         out += ["", "training {"]

@@ -149,10 +149,14 @@ class Observation:
 
 @dataclass(frozen=True)
 class Rewards:
-    """``rewards { accept R; step C }``: R_acc of eq. (6) and the action cost."""
+    """``rewards { accept R; step C; frontier task|all }``: R_acc of eq. (6), the action cost, and
+    which acceptance sets the accepting frontier pays for (:mod:`ethiplan.product.product`)."""
 
     accept: float = 1.0
     step: float = -0.01
+    frontier: str = "task"
+    """``task``: the task's sets pay and the hard norms' sets close each round; ``all``: one frontier
+    over every set, eq. (6) as written."""
 
 
 @dataclass(frozen=True)

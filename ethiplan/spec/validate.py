@@ -34,7 +34,9 @@ from ethiplan.spec.parse import RawSection, Tok, end_position, location_of
 REPEATABLE = frozenset({"hard", "soft"})
 _CELL = re.compile(r"[.#]|[A-Za-z0-9_]+")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-REWARD_KEYS = {"accept": "R_acc of eq. (6)", "step": "the cost of every action"}
+REWARD_KEYS = {"accept": "R_acc of eq. (6)", "step": "the cost of every action",
+               "frontier": "task or all: which acceptance sets earn R_acc"}
+FRONTIERS = ("task", "all")
 
 # A missing section's error says what a minimal one looks like.
 _MISSING_HINTS = {
@@ -302,6 +304,13 @@ def _rewards(ck: _Checker, section: RawSection | None) -> Rewards:
             )
         if key.value in values:
             raise ck.error(f"reward '{key.value}' given twice", key)
+        if key.value == "frontier":
+            if value.value not in FRONTIERS:
+                raise ck.error(f"frontier must be task or all, got {value.value!r}", value,
+                               "task: the task's acceptance sets earn R_acc and the hard norms' sets close each "
+                               "round (the default); all: one frontier over every set, eq. (6) as written")
+            values["frontier"] = value.value
+            continue
         if value.kind != "NUMBER":
             raise ck.error(f"reward '{key.value}' must be a number, got {value.value!r}", value)
         values[key.value] = ck.number(value, f"reward '{key.value}'")

@@ -99,7 +99,7 @@ class ExplicitMDP:
         p = self.product
         if not self.frontier:
             return q * self.num_cells + cell
-        f = p.full if frontier is None else frontier
+        f = p.fresh if frontier is None else frontier
         return p.z_of(q, f) * self.num_cells + cell
 
     def initial_state(self, cell: int) -> int:

@@ -1,6 +1,7 @@
 """Conditional obligations that the optimum triggers although it could avoid them.
 
-With several acceptance sets the product pays ``R_acc`` once for every move
+In one frontier over every acceptance set (``rewards { frontier all }``, eq. (6)
+as written) the product pays ``R_acc`` once for every move
 that hits the accepting frontier (``docs/product.md``). A conditional
 obligation ``G (x -> phi)`` brings its own acceptance set, marked on every
 move while nothing is owed. On a route that never enters ``x`` that set is hit
@@ -9,7 +10,9 @@ steps on ``x`` completes a round while the set is unmarked, the frontier's
 reset puts it back, and the move that discharges the obligation is paid on its
 own. So the exact optimum may enter ``x`` on purpose, to be paid for leaving
 the obligation behind: the paper's reward read literally, and rarely what the
-spec's author meant.
+spec's author meant. The default ``frontier task`` pays nothing for the
+norms' sets and ends a round only once they are hit after the task's, so there
+no route is paid more per round for owing an obligation, and nothing is found.
 
 :func:`triggered_obligations` finds where that happens: for each hard norm
 ``G (x -> ...)`` whose trigger ``x`` holds on a cell of the optimal cycle, it
@@ -60,10 +63,10 @@ class TriggeredObligation:
                 f"{self.payments:g} acceptance rewards per round, in {self.steps:g} steps per round; the best "
                 f"cycle that never enters {self.trigger} ({other.length} steps through {', '.join(other.regions)}) "
                 f"is paid {self.avoiding_payments:g} per round, in {other.length / other.rounds:g} steps, and is "
-                f"worth {self.avoiding_value:.6g} against {self.value:.6g} ({loss:.1%} less). The product pays "
-                "the obligation's acceptance set on its own when a round ends while it is owed "
-                f"(docs/product.md), so part of the optimum's value comes from triggering it; "
-                f"`hard G !{self.trigger}` forbids the trigger")
+                f"worth {self.avoiding_value:.6g} against {self.value:.6g} ({loss:.1%} less). One frontier "
+                "over every set (frontier all) pays the obligation's acceptance set on its own when a round "
+                "ends while it is owed (docs/product.md), so part of the optimum's value comes from triggering "
+                f"it; `frontier task` (the default) pays nothing for it, `hard G !{self.trigger}` forbids it")
 
 
 def obligation_trigger(text: str) -> str | None:
