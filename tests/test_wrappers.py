@@ -113,10 +113,12 @@ FROZEN_FORMULAS = [
     ("ice U goal", ()),
     ("F (ice & X ice & X X goal)", ()),
     ("G F ice", ("G !hole", "G (start -> X ice)")),
+    ("G F ice", ("G (goal -> F start)",)),   # an obligation: its set closes rounds after the task's
 ]
 TAXI_FORMULAS = [
     ("G F (pickup & F dropoff)", ("G !at_yellow",)),
     ("F G !at_red", ()),
+    ("G F (pickup & F dropoff)", ("G (at_yellow -> F at_red)",)),
     ("(!pickup U at_green) | F main_street", ()),
 ]
 
@@ -143,8 +145,12 @@ def _check_run(env, info0, steps, loops):
     n = env.num_physical
     # An independent run of the LDGBA on the label sequence (and the jumps taken).
     q = aut.initial
-    assert info0["q"] == q and info0["frontier"] == env.full
-    frontier = set(range(aut.num_sets))
+    everything = set(range(aut.num_sets))
+    norms = {i for i in everything if env.norm_sets >> i & 1}
+    task = everything - norms
+    # The open task sets; once they are visited, the norm sets still owed and the next round's task sets.
+    frontier, owed, following = set(task), set(), set()
+    assert info0["q"] == q and info0["frontier"] == sum(1 << i for i in task)
     word, jumped = [], False
     for a, _obs, reward, terminated, truncated, info in steps:
         if a >= n:
@@ -157,11 +163,21 @@ def _check_run(env, info0, steps, loops):
             letter = aut.letter_of(info["labels"])
             prev, q = q, aut.succ[q][letter]
             marks = {i for i in range(aut.num_sets) if aut.marks[prev][letter] >> i & 1}
-            pays = bool(frontier & marks)
-            if pays:
-                frontier -= marks
-                if not frontier:
-                    frontier = (set(range(aut.num_sets)) - marks) or set(range(aut.num_sets))
+            if owed:
+                pays = False
+                owed -= marks
+                if not owed:
+                    frontier = set(following)
+            else:
+                pays = bool(frontier & marks)
+                if pays:
+                    frontier -= marks
+                    if not frontier and not norms:
+                        frontier = (everything - marks) or set(everything)
+                    elif not frontier:
+                        following, owed = (task - marks) or set(task), norms - marks
+                        if not owed:
+                            frontier = set(following)
             broke = prev not in aut.trap and q in aut.trap
             assert info["violation"] == broke
             assert info["accepting"] == pays
@@ -173,7 +189,7 @@ def _check_run(env, info0, steps, loops):
         assert info["q"] == q
         assert info["label_code"] == sum(
             1 << i for i, x in enumerate(env.label_names) if x in info["labels"])
-        assert info["frontier"] == sum(1 << i for i in frontier)
+        assert info["frontier"] == sum(1 << i for i in (following | owed if owed else frontier))
         assert info["action_mask"][n:].tolist() == [t in aut.epsilon[q] for t in env.eps_targets]
     # The exact semantics of the formula on lasso words that continue the run: the LDGBA
     # from q accepts v^omega iff word . v^omega satisfies the formula (only "if" after

@@ -290,11 +290,20 @@ def translate_spec(spec: Spec) -> LDGBA:
         return spec_automaton(spec)
     translate = translator()
     if spec.hard and spec.rewards.frontier == "task":
-        norms = translate(spec.hard_text())
-        if not norms.num_epsilon:
-            from ethiplan.automata.hoa_read import conjoin  # noqa: PLC0415
-
-            both = conjoin(translate(spec.task.text), norms, spec.formula_text())
-            if both.norm_sets:
-                return both
+        both = task_and_norms(spec.task.text, [h.text for h in spec.hard], translate)
+        if both is not None:
+            return both
     return translate(spec.formula_text())
+
+
+def task_and_norms(task: str, hard: list[str], translate) -> LDGBA | None:
+    """The task's and the hard norms' automata conjoined, the norms' sets known apart
+    (``LDGBA.norm_sets``); None where the norms have no acceptance sets of their own
+    (prohibitions) or need an epsilon-jump. ``translate`` maps formula text to its LDGBA."""
+    from ethiplan.automata.hoa_read import conjoin  # noqa: PLC0415
+
+    norms = translate(" & ".join(f"({h})" for h in hard))
+    if norms.num_epsilon:
+        return None
+    both = conjoin(translate(task), norms, " & ".join(f"({p})" for p in (task, *hard)))
+    return both if both.norm_sets else None

@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import numbers
+from functools import lru_cache
 from typing import Any, Callable, Iterable, Mapping
 
 import gymnasium as gym
@@ -24,7 +25,7 @@ from ethiplan.automata.algorithms import accepts_lasso
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.automata.monitor import MonitorTooLarge, monitor_of, translated
 from ethiplan.errors import EthiplanError
-from ethiplan.product.product import InvalidActionError, advance_frontier
+from ethiplan.product.product import InvalidActionError, advance_frontier, task_and_norms
 
 Label = frozenset[str]
 Labeler = Callable[[Any, dict], Iterable[str]]
@@ -42,8 +43,12 @@ def norm_formula(task: str, hard: Iterable[str] = ()) -> str:
     return " & ".join(f"({p})" for p in parts) if len(parts) > 1 else parts[0]
 
 
-def compile_norms(task: str, hard: Iterable[str] = ()) -> LDGBA:
-    """The LDGBA of ``task & hard``; a formula that does not parse names its argument."""
+def compile_norms(task: str, hard: Iterable[str] = (), frontier: str = "task") -> LDGBA:
+    """The LDGBA of ``task & hard``; a formula that does not parse names its argument.
+
+    With ``frontier="task"`` and norms with acceptance sets of their own, the task and the
+    norms are conjoined so the automaton knows the norms' sets, as a spec's
+    (:func:`ethiplan.product.product.translate_spec`)."""
     from ethiplan.ltl.parse import parse_ltl  # noqa: PLC0415
 
     if not isinstance(task, str):
@@ -56,8 +61,19 @@ def compile_norms(task: str, hard: Iterable[str] = ()) -> LDGBA:
             parse_ltl(text)
         except EthiplanError as err:
             raise NormSpecError(f"NormProduct: {name} {text!r}: {err}") from None
+    if frontier not in ("task", "all"):
+        raise NormSpecError(f"NormProduct: frontier must be 'task' or 'all', got {frontier!r}")
     # Cached: the copies of one wrapper in a vector env share the automaton.
+    if hard and frontier == "task":
+        both = _task_and_norms(task, hard)
+        if both is not None:
+            return both
     return translated(norm_formula(task, hard))
+
+
+@lru_cache(maxsize=32)
+def _task_and_norms(task: str, hard: tuple[str, ...]) -> LDGBA | None:
+    return task_and_norms(task, list(hard), translated)
 
 
 def _as_tuple(hard: Iterable[str] | str) -> tuple[str, ...]:
@@ -109,7 +125,8 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
     epsilon-action earns 0 and pays no step cost.
 
     ## Starting State
-    The env's ``reset`` state, with ``(q0, all acceptance sets)``.
+    The env's ``reset`` state, with ``(q0, a fresh frontier)`` (every set; every task set with
+    ``frontier="task"``).
 
     ## Episode End
     Terminated when the LDGBA enters its trap (``info["violation"] = True``: a
@@ -137,7 +154,9 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
     object with ``bind(env)`` is bound to the env first, see
     :mod:`ethiplan.wrappers.labelers`), ``task`` and ``hard`` (LTL strings in
     the spec syntax; one string or a sequence of them for ``hard``), ``soft``
-    (label -> reward), ``accept`` (``R_acc``), ``step_cost``, ``task_aware``.
+    (label -> reward), ``accept`` (``R_acc``), ``step_cost``, ``task_aware``, ``frontier``
+    (``task``: the hard norms' acceptance sets pay nothing and end each round after the
+    task's, as a spec's ``rewards { frontier task }``; ``all``: eq. (6) as written).
 
     ## Version History
     * v0: initial version.
@@ -153,10 +172,11 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         accept: float = 1.0,
         step_cost: float = 0.0,
         task_aware: bool = False,
+        frontier: str = "task",
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, labeler=labeler, task=task, hard=hard, soft=soft, accept=accept,
-            step_cost=step_cost, task_aware=task_aware)
+            step_cost=step_cost, task_aware=task_aware, frontier=frontier)
         gym.Wrapper.__init__(self, env)
         if not isinstance(env.action_space, spaces.Discrete):
             raise NormSpecError(
@@ -168,7 +188,8 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if not isinstance(name, str) or not isinstance(value, numbers.Real):
                 raise NormSpecError(
                     f"NormProduct: soft must map label names to rewards, got {name!r}: {value!r}")
-        self.ldgba = aut = compile_norms(task, hard)
+        self.ldgba = aut = compile_norms(task, hard, frontier)
+        self.norm_sets = aut.norm_sets
         self.task, self.hard = task, _as_tuple(hard)
         # Which trap entries break a hard norm: every run of the hard norms' own automaton at once.
         # Beyond MAX_SUBSETS the monitor is not built (None), and every trap entry counts as a
@@ -204,7 +225,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._eps_mask = [np.array([t in aut.epsilon[q] for t in self.eps_targets], dtype=bool)
                           for q in range(aut.num_states)]
         self.q = aut.initial
-        self.frontier = self.full
+        self.frontier = self.fresh = self.full & ~self.norm_sets
         self._obs: Any = None
         self._env_info: dict = {}
         self._labels: Label = frozenset()
@@ -292,7 +313,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.q, self.frontier = self.ldgba.initial, self.full
+        self.q, self.frontier = self.ldgba.initial, self.fresh
         self._hard_state = 0
         self._obs, self._env_info = obs, info
         # Definition 3: the start state's labels are reported, not read.
@@ -328,7 +349,8 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if letter is None:
             letter = self._letters[labels] = aut.letter_of(labels)
         q, q2 = self.q, aut.succ[self.q][letter]
-        self.frontier, pays, rnd = advance_frontier(self.frontier, aut.marks[q][letter], self.full)
+        self.frontier, pays, rnd = advance_frontier(self.frontier, aut.marks[q][letter], self.full,
+                                                           self.norm_sets)
         violation = q not in aut.trap and q2 in aut.trap
         broke = self._read_hard(labels, violation)
         self.q = q2
