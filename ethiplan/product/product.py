@@ -115,7 +115,7 @@ class Product:
     Attributes:
         pomdp: the grid POMDP.
         ldgba: the automaton.
-        num_sets: f; ``full = 2**f - 1`` is the frontier of a fresh round.
+        num_sets: f; ``full = 2**f - 1`` is every set (a fresh round's frontier is :attr:`fresh`).
         num_frontiers: ``2**f``.
         num_z: ``num_states(LDGBA) * 2**f``, the automaton-and-frontier part.
         num_physical: 4 or 8.
@@ -217,7 +217,8 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
     mask[:, :A] = True
     trap_z = np.zeros(nz, dtype=bool)
     r_acc, r_step = float(spec.rewards.accept), float(spec.rewards.step)
-    norms = ldgba.norm_sets if spec.rewards.frontier == "task" else 0
+    # With no set of the task's own the norms' sets are all there is: one frontier over them.
+    norms = ldgba.norm_sets if spec.rewards.frontier == "task" and ldgba.norm_sets != full else 0
     # Each (z, letter) pair is evaluated once; cells read it through `letter`.
     L = ldgba.num_letters
     next_zl = np.empty((nz, L), dtype=np.int64)
