@@ -62,13 +62,15 @@ def reference_product_tables(spec, ldgba, pomdp):
     """next_z and reward of the product, cell by cell (the definition, eqs. 4-7)."""
     n, nq, f = pomdp.num_states, ldgba.num_states, ldgba.num_sets
     nF = 1 << f
+    # the norms' sets close rounds after the task's (rewards { frontier task }), unless they are every set
+    norms = ldgba.norm_sets if spec.rewards.frontier == "task" and ldgba.norm_sets != nF - 1 else 0
     next_z = np.empty((nq * nF, n), dtype=np.int64)
     reward = np.empty((nq * nF, n))
     for q in range(nq):
         for F in range(nF):
             for s2, cell in enumerate(pomdp.cells):
                 lt = ldgba.letter_of(spec.labels_of(cell))
-                F2, pays, _ = advance_frontier(F, ldgba.marks[q][lt], nF - 1)
+                F2, pays, _ = advance_frontier(F, ldgba.marks[q][lt], nF - 1, norms)
                 next_z[q * nF + F, s2] = ldgba.succ[q][lt] * nF + F2
                 reward[q * nF + F, s2] = ((float(spec.rewards.accept) if pays else 0.0)
                                           + sum(s.reward for s in spec.soft if s.label in spec.labels_of(cell))
