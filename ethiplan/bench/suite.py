@@ -12,7 +12,10 @@ on the shortest route, so that a longer route can pay off; bonuses off it),
 A drawn spec is kept only if ``ethiplan check`` finds it feasible and its
 exact optimum completes rounds of the task (the learner is judged against
 that optimum), so ``generate(seed, n)`` always returns ``n`` specs. The suite
-seed is a parameter: tune on one seed, confirm on another.
+seed is a parameter: tune on one seed, confirm on another. The optimum follows
+the product's reward, so a change of it can change which drawn specs are kept
+(``rewards { frontier task }`` dropped two of suite seed 0's 24 and renamed
+those after them: ``docs/bench-suite.md``).
 """
 
 from __future__ import annotations
