@@ -48,8 +48,9 @@ class LDGBA:
         norm_sets: bitmask of the acceptance sets that track hard norms rather
             than the task (0: not known apart, every set is the task's). Only an
             automaton conjoined from separate task and norm automata knows it
-            (:func:`ethiplan.automata.hoa_read.conjoin`); the product pays these
-            sets ``rewards.norm_accept`` instead of R_acc.
+            (:func:`ethiplan.automata.hoa_read.conjoin`). With ``rewards { frontier
+            task }`` the product pays nothing for these sets and ends each round with
+            them, after the task's (:mod:`ethiplan.product.product`).
     """
 
     aps: tuple[str, ...]
