@@ -105,6 +105,9 @@ def triggered_obligations(spec: Spec, analysis: Analysis, product: Product) -> l
     optimal = analysis.optimal
     if not analysis.feasible or optimal is None or optimal.cycle is None:
         return []
+    if product.fresh != product.full:
+        # The norms' sets close rounds after the task's (frontier task): owing pays nothing, no model check needed.
+        return []
     out = []
     for norm in spec.hard:
         trigger = obligation_trigger(norm.text)
