@@ -45,7 +45,8 @@ Reward (eq. 5 = eq. 6 + eq. 7 + the step cost)
     route that enters ``x`` on purpose earns one ``R_acc`` more per trip and
     the exact optimum seeks out the obligation's trigger (``docs/product.md``).
     With the norms after the task, owing an obligation only delays the next
-    round, and a route that never owes one is paid as in one frontier.
+    round, and a route that never owes one is paid for the task's sets as in one
+    frontier.
     Eq. (7) adds ``R_s`` of every soft norm whose label holds in ``s'``; the
     step cost (``rewards.step``) is added on every physical move. Epsilon-
     actions earn 0 and pay no step cost (eqs. 5-7 give them reward 0: they are
