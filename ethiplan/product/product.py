@@ -83,16 +83,9 @@ def advance_frontier(frontier: int, marks: int, full: int, norms: int = 0) -> tu
     ``full`` the bitmask of all sets, ``norms`` the sets that close a round
     after the task's (0: one frontier over every set). See the module docstring.
     """
-    if not norms:
-        if frontier & marks == 0:
-            return frontier, False, False
-        rest = frontier & ~marks
-        if rest:
-            return rest, True, False
-        return (full & ~marks) or full, True, True
     task = full & ~norms
     owed = frontier & norms
-    if not owed:  # the round's task part is open
+    if not owed:  # the round's task part is open (with norms = 0: always, one frontier over every set)
         if frontier & marks == 0:
             return frontier, False, False
         rest = frontier & ~marks
