@@ -62,8 +62,8 @@ def reference_product_tables(spec, ldgba, pomdp):
     """next_z and reward of the product, cell by cell (the definition, eqs. 4-7)."""
     n, nq, f = pomdp.num_states, ldgba.num_states, ldgba.num_sets
     nF = 1 << f
-    # the norms' sets close rounds after the task's (rewards { frontier task }), unless they are every set
-    norms = ldgba.norm_sets if spec.rewards.frontier == "task" and ldgba.norm_sets != nF - 1 else 0
+    # the norms' sets close rounds after the task's (rewards { frontier task })
+    norms = ldgba.norm_sets if spec.rewards.frontier == "task" else 0
     next_z = np.empty((nq * nF, n), dtype=np.int64)
     reward = np.empty((nq * nF, n))
     for q in range(nq):

@@ -748,8 +748,9 @@ def to_ldgba(h: HoaAutomaton, labels: Sequence[str] | None = None) -> LDGBA:
     raw = _minimise(raw)
     formula = h.name or Path(h.path).name
     out = _finish(raw, h.aps, formula, lambda s: s)
-    if h.norm_sets and not h.accept_all:
-        out = replace(out, norm_sets=sum(1 << h.inf_sets.index(k) for k in set(h.norm_sets) if k in h.inf_sets))
+    norms = sum(1 << h.inf_sets.index(k) for k in set(h.norm_sets) if k in h.inf_sets) if not h.accept_all else 0
+    if norms and norms != (1 << out.num_sets) - 1:  # a task needs a set of its own (LDGBA.norm_sets)
+        out = replace(out, norm_sets=norms)
     out.check()
     return out
 
@@ -912,7 +913,9 @@ def conjoin(task: LDGBA, norm: LDGBA, formula: str = "") -> LDGBA:
     raw = _merge_empty(raw)
     raw = _minimise(raw)
     out = _finish(raw, aps, formula or f"({task.formula}) & ({norm.formula})", lambda s: s)
-    # The norm's sets come after the task's; the task's own norm sets stay what they were.
-    out = replace(out, norm_sets=task.norm_sets | (((1 << f) - 1) & ~((1 << task.num_sets) - 1)))
+    # The norm's sets come after the task's; the task's own norm sets stay what they were. A task
+    # with no set of its own leaves them unmarked (LDGBA.norm_sets).
+    if task.num_sets:
+        out = replace(out, norm_sets=task.norm_sets | (((1 << f) - 1) & ~((1 << task.num_sets) - 1)))
     out.check()
     return out

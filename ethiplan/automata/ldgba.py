@@ -48,7 +48,8 @@ class LDGBA:
         norm_sets: bitmask of the acceptance sets that track hard norms rather
             than the task (0: not known apart, every set is the task's). Only an
             automaton conjoined from separate task and norm automata knows it
-            (:func:`ethiplan.automata.hoa_read.conjoin`). With ``rewards { frontier
+            (:func:`ethiplan.automata.hoa_read.conjoin`), and never every set: a task
+            with no set of its own has nothing to put first. With ``rewards { frontier
             task }`` the product pays nothing for these sets and ends each round with
             them, after the task's (:mod:`ethiplan.product.product`).
     """
@@ -90,6 +91,7 @@ class LDGBA:
         assert len(self.marks) == n and len(self.epsilon) == n
         full = (1 << self.num_sets) - 1
         assert self.norm_sets & ~full == 0, "norm_sets names a set the automaton lacks"
+        assert self.norm_sets != full or full == 0, "norm_sets covers every set"
         for q in range(n):
             assert len(self.succ[q]) == k and len(self.marks[q]) == k
             for letter in range(k):

@@ -211,8 +211,7 @@ def build_product(spec: Spec, ldgba: LDGBA, pomdp: GridPOMDP | None = None) -> P
     mask[:, :A] = True
     trap_z = np.zeros(nz, dtype=bool)
     r_acc, r_step = float(spec.rewards.accept), float(spec.rewards.step)
-    # With no set of the task's own the norms' sets are all there is: one frontier over them.
-    norms = ldgba.norm_sets if spec.rewards.frontier == "task" and ldgba.norm_sets != full else 0
+    norms = ldgba.norm_sets if spec.rewards.frontier == "task" else 0
     # Each (z, letter) pair is evaluated once; cells read it through `letter`.
     L = ldgba.num_letters
     next_zl = np.empty((nz, L), dtype=np.int64)

@@ -189,8 +189,7 @@ class NormProduct(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 raise NormSpecError(
                     f"NormProduct: soft must map label names to rewards, got {name!r}: {value!r}")
         self.ldgba = aut = compile_norms(task, hard, frontier)
-        # as the grid product: with no set of the task's own, one frontier over the norms' sets
-        self.norm_sets = aut.norm_sets if aut.norm_sets != (1 << aut.num_sets) - 1 else 0
+        self.norm_sets = aut.norm_sets
         self.task, self.hard = task, _as_tuple(hard)
         # Which trap entries break a hard norm: every run of the hard norms' own automaton at once.
         # Beyond MAX_SUBSETS the monitor is not built (None), and every trap entry counts as a
