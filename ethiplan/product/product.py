@@ -284,20 +284,21 @@ def translate_spec(spec: Spec) -> LDGBA:
         return spec_automaton(spec)
     translate = translator()
     if spec.hard and spec.rewards.frontier == "task":
-        both = task_and_norms(spec.task.text, [h.text for h in spec.hard], translate)
+        both = task_and_norms(spec.task.text, spec.hard_text(), spec.formula_text(), translate)
         if both is not None:
             return both
     return translate(spec.formula_text())
 
 
-def task_and_norms(task: str, hard: list[str], translate) -> LDGBA | None:
-    """The task's and the hard norms' automata conjoined, the norms' sets known apart
-    (``LDGBA.norm_sets``); None where the norms have no acceptance sets of their own
-    (prohibitions) or need an epsilon-jump. ``translate`` maps formula text to its LDGBA."""
+def task_and_norms(task: str, norms: str, formula: str, translate) -> LDGBA | None:
+    """The automata of the task and of the hard norms' conjunction ``norms`` conjoined (named
+    ``formula``, the whole), the norms' sets known apart (``LDGBA.norm_sets``); None where the
+    norms have no acceptance sets of their own (prohibitions) or need an epsilon-jump.
+    ``translate`` maps formula text to its LDGBA."""
     from ethiplan.automata.hoa_read import conjoin  # noqa: PLC0415
 
-    norms = translate(" & ".join(f"({h})" for h in hard))
-    if norms.num_epsilon:
+    norm_ldgba = translate(norms)
+    if norm_ldgba.num_epsilon:
         return None
-    both = conjoin(translate(task), norms, " & ".join(f"({p})" for p in (task, *hard)))
+    both = conjoin(translate(task), norm_ldgba, formula)
     return both if both.norm_sets else None

@@ -73,7 +73,8 @@ def compile_norms(task: str, hard: Iterable[str] = (), frontier: str = "task") -
 
 @lru_cache(maxsize=32)
 def _task_and_norms(task: str, hard: tuple[str, ...]) -> LDGBA | None:
-    return task_and_norms(task, list(hard), translated)
+    # the norms' text as the hard-norm monitor's, so both read one cached automaton
+    return task_and_norms(task, norm_formula(hard[0], hard[1:]), norm_formula(task, hard), translated)
 
 
 def _as_tuple(hard: Iterable[str] | str) -> tuple[str, ...]:
