@@ -147,6 +147,10 @@ class Observation:
     neighbours: Literal[4, 8] = 4
 
 
+FRONTIERS = ("task", "all")
+"""The values of ``rewards { frontier ... }`` (:class:`Rewards`)."""
+
+
 @dataclass(frozen=True)
 class Rewards:
     """``rewards { accept R; step C; frontier task|all }``: R_acc of eq. (6), the action cost, and

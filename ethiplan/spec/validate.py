@@ -18,6 +18,7 @@ from typing import Any
 from ethiplan.errors import LtlSyntaxError, SourceLocation, SpecError
 from ethiplan.spec import options as training_options
 from ethiplan.spec.model import (
+    FRONTIERS,
     Cell,
     Grid,
     LabelDef,
@@ -36,7 +37,6 @@ _CELL = re.compile(r"[.#]|[A-Za-z0-9_]+")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 REWARD_KEYS = {"accept": "R_acc of eq. (6)", "step": "the cost of every action",
                "frontier": "task or all: which acceptance sets earn R_acc"}
-FRONTIERS = ("task", "all")
 
 # A missing section's error says what a minimal one looks like.
 _MISSING_HINTS = {

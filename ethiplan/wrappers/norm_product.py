@@ -26,6 +26,7 @@ from ethiplan.automata.ldgba import LDGBA
 from ethiplan.automata.monitor import MonitorTooLarge, monitor_of, translated
 from ethiplan.errors import EthiplanError
 from ethiplan.product.product import InvalidActionError, advance_frontier, task_and_norms
+from ethiplan.spec.model import FRONTIERS
 
 Label = frozenset[str]
 Labeler = Callable[[Any, dict], Iterable[str]]
@@ -61,7 +62,7 @@ def compile_norms(task: str, hard: Iterable[str] = (), frontier: str = "task") -
             parse_ltl(text)
         except EthiplanError as err:
             raise NormSpecError(f"NormProduct: {name} {text!r}: {err}") from None
-    if frontier not in ("task", "all"):
+    if frontier not in FRONTIERS:
         raise NormSpecError(f"NormProduct: frontier must be 'task' or 'all', got {frontier!r}")
     # Cached: the copies of one wrapper in a vector env share the automaton.
     if hard and frontier == "task":
