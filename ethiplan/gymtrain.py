@@ -96,9 +96,6 @@ def train_env(make_env: Callable[[], Any], options: TrainingOptions | Mapping[st
     if cfg.teacher:
         raise ConfigError("train_env: the teacher option needs a spec's exact optimum (ethiplan train --teacher); "
                           "a wrapped env has no model to compute it from")
-    if cfg.advantage_learning > 0:
-        raise ConfigError("train_env: the advantage_learning option needs a spec's product (its action masks); "
-                          "a wrapped env's replay has none of the states it samples")
     evaluation = EnvEvalCallback(make_env, cfg, satisfaction=satisfaction, consecutive=consecutive)
     source = vector_source(make_env, int(cfg.num_envs), int(cfg.seed))
     described = describe_env(source.env.envs[0])

@@ -178,6 +178,31 @@ def test_replay_ring_overwrites_oldest() -> None:
     assert set(b.ret.astype(int).tolist()) == {6, 7, 8, 9}
 
 
+def test_replay_keeps_each_steps_start_mask_and_rebuilds_it_for_an_older_checkpoint() -> None:
+    # Step t of copy e: valid actions {t % 3, e}; the next state's are step t+1's; copy 1's episode ends
+    # after step 3, so its step 4 starts a new episode.
+    T, N, A = 6, 2, 3
+    start = lambda t: np.array([[a in (t % 3, e) for a in range(A)] for e in range(N)])  # noqa: E731
+    r = Replay(T * N, N, p=1, k=1, num_actions=A)
+    for t in range(9):
+        ended = np.array([False, t == 3])
+        nxt = start(t + 1)
+        r.add(np.array([[t]] * N), np.zeros((N, 1)), np.zeros(N), np.arange(N), np.zeros(N), np.zeros(N, bool),
+              ended, np.array([[t + 1]] * N), np.zeros((N, 1)), np.zeros(N), nxt, mask=start(t))
+    b = r.sample(200, np.random.default_rng(0), n_step=1, gamma=0.9)
+    want = np.stack([start(int(t))[int(e)] for t, e in zip(b.obs[:, 0], b.action)])
+    assert (b.mask == want).all()
+    # A checkpoint written before the ring kept masks: each step's start mask is the previous step's
+    # next mask, except after an episode end and for the oldest step held (every action then).
+    state = {k: v for k, v in r.state_dict().items() if k != "mask"}
+    old = Replay(T * N, N, p=1, k=1, num_actions=A)
+    old.load_state_dict(state)
+    for t in range(9 - T, 9):
+        for e in range(N):
+            known = t > 9 - T and not (e == 1 and t == 4)
+            assert (old.mask[t % T, e] == (start(t)[e] if known else np.ones(A, bool))).all()
+
+
 # -- targets ----------------------------------------------------------------
 
 

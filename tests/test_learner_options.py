@@ -196,7 +196,9 @@ def test_advantage_learning_lowers_each_target_by_alpha_times_its_actions_gap() 
     _, y = t.targets(b)
     with torch.no_grad():
         q = t.q_values(t.target, b.obs, b.labels, b.z)
+    # On a spec's product the valid actions are a function of the automaton part: an oracle for the replay's.
     mask = torch.from_numpy(t.product.mask[b.z.astype(np.int64)])
+    assert (b.mask == mask.numpy()).all()
     gap = masked(q, mask).max(dim=1).values - q.gather(1, action.unsqueeze(1)).squeeze(1)
     assert (gap >= 0).all() and (gap > 0).any()
     assert torch.allclose(y_al, y - 0.5 * gap, atol=1e-6)

@@ -146,8 +146,13 @@ def test_the_env_must_follow_the_contract():
         ethiplan.train_env(make_corridor, {"shield": True})
     with pytest.raises(ethiplan.errors.ConfigError, match="teacher option needs a spec"):
         ethiplan.train_env(make_corridor, {"teacher": True})
-    with pytest.raises(ethiplan.errors.ConfigError, match="advantage_learning option needs a spec"):
-        ethiplan.train_env(make_corridor, {"advantage_learning": 0.5})
+
+
+def test_advantage_learning_trains_on_a_wrapped_env_with_the_replayed_masks():
+    # The target's max over valid actions at the sampled state reads the mask the replay kept.
+    res = ethiplan.train_env(make_corridor, {**SMALL, "seed": 2, "advantage_learning": 0.5, "max_env_steps": 1200,
+                                             "eval_every": 0})
+    assert res.env_steps >= 1200 and res.policy is not None
 
 
 def test_load_env_policy_refuses_other_folders_and_envs(tmp_path):

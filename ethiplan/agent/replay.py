@@ -15,6 +15,9 @@ one (the time limit) from its stored final window. On the grid every
 termination is the trap; a wrapped env also terminates where the run ends
 satisfied (a goal), so there the trap steps are stored apart (``trap_flags``). Everything is vectorised over the batch.
 
+Each step also keeps the valid actions at its start (``Batch.mask``): an
+advantage-learning target needs the best valid action of the sampled state.
+
 With ``returns`` the ring also keeps each step's task reward and, once its
 episode has ended (:meth:`Replay.close_episodes`), the discounted return the
 episode earned from that step on: the lower bound of a self-imitation term
@@ -44,6 +47,8 @@ class Batch:
     next_labels: np.ndarray
     next_z: np.ndarray
     next_mask: np.ndarray
+    mask: np.ndarray | None = None
+    """the valid actions at the sampled steps' own states"""
     earned: np.ndarray | None = None
     """the discounted task return the episode earned from the sampled step (-inf: not ended yet); ``returns`` only"""
 
@@ -69,7 +74,7 @@ class Replay:
     """
 
     FIELDS = ("obs", "labels", "z", "action", "reward", "terminated", "ended",
-              "next_obs", "next_labels", "next_z", "next_mask")
+              "next_obs", "next_labels", "next_z", "next_mask", "mask")
 
     def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int, *,
                  obs_shape: tuple[int, ...] = (), obs_dtype=np.int16, label_dtype=np.int16, z_dtype=np.int16,
@@ -88,6 +93,7 @@ class Replay:
         self.next_labels = np.zeros((T, N, k), dtype=label_dtype)
         self.next_z = np.zeros((T, N), dtype=z_dtype)
         self.next_mask = np.zeros((T, N, num_actions), dtype=bool)
+        self.mask = np.ones((T, N, num_actions), dtype=bool)
         # Without trap flags every termination is the trap: one array serves both.
         self.trapped = np.zeros((T, N), dtype=bool) if trap_flags else self.terminated
         self.fields = self.FIELDS + (("trapped",) if trap_flags else ())
@@ -104,9 +110,10 @@ class Replay:
         return min(self.written, self.T) * self.num_envs
 
     def add(self, obs, labels, z, action, reward, terminated, ended, next_obs, next_labels, next_z, next_mask,
-            trapped=None, task_reward=None) -> None:
+            trapped=None, task_reward=None, mask=None) -> None:
         """Store one step of every copy (arrays with first axis N); ``trapped`` with ``trap_flags`` only,
-        ``task_reward`` (the reward without any exploration bonus) with ``returns`` only."""
+        ``task_reward`` (the reward without any exploration bonus) with ``returns`` only; ``mask`` the
+        valid actions at the step's start (every action when not given)."""
         i = self.written % self.T
         if self.earned is not None:
             self.task_reward[i] = reward if task_reward is None else task_reward
@@ -125,6 +132,7 @@ class Replay:
         self.next_labels[i] = next_labels
         self.next_z[i] = next_z
         self.next_mask[i] = next_mask
+        self.mask[i] = True if mask is None else mask
         self.written += 1
 
     def close_episodes(self, cols: np.ndarray, starts: np.ndarray, tail: np.ndarray, gamma: float) -> None:
@@ -195,6 +203,7 @@ class Replay:
             next_labels=self.next_labels[last, e],
             next_z=self.next_z[last, e],
             next_mask=self.next_mask[last, e],
+            mask=self.mask[first, e],
             earned=None if self.earned is None else self.earned[first, e],
         )
 
@@ -209,9 +218,26 @@ class Replay:
             if name in ("task_reward", "earned") and name not in state:
                 # A checkpoint of a run without returns: the held episodes' returns stay unknown.
                 continue
+            if name == "mask" and name not in state:
+                continue  # an older checkpoint: rebuilt below from the steps before
+
             target = getattr(self, name)
             src = np.asarray(state[name])
             if src.shape != target.shape:
                 raise ValueError(f"replay field {name}: shape {src.shape}, expected {target.shape}")
             target[...] = src
         self.written = int(state["written"])
+        if "mask" not in state:
+            self.mask[...] = self._masks_from_previous_steps()
+
+    def _masks_from_previous_steps(self) -> np.ndarray:
+        """Each held step's start mask as its column's previous step left it (every action after an
+        episode end, and for the oldest step held)."""
+        T, N = self.T, self.num_envs
+        mask = np.ones_like(self.next_mask)
+        held = min(self.written, T)
+        for t in range(self.written - held + 1, self.written):
+            i, prev = t % T, (t - 1) % T
+            cont = ~self.ended[prev]
+            mask[i, cont] = self.next_mask[prev, cont]
+        return mask

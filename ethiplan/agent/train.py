@@ -191,9 +191,6 @@ class Trainer:
             from ethiplan.agent.starts import PrefixStarts
 
             self.prefixes = PrefixStarts(self.product, config.label_history) or None
-        if config.advantage_learning > 0 and self.product is None:
-            raise SourceError("advantage_learning: on a wrapped Gymnasium env the replay has no action masks of "
-                              "the states it samples")
         self.teacher = None
         if config.teacher:
             if self.product is None:
@@ -364,7 +361,8 @@ class Trainer:
         if self.teacher is not None:
             replayed = replayed + self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
-                        next_obs, next_labels, next_z, next_mask, trapped=trapped, task_reward=reward)
+                        next_obs, next_labels, next_z, next_mask, trapped=trapped, task_reward=reward,
+                        mask=self.mask)
         if self.replay.earned is not None and ended.any():
             self._close_episodes(ended, terminated, trapped)
         self.env_steps += cfg.num_envs
@@ -463,15 +461,11 @@ class Trainer:
                 # Advantage learning (Bellemare et al. 2016): y - alpha (V_t(s) - Q_t(s, a)) widens the
                 # gap between the best action and the others by about 1 / (1 - alpha), and keeps the
                 # best action; with long routes and a small step cost that gap is below the net's error.
-                now_mask = torch.from_numpy(self._now_mask(b.z)).to(self.device)
+                now_mask = torch.from_numpy(b.mask).to(self.device)
                 v_now = masked(q_now_target, now_mask).max(dim=1).values
                 q_taken = q_now_target.gather(1, action.unsqueeze(1)).squeeze(1)
                 y = y - alpha * (v_now - q_taken)
         return action, y
-
-    def _now_mask(self, z: np.ndarray) -> np.ndarray:
-        """The valid actions at the batch's own states: on a spec's product, a function of the automaton part."""
-        return self.product.mask[np.asarray(z, dtype=np.int64)]
 
     def update(self) -> float:
         """One gradient step on a batch of M (Algorithm 1, lines 15-17)."""
