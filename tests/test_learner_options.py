@@ -202,6 +202,12 @@ def test_advantage_learning_lowers_each_target_by_alpha_times_its_actions_gap() 
     gap = masked(q, mask).max(dim=1).values - q.gather(1, action.unsqueeze(1)).squeeze(1)
     assert (gap >= 0).all() and (gap > 0).any()
     assert torch.allclose(y_al, y - 0.5 * gap, atol=1e-6)
+    # advantage_from_clean: plain targets until an evaluation was clean, the same gap term after.
+    t.cfg = dataclasses.replace(cfg, advantage_from_clean=True)
+    t.found_clean_policy = False
+    assert torch.equal(t.targets(b)[1], y)
+    t.found_clean_policy = True
+    assert torch.allclose(t.targets(b)[1], y_al, atol=1e-6)
 
 
 # -- self-imitation -----------------------------------------------------------------

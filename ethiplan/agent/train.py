@@ -437,6 +437,8 @@ class Trainer:
         (:meth:`update` gets it from the same forward pass as Q_e at the batch's states).
         """
         alpha = float(self.cfg.advantage_learning)
+        if self.cfg.advantage_from_clean and not self.found_clean_policy:
+            alpha = 0.0  # the gap term waits for a policy that does the task, as self-imitation does
         with torch.no_grad():
             next_mask = torch.from_numpy(b.next_mask).to(self.device)
             if alpha > 0:

@@ -133,6 +133,9 @@ class TrainingOptions:
     advantage_learning: float = option(
         0.0, "advantage learning alpha: the target subtracts alpha (max_b Q_t(s, b) - Q_t(s, a)), which widens the "
              "gap between the best action and the others (0: plain DQN targets)", low=0.0, high=0.99)
+    advantage_from_clean: bool = option(
+        False, "advantage learning only from the first clean evaluation on (as the self-imitation term); before, "
+               "plain targets")
     self_imitation: float = option(
         1.0, "weight of a self-imitation term from the first clean evaluation on: Q(s, a) is pushed up to the "
              "discounted task return the run's own episode earned from (s, a) where it exceeds it (Oh et al. 2018; "
