@@ -220,7 +220,6 @@ class Replay:
                 continue
             if name == "mask" and name not in state:
                 continue  # an older checkpoint: rebuilt below from the steps before
-
             target = getattr(self, name)
             src = np.asarray(state[name])
             if src.shape != target.shape:
