@@ -64,10 +64,11 @@ def guarded():
 
 
 def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_name: str = "spec.eth",
-              coordinates: int = 0):
+              coordinates: int = 0, moves: bool = False):
     """A run folder as `ethiplan train` writes it (spec, config, an untrained policy); returns the product.
 
-    ``coordinates``: the ``obs_coordinates`` octaves of the policy's network (0: none).
+    ``coordinates``: the ``obs_coordinates`` octaves of the policy's network (0: none);
+    ``moves``: its observation window folds in the moves (``action_inputs``).
     """
     import torch
 
@@ -88,7 +89,8 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
                          fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers,
                          automaton_states=product.ldgba.num_states if aware else 0,
                          acceptance_sets=product.num_sets if aware else 0,
-                         coordinate_features=0 if table is None else table.shape[1])
+                         coordinate_features=0 if table is None else table.shape[1],
+                         move_slots=product.num_actions + 1 if moves else 0)
     torch.save({"net": build_network(shape, seed, table).state_dict(), "shape": shape.as_dict()},
                folder / "policy.pt")
     return product

@@ -349,3 +349,73 @@ def test_the_trainer_feeds_each_cells_coordinates_and_its_policy_keeps_them(tmp_
         assert torch.equal(net(obs, labels), t.net(obs, labels))
     off = Trainer(spec, resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2}))
     assert off.shape.coordinate_features == 0 and not hasattr(off.net, "cell_coordinates")
+
+
+# -- the moves as inputs (action_inputs) -----------------------------------
+
+
+def test_histories_with_moves_fold_each_observations_action_in() -> None:
+    h = Histories(2, p=3, k=2, num_cells=9, moves=True)
+    h.reset(np.array([4, 5]))
+    assert h.obs.tolist() == [[9, 9, 4], [9, 9, 5]]  # the first observation has no move before it
+    h.obs, h.labels = h.advance(np.array([1, 2]), np.array([1, 0]), np.array([False, True]), np.array([3, 6]))
+    # cell + 10 * (action + 1); the epsilon-action (copy 1) adds no observation
+    assert h.obs.tolist() == [[9, 4, 1 + 10 * 4], [9, 9, 5]]
+    from ethiplan.agent.history import observed_cells
+
+    assert observed_cells(h.obs, 9).tolist() == [[9, 4, 1], [9, 9, 5]]
+    h.restart(np.array([0]), np.array([7, 0]))
+    assert h.obs.tolist() == [[9, 9, 7], [9, 9, 5]]
+    with pytest.raises(ValueError, match="actions"):
+        h.advance(np.array([1, 2]), np.array([1, 0]), np.array([False, False]))
+    with pytest.raises(ValueError, match="vector"):
+        Histories(2, p=3, k=2, num_cells=0, features=4, moves=True)
+
+
+def test_a_move_adds_its_learnt_row_to_the_cells_embedding_row() -> None:
+    """Q with moves is Q of the plain network whose embedding rows add the move's row (an exact rewrite)."""
+    with_moves = build_network(shape(move_slots=6), seed=4)
+    cells = torch.tensor([[10, 10, 2, 3, 4], [0, 9, 9, 1, 10]])
+    labels = torch.tensor([[0, 0, 1], [0, 2, 6]])
+    for slot in range(6):
+        plain = build_network(shape(), seed=4)
+        state = {k: v for k, v in with_moves.state_dict().items() if k != "obs_moves.weight"}
+        with torch.no_grad():
+            state["obs_gates.weight"] = state["obs_gates.weight"] + with_moves.obs_moves.weight[slot]
+        plain.load_state_dict(state)
+        assert torch.allclose(with_moves(cells + 11 * slot, labels), plain(cells, labels), atol=1e-6)
+    # the moves matter: the same cells after other moves give other values
+    assert not torch.allclose(with_moves(cells + 11, labels), with_moves(cells + 22, labels))
+
+
+def test_the_trainer_folds_each_steps_action_into_its_window_and_its_policy_keeps_it(tmp_path) -> None:
+    from ethiplan.agent.checkpoint import load_policy
+    from ethiplan.agent.policy import NetworkPolicy
+    from ethiplan.agent.sources import SourceError
+    from ethiplan.agent.train import Trainer
+
+    spec = corridor()
+    t = Trainer(spec, resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2,
+                                                    "action_inputs": True, "learning_starts": 50}))
+    C = t.product.num_cells
+    assert t.shape.move_slots == t.product.num_actions + 1
+    taken = []
+    act = t.act
+    t.act = lambda: taken.append(act()) or taken[-1]
+    checked = 0
+    for _ in range(60):
+        before = t.hist.obs.copy()
+        t.step()
+        # the replay's newest step: its end window's newest entry is the cell reached after the action taken
+        i = (t.replay.written - 1) % t.replay.T
+        end, action = t.replay.next_obs[i], taken[-1]
+        moved = action < t.product.num_physical
+        assert (end[moved, -1] // (C + 1) == action[moved] + 1).all()
+        assert (end[~moved] == before[~moved]).all()
+        checked += moved.sum()
+    assert checked > 100
+    torch.save(t.policy_state(), tmp_path / "policy.pt")
+    net, loaded = load_policy(tmp_path / "policy.pt")
+    assert loaded == t.shape and NetworkPolicy(net, loaded).moves
+    off = Trainer(spec, resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2}))
+    assert off.shape.move_slots == 0 and not off.hist.moves

@@ -21,18 +21,20 @@ from tests.agent_fixtures import GUARDED, write_run  # noqa: E402
 JUMPY = GUARDED.replace("task G F (a & F b)", "task F G b | G F a")
 
 
-def make_run(folder: Path, text: str, aware: bool, coordinates: int = 0) -> tuple[Path, object]:
-    return folder, write_run(folder, text, aware=aware, seed=3, spec_name="x.eth", coordinates=coordinates)
+def make_run(folder: Path, text: str, aware: bool, coordinates: int = 0, moves: bool = False) -> tuple[Path, object]:
+    return folder, write_run(folder, text, aware=aware, seed=3, spec_name="x.eth", coordinates=coordinates,
+                             moves=moves)
 
 
-@pytest.mark.parametrize("aware, coordinates", [(False, 0), (True, 0), (False, 3)],
-                         ids=["task-unaware", "automaton-aware", "cell-coordinates"])
-def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coordinates: int) -> None:
+@pytest.mark.parametrize("aware, coordinates, moves", [(False, 0, False), (True, 0, False), (False, 3, False),
+                                                       (False, 3, True)],
+                         ids=["task-unaware", "automaton-aware", "cell-coordinates", "action-inputs"])
+def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coordinates: int, moves: bool) -> None:
     import onnxruntime as ort
 
     from ethiplan.agent.checkpoint import load_policy
 
-    run, product = make_run(tmp_path / "run", JUMPY, aware, coordinates)
+    run, product = make_run(tmp_path / "run", JUMPY, aware, coordinates, moves)
     assert product.num_actions > product.num_physical  # an epsilon-action to mask
     out = tmp_path / "policy.onnx"
     res = CliRunner().invoke(app, ["export", str(run), "--onnx", str(out)])
@@ -42,7 +44,7 @@ def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coo
     assert shape.coordinate_features == (10 if coordinates else 0)
     n = 1000
     rng = np.random.default_rng(0)
-    obs = rng.integers(0, shape.num_cells + 1, (n, shape.obs_history))
+    obs = rng.integers(0, (shape.num_cells + 1) * max(1, shape.move_slots), (n, shape.obs_history))
     labels = rng.integers(0, 1 << shape.num_label_bits, (n, shape.label_history))
     z = rng.integers(0, product.num_z, n)
     mask = product.mask[z]
@@ -67,6 +69,9 @@ def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coo
     assert info["labels"] == ["a", "b", "c"] and info["cell_padding"] == product.num_cells
     assert len(info["cells"]) == product.num_cells and info["automaton_aware"] is aware
     assert set(info["inputs"]) == set(feeds)
+    assert ("move_encoding" in info) is moves
+    if moves:
+        assert info["move_encoding"]["slots"] == product.num_cells + 1
 
 
 def test_export_errors(tmp_path: Path) -> None:

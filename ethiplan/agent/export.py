@@ -8,7 +8,10 @@ input              dtype      shape       meaning
 =================  =========  ==========  ==========================================
 ``obs_window``     int64      (B, p)      observed cells, oldest first (cell index
                                           order below); ``num_cells`` pads the
-                                          positions before the first observation
+                                          positions before the first observation;
+                                          with ``move_encoding`` each entry is
+                                          ``cell + slots * (action + 1)``, the action
+                                          that led to it (the first observation: none)
 ``label_window``   int64      (B, k)      label codes, oldest first (bit i =
                                           ``labels[i]``); 0 pads
 ``q``              int64      (B,)        the LDGBA state (automaton-aware runs only)
@@ -114,6 +117,15 @@ def encoding(spec, product, shape, gamma: float | None = None) -> dict:
         "epsilon_targets": list(product.eps_targets),
         "automaton_aware": shape.aware,
     }
+    if shape.move_slots:
+        out["move_encoding"] = {
+            "slots": product.num_cells + 1,
+            "rule": "an observed cell enters obs_window as cell + slots * (action + 1), action the index of the "
+                    "move that led to it; the episode's first observation enters as its cell, padding as "
+                    "cell_padding; an epsilon-action adds no entry",
+        }
+        out["inputs"]["obs_window"]["meaning"] = ("the last p observed cells, each with the move that led to it "
+                                                  "(move_encoding), oldest first; an epsilon-action adds none")
     if gamma is not None:
         out["gamma"] = gamma
     if shape.aware:

@@ -6,6 +6,11 @@
   ``Box``, :mod:`ethiplan.agent.sources`) the window is ``(N, p, features)``
   and the padding is the zero vector. An epsilon-action yields no observation (eq. 8),
   so it leaves the window as it is.
+* With ``moves`` (the ``action_inputs`` option) each observed cell enters
+  with the move that led to it, as one integer: ``cell + (num_cells + 1) *
+  (action + 1)`` (:func:`with_moves`). An episode's first observation and the
+  padding have no move before them (slot 0), so they are the plain cell index
+  and the padding index ``num_cells``, as without moves.
 * The label window holds the last ``k`` *non-empty* label sets the agent saw,
   oldest first, as label codes (bitmasks over ``spec.label_names``); 0 is
   padding. A label set enters when the agent steps onto a labelled cell whose
@@ -59,6 +64,16 @@ def fresh_observations(first: np.ndarray, p: int, num_cells: int) -> np.ndarray:
     return window
 
 
+def with_moves(observed: np.ndarray, actions: np.ndarray, num_cells: int) -> np.ndarray:
+    """Observed cells ``(N,)`` with the actions that led to them folded in (see the module docstring)."""
+    return np.asarray(observed, dtype=np.int64) + (num_cells + 1) * (np.asarray(actions, dtype=np.int64) + 1)
+
+
+def observed_cells(window: np.ndarray, num_cells: int) -> np.ndarray:
+    """The cell indices of window entries, with or without moves folded in."""
+    return window % (num_cells + 1)
+
+
 def fresh_labels(n: int, k: int) -> np.ndarray:
     """Label windows of new episodes: all padding."""
     return np.zeros((n, k), dtype=np.int64)
@@ -67,13 +82,17 @@ def fresh_labels(n: int, k: int) -> np.ndarray:
 class Histories:
     """The observation and label windows of N environment copies.
 
-    ``features`` is the length of a vector observation (0: cell indices).
+    ``features`` is the length of a vector observation (0: cell indices);
+    ``moves`` folds each step's action into the observation it led to (cell indices only).
     Call :meth:`reset` with the first observations, then :meth:`advance` after each
     environment step; :attr:`obs` and :attr:`labels` are the network's inputs.
     """
 
-    def __init__(self, num_envs: int, p: int, k: int, num_cells: int, features: int = 0) -> None:
-        self.p, self.k, self.num_cells = p, k, num_cells
+    def __init__(self, num_envs: int, p: int, k: int, num_cells: int, features: int = 0,
+                 moves: bool = False) -> None:
+        if moves and features:
+            raise ValueError("Histories: moves fold into cell indices, not vector observations")
+        self.p, self.k, self.num_cells, self.moves = p, k, num_cells, moves
         if features:
             self.obs = np.zeros((num_envs, p, features), dtype=np.float32)
         else:
@@ -84,9 +103,15 @@ class Histories:
         self.obs = fresh_observations(observed, self.p, self.num_cells)
         self.labels = fresh_labels(observed.shape[0], self.k)
 
-    def advance(self, observed: np.ndarray, label: np.ndarray, epsilon: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def advance(self, observed: np.ndarray, label: np.ndarray, epsilon: np.ndarray,
+                actions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The windows after a step (``observed``/``label`` of the step's end, ``epsilon``
-        where it was an epsilon-action); does not change ``self``."""
+        where it was an epsilon-action, ``actions`` the step's actions: needed with ``moves``);
+        does not change ``self``."""
+        if self.moves:
+            if actions is None:
+                raise ValueError("Histories.advance: a history with moves needs the step's actions")
+            observed = with_moves(observed, actions, self.num_cells)
         obs = push_observations(self.obs, observed, ~epsilon)
         labels = push_labels(self.labels, np.where(epsilon, 0, label))
         return obs, labels

@@ -24,6 +24,13 @@ neighbours, so every cell's values are learnt on their own; the coordinates
 let the values of nearby cells start alike. They are the observation's own
 information, re-encoded: the agent sees nothing more.
 
+With ``action_inputs`` (``move_slots > 0``) each observation-window entry
+folds in the move that led to it (:func:`ethiplan.agent.history.with_moves`):
+its cell's embedding row plus a learnt row of the move (slot 0: none, the
+episode's first observation and the padding). The paper's agent sees no
+actions; with deterministic motion its moves and observations together
+locate it, where noisy observations alone do not.
+
 A wrapped env with vector observations (``Box``, :mod:`ethiplan.agent.sources`)
 replaces the embedding by a linear input layer of the same ``4 * hidden``
 gate pre-activations (``obs_features > 0``); the rest is the same network.
@@ -64,6 +71,9 @@ class NetworkShape:
     observation vector (a linear input layer)."""
     coordinate_features: int = 0
     """Length of each cell's coordinate features (:func:`coordinate_table`; 0: none)."""
+    move_slots: int = 0
+    """0: the window holds cells only; else ``num_actions + 1`` (slot 0: no move, slot ``a + 1``: action
+    ``a``; the epsilon-actions' slots stay unused, as they add no observation)."""
 
     @property
     def aware(self) -> bool:
@@ -119,6 +129,8 @@ class QNetwork(nn.Module):
             # Fixed per cell (set by the trainer, saved with the weights); the padding row is 0.
             self.register_buffer("cell_coordinates", torch.zeros(shape.num_cells + 1, shape.coordinate_features))
             self.obs_coordinates = nn.Linear(shape.coordinate_features, 4 * H, bias=False)
+        if shape.move_slots:
+            self.obs_moves = nn.Embedding(shape.move_slots, 4 * H)
         self.obs_w_hh = nn.Parameter(torch.empty(H, 4 * H))
         self.label_gates = nn.Linear(self.label_bits, 4 * HL)
         self.label_w_hh = nn.Parameter(torch.empty(HL, 4 * HL))
@@ -137,6 +149,8 @@ class QNetwork(nn.Module):
         extra = ((self.obs_gates.bias, self.shape.obs_hidden),) if self.shape.obs_features else ()
         if self.shape.coordinate_features:  # the coordinates are more inputs of the same LSTM
             extra += ((self.obs_coordinates.weight, self.shape.obs_hidden),)
+        if self.shape.move_slots:  # the move is another input of the same LSTM
+            extra += ((self.obs_moves.weight, self.shape.obs_hidden),)
         for weight, hidden in ((self.obs_gates.weight, self.shape.obs_hidden), *extra,
                                (self.obs_w_hh, self.shape.obs_hidden),
                                (self.label_gates.weight, self.shape.label_hidden),
@@ -150,6 +164,7 @@ class QNetwork(nn.Module):
 
         Args:
             obs: ``(B, p)`` observed cell indices, oldest first; ``num_cells`` is padding
+                (with ``move_slots``, each with its move folded in, :func:`~ethiplan.agent.history.with_moves`)
                 (``(B, p, obs_features)`` float vectors with ``obs_features``; 0 is padding).
             labels: ``(B, k)`` label codes (bitmasks over the spec's labels), oldest
                 first; 0 is padding (only non-empty label sets enter the history).
@@ -162,7 +177,13 @@ class QNetwork(nn.Module):
     def forward_bits(self, obs: torch.Tensor, bits: torch.Tensor, aware: torch.Tensor | None = None) -> torch.Tensor:
         """:meth:`forward` with the label codes already split into bits ``(B, k, label_bits)``
         (the ONNX export computes them without a shift, which ONNX lacks for int64)."""
+        move = None
+        if self.shape.move_slots:
+            slots = self.shape.num_cells + 1
+            move, obs = torch.div(obs, slots, rounding_mode="floor"), torch.remainder(obs, slots)
         gates = self.obs_gates(obs)
+        if move is not None:
+            gates = gates + self.obs_moves(move)
         if self.shape.coordinate_features:
             gates = gates + self.obs_coordinates(self.cell_coordinates[obs])
         h_obs = _lstm_last(gates, self.obs_w_hh, self.shape.obs_hidden)

@@ -3,7 +3,7 @@
 :class:`HistoryPolicy` owns the observation and label windows of every copy
 (:class:`~ethiplan.agent.history.Histories`) and advances them after each
 step exactly as training does: with the step's last observation and label
-(the finished episode's where a copy reset), an epsilon-action leaving the
+(the finished episode's where a copy reset) and, with moves, its action; an epsilon-action leaving the
 observation window as it is; a copy whose episode ended starts fresh windows
 from the new episode's first observation. :class:`NetworkPolicy` is the
 greedy policy of a :class:`~ethiplan.agent.network.QNetwork` over them.
@@ -32,8 +32,9 @@ class HistoryPolicy:
     """A policy of the history windows: ``choose`` picks the actions (see the module docstring)."""
 
     def __init__(self, choose: Chooser, *, obs_history: int, label_history: int, num_cells: int,
-                 num_frontiers: int, features: int = 0, reader: Reader | None = None) -> None:
+                 num_frontiers: int, features: int = 0, reader: Reader | None = None, moves: bool = False) -> None:
         self.choose = choose
+        self.moves = bool(moves)
         self.obs_history, self.label_history = int(obs_history), int(label_history)
         self.num_cells, self.num_frontiers = int(num_cells), int(num_frontiers)
         self.features = int(features)
@@ -43,7 +44,7 @@ class HistoryPolicy:
     def reset(self, obs: dict, info: dict) -> None:
         observed = self.reader.observed(obs, info)
         self.hist = Histories(len(observed), self.obs_history, self.label_history, self.num_cells,
-                              features=self.features)
+                              features=self.features, moves=self.moves)
         self.hist.reset(observed)
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
@@ -53,7 +54,8 @@ class HistoryPolicy:
     def observe(self, actions, obs: dict, info: dict, terminated: np.ndarray, truncated: np.ndarray) -> None:
         end_obs, end = step_end(obs, info)
         hist, read = self.hist, self.reader
-        hist.obs, hist.labels = hist.advance(read.observed(end_obs, end), read.label(end_obs, end), end["epsilon"])
+        hist.obs, hist.labels = hist.advance(read.observed(end_obs, end), read.label(end_obs, end), end["epsilon"],
+                                             np.asarray(actions))
         ended = terminated | truncated
         if ended.any():
             hist.restart(np.flatnonzero(ended), read.observed(obs, info))
@@ -67,7 +69,8 @@ class NetworkPolicy(HistoryPolicy):
         self.net, self.shape, self.device = net, shape, device
         super().__init__(self._greedy, obs_history=shape.obs_history, label_history=shape.label_history,
                          num_cells=shape.num_cells if num_cells is None else num_cells,
-                         num_frontiers=1 << shape.acceptance_sets, features=shape.obs_features, reader=reader)
+                         num_frontiers=1 << shape.acceptance_sets, features=shape.obs_features, reader=reader,
+                         moves=shape.move_slots > 0)
 
     def _greedy(self, obs: np.ndarray, labels: np.ndarray, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
         device = self.device

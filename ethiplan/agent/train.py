@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.explore import VisitCounts
-from ethiplan.agent.history import Histories
+from ethiplan.agent.history import Histories, observed_cells
 from ethiplan.agent.memory import with_label_history
 from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_table,
                                     greedy, masked)
@@ -144,6 +144,10 @@ class Trainer:
         if config.obs_coordinates and self.product is not None:
             coordinates = coordinate_table(self.product.pomdp.cells, spec.grid.height, spec.grid.width,
                                            config.obs_coordinates)
+        if config.action_inputs and source.obs_features:
+            raise SourceError("action_inputs: the moves fold into cell observations; this env's observations "
+                              "are vectors (append the last action to them in a wrapper instead)")
+        moves = bool(config.action_inputs)
         nF = source.num_frontiers
         self.num_frontiers = nF
         self.shape = NetworkShape(
@@ -160,6 +164,7 @@ class Trainer:
             acceptance_sets=source.acceptance_sets if config.automaton_aware else 0,
             obs_features=source.obs_features,
             coordinate_features=0 if coordinates is None else int(coordinates.shape[1]),
+            move_slots=source.num_actions + 1 if moves else 0,
         )
         self.net = build_network(self.shape, seed, coordinates).to(self.device)
         self.target = build_network(self.shape, seed, coordinates).to(self.device)
@@ -177,12 +182,13 @@ class Trainer:
         features = (source.obs_features,) if source.obs_features else ()
         self.replay = Replay(config.replay_size, config.num_envs, config.obs_history, config.label_history,
                              source.num_actions, obs_shape=features,
-                             obs_dtype=np.float32 if features else small_int(source.num_cells + 1),
+                             obs_dtype=np.float32 if features else small_int(
+                                 (source.num_cells + 1) * max(1, self.shape.move_slots)),
                              label_dtype=small_int(1 << source.num_label_bits),
                              z_dtype=small_int(source.automaton_states * nF),
                              trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
-                              features=source.obs_features)
+                              features=source.obs_features, moves=moves)
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
         beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.visits = VisitCounts(beta) if beta > 0 else None
@@ -289,6 +295,10 @@ class Trainer:
             return None
         return aware_features(z // self.num_frontiers, z % self.num_frontiers, self.shape)
 
+    def _cells(self, entries: np.ndarray) -> np.ndarray:
+        """Observation-window entries without the moves folded in (``action_inputs``)."""
+        return observed_cells(entries, self.source.num_cells) if self.shape.move_slots else entries
+
     def q_values(self, net: QNetwork, obs, labels, z) -> torch.Tensor:
         o = self._obs_t(obs)
         lab, zt = self._t(labels), self._t(z)
@@ -351,13 +361,13 @@ class Trainer:
         # final_info), not the new episode's first; its mask is the shielded one behind a shield.
         end_obs, end = step_end(obs, info)
         next_obs, next_labels = self.hist.advance(read.observed(end_obs, end), read.label(end_obs, end),
-                                                  end["epsilon"])
+                                                  end["epsilon"], action)
         next_z = end["q"] * self.num_frontiers + end["frontier"]
         next_mask = end["action_mask"]
         # Only a violation leads to the trap; an env's own termination (a goal) is a true terminal.
         trapped = None if self.source.trap_ends_only else terminated & end["violation"]
         # The exploration bonus goes to the replay only: the returns below are the task's.
-        replayed = reward if self.visits is None else reward + self.visits.bonus(next_obs[:, -1], next_labels)
+        replayed = reward if self.visits is None else reward + self.visits.bonus(self._cells(next_obs[:, -1]), next_labels)
         if self.teacher is not None:
             replayed = replayed + self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,

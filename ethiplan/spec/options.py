@@ -106,6 +106,9 @@ class TrainingOptions:
         0, "the observed cell's place on the map as more inputs of the observation LSTM: 0 none; n >= 1 its row "
            "and column scaled to [-1, 1], and their sines and cosines at n - 1 octaves (a spec's grid only)",
         low=0, high=8)
+    action_inputs: bool = option(
+        False, "the move that led to each observation as another input of the observation LSTM (Fig. 1's agent "
+               "sees observations and labels only; cell observations only)")
     automaton_aware: bool = option(False, "feed the automaton state q and the frontier to the Q-head too",
                                    flag="--automaton-aware/--task-unaware")
     eval_every: int = option(5_000, "environment steps between greedy evaluations (0: none)", low=0)
