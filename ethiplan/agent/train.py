@@ -367,7 +367,9 @@ class Trainer:
         # Only a violation leads to the trap; an env's own termination (a goal) is a true terminal.
         trapped = None if self.source.trap_ends_only else terminated & end["violation"]
         # The exploration bonus goes to the replay only: the returns below are the task's.
-        replayed = reward if self.visits is None else reward + self.visits.bonus(self._cells(next_obs[:, -1]), next_labels)
+        replayed = reward
+        if self.visits is not None:
+            replayed = reward + self.visits.bonus(self._cells(next_obs[:, -1]), next_labels)
         if self.teacher is not None:
             replayed = replayed + self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
