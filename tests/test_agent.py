@@ -368,7 +368,14 @@ def test_histories_with_moves_fold_each_observations_action_in() -> None:
     assert h.obs.tolist() == [[9, 9, 7], [9, 9, 5]]
     with pytest.raises(ValueError, match="actions"):
         h.advance(np.array([1, 2]), np.array([1, 0]), np.array([False, False]))
-    with pytest.raises(ValueError, match="vector"):
+    # a vector observation gets its move's one-hot over num_actions + 1 slots appended; the padding stays 0
+    v = Histories(2, p=2, k=1, num_cells=0, features=2, moves=True, num_actions=3)
+    v.reset(np.array([[0.5, 1.0], [0.25, 1.0]]))
+    assert v.obs.tolist() == [[[0] * 6, [0.5, 1, 1, 0, 0, 0]], [[0] * 6, [0.25, 1, 1, 0, 0, 0]]]
+    v.obs, v.labels = v.advance(np.array([[0.75, 1.0], [0.0, 1.0]]), np.array([0, 0]), np.array([False, False]),
+                                np.array([2, 0]))
+    assert v.obs[:, -1].tolist() == [[0.75, 1, 0, 0, 0, 1], [0, 1, 0, 1, 0, 0]]
+    with pytest.raises(ValueError, match="number of actions"):
         Histories(2, p=3, k=2, num_cells=0, features=4, moves=True)
 
 

@@ -155,18 +155,20 @@ def test_advantage_learning_trains_on_a_wrapped_env_with_the_replayed_masks():
     assert res.env_steps >= 1200 and res.policy is not None
 
 
-def test_action_inputs_learn_the_corridor_and_the_policy_replays_its_evaluation(tmp_path):
-    # Discrete observations: each window entry folds in its move, and the reopened policy folds them
-    # in as training did (its re-evaluation gives the evaluation row's figures).
-    res = ethiplan.train_env(make_corridor, {**SMALL, "seed": 2, "action_inputs": True}, out=tmp_path / "run",
+@pytest.mark.parametrize("box", [False, True], ids=["discrete", "box"])
+def test_action_inputs_learn_the_corridor_and_the_policy_replays_its_evaluation(tmp_path, box):
+    # Each window entry carries its move (folded into a cell index, or a one-hot appended to a vector),
+    # and the reopened policy adds them as training did: its re-evaluation gives the evaluation row's figures.
+    make = lambda: make_corridor(box)  # noqa: E731
+    res = ethiplan.train_env(make, {**SMALL, "seed": 2, "action_inputs": True}, out=tmp_path / "run",
                              satisfaction=0.85, consecutive=2)
     assert res.status == "solved" and res.policy.shape.move_slots == 3
+    assert res.policy.shape.obs_features == (3 + 3 if box else 0)
     policy = load_env_policy(tmp_path / "run")
     row = policy.evaluation
-    again = policy.evaluate(make_corridor, row["episodes"], seed=row["seed"], steps=row["steps"], gamma=0.9).rates()
+    again = policy.evaluate(make, row["episodes"], seed=row["seed"], steps=row["steps"], gamma=0.9).rates()
     assert again["mean_return"] == pytest.approx(row["mean_return"], abs=1e-6)
-    with pytest.raises(SourceError, match="action_inputs"):
-        ethiplan.train_env(lambda: make_corridor(box=True), {**SMALL, "action_inputs": True, "max_env_steps": 100})
+    assert again["satisfaction_rate"] == pytest.approx(row["satisfaction_rate"])
 
 
 def test_load_env_policy_refuses_other_folders_and_envs(tmp_path):

@@ -6,11 +6,13 @@
   ``Box``, :mod:`ethiplan.agent.sources`) the window is ``(N, p, features)``
   and the padding is the zero vector. An epsilon-action yields no observation (eq. 8),
   so it leaves the window as it is.
-* With ``moves`` (the ``action_inputs`` option) each observed cell enters
-  with the move that led to it, as one integer: ``cell + (num_cells + 1) *
-  (action + 1)`` (:func:`with_moves`). An episode's first observation and the
-  padding have no move before them (slot 0), so they are the plain cell index
-  and the padding index ``num_cells``, as without moves.
+* With ``moves`` (the ``action_inputs`` option) each observation enters
+  with the move that led to it. A cell as one integer: ``cell + (num_cells +
+  1) * (action + 1)`` (:func:`with_moves`); an episode's first observation and
+  the padding have no move before them (slot 0), so they are the plain cell
+  index and the padding index ``num_cells``, as without moves. A vector with
+  the one-hot slot appended (``num_actions + 1`` more features: slot 0 for the
+  first observation, ``action + 1`` after a move; the padding stays all zero).
 * The label window holds the last ``k`` *non-empty* label sets the agent saw,
   oldest first, as label codes (bitmasks over ``spec.label_names``); 0 is
   padding. A label set enters when the agent steps onto a labelled cell whose
@@ -83,24 +85,38 @@ class Histories:
     """The observation and label windows of N environment copies.
 
     ``features`` is the length of a vector observation (0: cell indices);
-    ``moves`` folds each step's action into the observation it led to (cell indices only).
+    ``moves`` adds each step's action to the observation it led to (a vector's
+    one-hot over ``num_actions + 1`` slots, appended: the windows are then
+    ``features + num_actions + 1`` wide).
     Call :meth:`reset` with the first observations, then :meth:`advance` after each
     environment step; :attr:`obs` and :attr:`labels` are the network's inputs.
     """
 
     def __init__(self, num_envs: int, p: int, k: int, num_cells: int, features: int = 0,
-                 moves: bool = False) -> None:
-        if moves and features:
-            raise ValueError("Histories: moves fold into cell indices, not vector observations")
+                 moves: bool = False, num_actions: int = 0) -> None:
         self.p, self.k, self.num_cells, self.moves = p, k, num_cells, moves
+        self.move_width = num_actions + 1 if moves and features else 0
+        if self.move_width and num_actions < 1:
+            raise ValueError("Histories: moves on vector observations need the number of actions")
         if features:
-            self.obs = np.zeros((num_envs, p, features), dtype=np.float32)
+            self.obs = np.zeros((num_envs, p, features + self.move_width), dtype=np.float32)
         else:
             self.obs = np.full((num_envs, p), num_cells, dtype=np.int64)
         self.labels = fresh_labels(num_envs, k)
 
+    def _entries(self, observed: np.ndarray, actions: np.ndarray | None = None) -> np.ndarray:
+        """Window entries of observations: with the move that led to each (``None``: an episode's first)."""
+        if not self.moves:
+            return observed
+        if not self.move_width:
+            return observed if actions is None else with_moves(observed, actions, self.num_cells)
+        slot = np.zeros(len(observed), dtype=np.int64) if actions is None else np.asarray(actions) + 1
+        one_hot = np.zeros((len(observed), self.move_width), dtype=np.float32)
+        one_hot[np.arange(len(observed)), slot] = 1.0
+        return np.concatenate([np.asarray(observed, dtype=np.float32), one_hot], axis=1)
+
     def reset(self, observed: np.ndarray) -> None:
-        self.obs = fresh_observations(observed, self.p, self.num_cells)
+        self.obs = fresh_observations(self._entries(observed), self.p, self.num_cells)
         self.labels = fresh_labels(observed.shape[0], self.k)
 
     def advance(self, observed: np.ndarray, label: np.ndarray, epsilon: np.ndarray,
@@ -111,12 +127,12 @@ class Histories:
         if self.moves:
             if actions is None:
                 raise ValueError("Histories.advance: a history with moves needs the step's actions")
-            observed = with_moves(observed, actions, self.num_cells)
+            observed = self._entries(observed, actions)
         obs = push_observations(self.obs, observed, ~epsilon)
         labels = push_labels(self.labels, np.where(epsilon, 0, label))
         return obs, labels
 
     def restart(self, rows: np.ndarray, observed: np.ndarray) -> None:
         """Start new episodes in ``rows`` with first observations ``observed[rows]``."""
-        self.obs[rows] = fresh_observations(observed[rows], self.p, self.num_cells)
+        self.obs[rows] = fresh_observations(self._entries(observed[rows]), self.p, self.num_cells)
         self.labels[rows] = 0

@@ -32,9 +32,10 @@ class HistoryPolicy:
     """A policy of the history windows: ``choose`` picks the actions (see the module docstring)."""
 
     def __init__(self, choose: Chooser, *, obs_history: int, label_history: int, num_cells: int,
-                 num_frontiers: int, features: int = 0, reader: Reader | None = None, moves: bool = False) -> None:
+                 num_frontiers: int, features: int = 0, reader: Reader | None = None, moves: bool = False,
+                 num_actions: int = 0) -> None:
         self.choose = choose
-        self.moves = bool(moves)
+        self.moves, self.num_actions = bool(moves), int(num_actions)
         self.obs_history, self.label_history = int(obs_history), int(label_history)
         self.num_cells, self.num_frontiers = int(num_cells), int(num_frontiers)
         self.features = int(features)
@@ -44,7 +45,7 @@ class HistoryPolicy:
     def reset(self, obs: dict, info: dict) -> None:
         observed = self.reader.observed(obs, info)
         self.hist = Histories(len(observed), self.obs_history, self.label_history, self.num_cells,
-                              features=self.features, moves=self.moves)
+                              features=self.features, moves=self.moves, num_actions=self.num_actions)
         self.hist.reset(observed)
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
@@ -69,8 +70,8 @@ class NetworkPolicy(HistoryPolicy):
         self.net, self.shape, self.device = net, shape, device
         super().__init__(self._greedy, obs_history=shape.obs_history, label_history=shape.label_history,
                          num_cells=shape.num_cells if num_cells is None else num_cells,
-                         num_frontiers=1 << shape.acceptance_sets, features=shape.obs_features, reader=reader,
-                         moves=shape.move_slots > 0)
+                         num_frontiers=1 << shape.acceptance_sets, features=shape.env_obs_features, reader=reader,
+                         moves=shape.move_slots > 0, num_actions=shape.num_actions)
 
     def _greedy(self, obs: np.ndarray, labels: np.ndarray, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
         device = self.device

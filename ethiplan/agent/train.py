@@ -144,10 +144,8 @@ class Trainer:
         if config.obs_coordinates and self.product is not None:
             coordinates = coordinate_table(self.product.pomdp.cells, spec.grid.height, spec.grid.width,
                                            config.obs_coordinates)
-        if config.action_inputs and source.obs_features:
-            raise SourceError("action_inputs: the moves fold into cell observations; this env's observations "
-                              "are vectors (append the last action to them in a wrapper instead)")
         moves = bool(config.action_inputs)
+        move_slots = source.num_actions + 1 if moves else 0
         nF = source.num_frontiers
         self.num_frontiers = nF
         self.shape = NetworkShape(
@@ -162,9 +160,9 @@ class Trainer:
             fc_layers=config.fc_layers,
             automaton_states=source.automaton_states if config.automaton_aware else 0,
             acceptance_sets=source.acceptance_sets if config.automaton_aware else 0,
-            obs_features=source.obs_features,
+            obs_features=source.obs_features + move_slots if source.obs_features else 0,
             coordinate_features=0 if coordinates is None else int(coordinates.shape[1]),
-            move_slots=source.num_actions + 1 if moves else 0,
+            move_slots=move_slots,
         )
         self.net = build_network(self.shape, seed, coordinates).to(self.device)
         self.target = build_network(self.shape, seed, coordinates).to(self.device)
@@ -179,7 +177,7 @@ class Trainer:
         # fused: one kernel for all parameters instead of a Python loop over them.
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate,
                                     fused=self.device.type in ("cpu", "cuda"))
-        features = (source.obs_features,) if source.obs_features else ()
+        features = (self.shape.obs_features,) if source.obs_features else ()
         self.replay = Replay(config.replay_size, config.num_envs, config.obs_history, config.label_history,
                              source.num_actions, obs_shape=features,
                              obs_dtype=np.float32 if features else small_int(
@@ -188,7 +186,7 @@ class Trainer:
                              z_dtype=small_int(source.automaton_states * nF),
                              trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
-                              features=source.obs_features, moves=moves)
+                              features=source.obs_features, moves=moves, num_actions=source.num_actions)
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
         beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.visits = VisitCounts(beta) if beta > 0 else None
@@ -296,8 +294,12 @@ class Trainer:
         return aware_features(z // self.num_frontiers, z % self.num_frontiers, self.shape)
 
     def _cells(self, entries: np.ndarray) -> np.ndarray:
-        """Observation-window entries without the moves folded in (``action_inputs``)."""
-        return observed_cells(entries, self.source.num_cells) if self.shape.move_slots else entries
+        """Observation-window entries without their moves (``action_inputs``)."""
+        if not self.shape.move_slots:
+            return entries
+        if self.source.obs_features:
+            return entries[..., :self.source.obs_features]
+        return observed_cells(entries, self.source.num_cells)
 
     def q_values(self, net: QNetwork, obs, labels, z) -> torch.Tensor:
         o = self._obs_t(obs)
