@@ -178,8 +178,8 @@ class EnvPolicy:
 
     def choose(self, obs, labels, z=None, mask=None):
         """Greedy actions of history windows: ``obs`` ``(B, p)`` indices or ``(B, p, features)`` vectors
-        (see :mod:`ethiplan.agent.sources`; with ``action_inputs``, indices with their moves folded in,
-        :func:`~ethiplan.agent.history.with_moves`), ``labels`` ``(B, k)`` label codes; all actions valid
+        (see :mod:`ethiplan.agent.sources`; with ``action_inputs`` each with its move, as
+        :class:`~ethiplan.agent.history.Histories` adds it), ``labels`` ``(B, k)`` label codes; all actions valid
         unless ``mask``; ``z`` (automaton-aware networks only) ``q * 2**sets + frontier``."""
         import numpy as np
 

@@ -108,7 +108,7 @@ class TrainingOptions:
         low=0, high=8)
     action_inputs: bool = option(
         False, "the move that led to each observation as another input of the observation LSTM (Fig. 1's agent "
-               "sees observations and labels only; cell observations only)")
+               "sees observations and labels only)")
     automaton_aware: bool = option(False, "feed the automaton state q and the frontier to the Q-head too",
                                    flag="--automaton-aware/--task-unaware")
     eval_every: int = option(5_000, "environment steps between greedy evaluations (0: none)", low=0)
