@@ -30,7 +30,7 @@ from ethiplan.compile import Compiled, compile_spec
 from ethiplan.errors import ConfigError, RunFolderError, SpecError
 from ethiplan.spec.compare import spec_differences
 from ethiplan.spec.model import Spec
-from ethiplan.spec.options import DEFAULTS, TrainingOptions, check_values, resolve, to_yaml
+from ethiplan.spec.options import DEFAULTS, FORMER_DEFAULTS, TrainingOptions, check_values, resolve, to_yaml
 
 RUN_INFO_KEYS = ("ethiplan_version", "torch_version", "spec")
 """The entries of ``config.yaml`` that are not options: what the run was made with (``create_run``'s ``extra``)."""
@@ -82,7 +82,9 @@ def run_config(folder: RunFolder, manifest: dict | None) -> dict[str, Any]:
     ``config.yaml`` is written once, when the run starts; one whose content
     differs from the hash ``run.json`` records was changed, and is refused
     (new options for a resume are given on the command line or with
-    ``--config``). The run information (:data:`RUN_INFO_KEYS`) is left out.
+    ``--config``). The run information (:data:`RUN_INFO_KEYS`) is left out; an option
+    the file lacks whose default changed since gets its former default
+    (:data:`~ethiplan.spec.options.FORMER_DEFAULTS`): the run trained with it.
 
     Raises:
         RunFolderError: the file is missing, unreadable, not a YAML mapping, was changed,
@@ -96,6 +98,7 @@ def run_config(folder: RunFolder, manifest: dict | None) -> dict[str, Any]:
             "options are fixed when it starts: give new ones to --resume as flags or with --config")
     data = folder.read_config(text)
     options = {str(k): v for k, v in data.items() if str(k) not in RUN_INFO_KEYS}
+    options = {**{k: v for k, v in FORMER_DEFAULTS.items() if k not in options}, **options}
     try:
         return check_values(options, str(where))
     except ConfigError as err:

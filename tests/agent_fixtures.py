@@ -64,11 +64,11 @@ def guarded():
 
 
 def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_name: str = "spec.eth",
-              coordinates: int = 0, moves: bool = False):
+              coordinates: int = 0, moves: bool | None = None):
     """A run folder as `ethiplan train` writes it (spec, config, an untrained policy); returns the product.
 
     ``coordinates``: the ``obs_coordinates`` octaves of the policy's network (0: none);
-    ``moves``: its observation window folds in the moves (``action_inputs``).
+    ``moves``: its observation window folds in the moves (``action_inputs``; ``None``: the default).
     """
     import torch
 
@@ -78,7 +78,7 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
 
     s = parse_spec(text, str(folder / "spec.eth"))
     product = build_product(s, translate_spec(s))
-    cfg = options.resolve(s.training)
+    cfg = options.resolve(s.training, None, None if moves is None else {"action_inputs": moves})
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "spec.eth").write_text(text)
     (folder / "config.yaml").write_text(options.to_yaml(cfg, {"spec": spec_name}))
@@ -90,7 +90,7 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
                          automaton_states=product.ldgba.num_states if aware else 0,
                          acceptance_sets=product.num_sets if aware else 0,
                          coordinate_features=0 if table is None else table.shape[1],
-                         move_slots=product.num_actions + 1 if moves else 0)
+                         move_slots=product.num_actions + 1 if cfg.action_inputs else 0)
     torch.save({"net": build_network(shape, seed, table).state_dict(), "shape": shape.as_dict()},
                folder / "policy.pt")
     return product

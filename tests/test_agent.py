@@ -424,5 +424,6 @@ def test_the_trainer_folds_each_steps_action_into_its_window_and_its_policy_keep
     torch.save(t.policy_state(), tmp_path / "policy.pt")
     net, loaded = load_policy(tmp_path / "policy.pt")
     assert loaded == t.shape and NetworkPolicy(net, loaded).moves
-    off = Trainer(spec, resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2}))
+    off = Trainer(spec, resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2,
+                                                      "action_inputs": False}))
     assert off.shape.move_slots == 0 and not off.hist.moves

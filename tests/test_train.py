@@ -131,6 +131,33 @@ def test_cli_run_folder_and_resume_after_a_kill(tmp_path: Path) -> None:
     assert r.exit_code == 2 and "--resume" in r.output
 
 
+def test_a_run_folder_from_before_a_default_changed_resumes_with_the_former_default(tmp_path: Path) -> None:
+    """An older ethiplan's config.yaml lacks the options added since; the run trained with their former
+    defaults (FORMER_DEFAULTS), not today's, or its checkpoint would not fit the network."""
+    from ethiplan.runs import resume_run
+    from ethiplan.spec.options import FORMER_DEFAULTS
+
+    spec = write_spec(tmp_path)
+    conf = tmp_path / "c.yaml"
+    conf.write_text("num_envs: 4\nlearning_starts: 200\neval_every: 400\neval_episodes: 4\ncheckpoint_every: 400\n"
+                    "early_stop: false\ndevice: cpu\nupdates_per_step: 0.5\n"
+                    + "".join(f"{k}: {str(v).lower()}\n" for k, v in FORMER_DEFAULTS.items()))
+    run = tmp_path / "run"
+    r = cli(spec, "--out", run, "--config", conf, "--max-env-steps", 800, "--seed", 4, "--plain")
+    assert r.exit_code == 0, r.output
+    # as an older ethiplan wrote it: no line for the newer options, no run.json
+    lines = (run / "config.yaml").read_text().splitlines(keepends=True)
+    (run / "config.yaml").write_text("".join(x for x in lines if x.split(":")[0] not in FORMER_DEFAULTS))
+    (run / "run.json").unlink()
+    resumed = resume_run(run)
+    resumed.folder.close()
+    for key, value in FORMER_DEFAULTS.items():
+        assert getattr(resumed.options, key) == value
+    r = cli("--resume", run, "--max-env-steps", 1200, "--plain")
+    assert r.exit_code == 0, r.output
+    assert RunFolder(run).load_checkpoint()["counters"]["env_steps"] == 1200
+
+
 def test_corrupt_or_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     spec = write_spec(tmp_path)
     run = tmp_path / "run"

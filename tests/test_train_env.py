@@ -13,6 +13,7 @@ import pytest
 from gymnasium import spaces
 
 import ethiplan
+from ethiplan.agent.history import observed_cells
 from ethiplan.agent.replay import Replay
 from ethiplan.agent.sources import SourceError, vector_source
 from ethiplan.errors import RunFolderError
@@ -83,7 +84,8 @@ def test_learns_the_corridor_and_the_run_folder_reopens(tmp_path, box):
     # Seed 2: the untrained network satisfies the task in half of the episodes only.
     res = ethiplan.train_env(make, {**SMALL, "seed": 2}, out=out, satisfaction=0.85, consecutive=2)
     assert res.status == "solved" and res.solved_at_steps <= 6000
-    assert res.policy.shape.obs_features == (3 if box else 0)
+    # the moves are inputs (action_inputs): a vector's one-hot over 2 actions + 1 slots appended
+    assert res.policy.shape.move_slots == 3 and res.policy.shape.obs_features == (3 + 3 if box else 0)
     names = {p.name for p in out.iterdir()}
     assert {"run.json", "config.yaml", "metrics.csv", "eval.csv", "policy.pt", "checkpoint.pt"} <= names
     assert "spec.eth" not in names
@@ -156,14 +158,14 @@ def test_advantage_learning_trains_on_a_wrapped_env_with_the_replayed_masks():
 
 
 @pytest.mark.parametrize("box", [False, True], ids=["discrete", "box"])
-def test_action_inputs_learn_the_corridor_and_the_policy_replays_its_evaluation(tmp_path, box):
-    # Each window entry carries its move (folded into a cell index, or a one-hot appended to a vector),
-    # and the reopened policy adds them as training did: its re-evaluation gives the evaluation row's figures.
+def test_without_action_inputs_the_policy_sees_observations_only_and_replays_its_evaluation(tmp_path, box):
+    # Fig. 1's inputs: the windows hold the observations as they are, in training and in the reopened
+    # policy alike (its re-evaluation gives the evaluation row's figures).
     make = lambda: make_corridor(box)  # noqa: E731
-    res = ethiplan.train_env(make, {**SMALL, "seed": 2, "action_inputs": True}, out=tmp_path / "run",
+    res = ethiplan.train_env(make, {**SMALL, "seed": 2, "action_inputs": False}, out=tmp_path / "run",
                              satisfaction=0.85, consecutive=2)
-    assert res.status == "solved" and res.policy.shape.move_slots == 3
-    assert res.policy.shape.obs_features == (3 + 3 if box else 0)
+    assert res.status == "solved" and res.policy.shape.move_slots == 0
+    assert res.policy.shape.obs_features == (3 if box else 0)
     policy = load_env_policy(tmp_path / "run")
     row = policy.evaluation
     again = policy.evaluate(make, row["episodes"], seed=row["seed"], steps=row["steps"], gamma=0.9).rates()
@@ -228,7 +230,7 @@ def test_the_learner_stores_violations_as_trap_steps_and_goals_as_terminals():
         trainer.step()
     r = trainer.replay
     terminated, trapped = r.terminated[:r.written], r.trapped[:r.written]
-    reached = r.next_obs[:r.written, :, -1]
+    reached = observed_cells(r.next_obs[:r.written, :, -1], N_CELLS)  # the cells, without their moves
     assert trapped.any() and (terminated & ~trapped).any()
     assert np.array_equal(trapped, terminated & np.isin(reached, [0, N_CELLS - 1]))
     assert np.all(reached[terminated & ~trapped] == GOAL)

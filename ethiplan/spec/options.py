@@ -107,7 +107,7 @@ class TrainingOptions:
            "and column scaled to [-1, 1], and their sines and cosines at n - 1 octaves (a spec's grid only)",
         low=0, high=8)
     action_inputs: bool = option(
-        False, "the move that led to each observation as another input of the observation LSTM (Fig. 1's agent "
+        True, "the move that led to each observation as another input of the observation LSTM (Fig. 1's agent "
                "sees observations and labels only)")
     automaton_aware: bool = option(False, "feed the automaton state q and the frontier to the Q-head too",
                                    flag="--automaton-aware/--task-unaware")
@@ -197,6 +197,10 @@ SPEC_OPTIONS: dict[str, dataclasses.Field] = {k: f for k, f in FIELDS.items() if
 
 DEFAULTS = TrainingOptions()
 """Every option at its default (the one place a default is written)."""
+
+FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False}
+"""Options whose default changed, with the value a run trained with when its ``config.yaml`` was
+written before the option existed (every ``config.yaml`` since lists every option)."""
 
 
 def defaults(scope: Scope | None = "spec") -> dict[str, Any]:
