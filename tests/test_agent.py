@@ -364,6 +364,7 @@ def test_histories_with_moves_fold_each_observations_action_in() -> None:
     from ethiplan.agent.history import observed_cells
 
     assert observed_cells(h.obs, 9).tolist() == [[9, 4, 1], [9, 9, 5]]
+    assert h.observations(h.obs).tolist() == [[9, 4, 1], [9, 9, 5]]
     h.restart(np.array([0]), np.array([7, 0]))
     assert h.obs.tolist() == [[9, 9, 7], [9, 9, 5]]
     with pytest.raises(ValueError, match="actions"):
@@ -375,6 +376,7 @@ def test_histories_with_moves_fold_each_observations_action_in() -> None:
     v.obs, v.labels = v.advance(np.array([[0.75, 1.0], [0.0, 1.0]]), np.array([0, 0]), np.array([False, False]),
                                 np.array([2, 0]))
     assert v.obs[:, -1].tolist() == [[0.75, 1, 0, 0, 0, 1], [0, 1, 0, 1, 0, 0]]
+    assert v.observations(v.obs[:, -1]).tolist() == [[0.75, 1], [0, 1]]
     with pytest.raises(ValueError, match="number of actions"):
         Histories(2, p=3, k=2, num_cells=0, features=4, moves=True)
 

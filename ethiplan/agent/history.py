@@ -115,6 +115,14 @@ class Histories:
         one_hot[np.arange(len(observed)), slot] = 1.0
         return np.concatenate([np.asarray(observed, dtype=np.float32), one_hot], axis=1)
 
+    def observations(self, entries: np.ndarray) -> np.ndarray:
+        """The observations of window entries, without their moves."""
+        if not self.moves:
+            return entries
+        if self.move_width:
+            return entries[..., :-self.move_width]
+        return observed_cells(entries, self.num_cells)
+
     def reset(self, observed: np.ndarray) -> None:
         self.obs = fresh_observations(self._entries(observed), self.p, self.num_cells)
         self.labels = fresh_labels(observed.shape[0], self.k)

@@ -28,9 +28,9 @@ With ``action_inputs`` (``move_slots > 0``) each observation-window entry
 folds in the move that led to it (:func:`ethiplan.agent.history.with_moves`):
 its cell's embedding row plus a learnt row of the move (slot 0: none, the
 episode's first observation and the padding). A vector observation carries
-the move's one-hot as more features, into the same linear input layer. The paper's agent sees no
-actions; with deterministic motion its moves and observations together
-locate it, where noisy observations alone do not.
+the move's one-hot as more features, into the same linear input layer. The
+paper's agent sees no actions; with deterministic motion its moves and
+observations together locate it, where noisy observations alone do not.
 
 A wrapped env with vector observations (``Box``, :mod:`ethiplan.agent.sources`)
 replaces the embedding by a linear input layer of the same ``4 * hidden``
@@ -76,6 +76,11 @@ class NetworkShape:
     """0: the window holds observations only; else ``num_actions + 1`` (slot 0: no move, slot ``a + 1``:
     action ``a``; the epsilon-actions' slots stay unused, as they add no observation). With vector
     observations the slots' one-hot is the last ``move_slots`` of the ``obs_features``."""
+
+    @property
+    def folds_moves(self) -> bool:
+        """Whether each cell index carries its move (cell observations with ``move_slots``)."""
+        return bool(self.move_slots) and not self.obs_features
 
     @property
     def env_obs_features(self) -> int:
@@ -136,7 +141,7 @@ class QNetwork(nn.Module):
             # Fixed per cell (set by the trainer, saved with the weights); the padding row is 0.
             self.register_buffer("cell_coordinates", torch.zeros(shape.num_cells + 1, shape.coordinate_features))
             self.obs_coordinates = nn.Linear(shape.coordinate_features, 4 * H, bias=False)
-        if shape.move_slots and not shape.obs_features:  # a vector's moves are features of its own
+        if shape.folds_moves:  # a vector's moves are features of its own
             self.obs_moves = nn.Embedding(shape.move_slots, 4 * H)
         self.obs_w_hh = nn.Parameter(torch.empty(H, 4 * H))
         self.label_gates = nn.Linear(self.label_bits, 4 * HL)
@@ -156,7 +161,7 @@ class QNetwork(nn.Module):
         extra = ((self.obs_gates.bias, self.shape.obs_hidden),) if self.shape.obs_features else ()
         if self.shape.coordinate_features:  # the coordinates are more inputs of the same LSTM
             extra += ((self.obs_coordinates.weight, self.shape.obs_hidden),)
-        if hasattr(self, "obs_moves"):  # the move is another input of the same LSTM
+        if self.shape.folds_moves:  # the move is another input of the same LSTM
             extra += ((self.obs_moves.weight, self.shape.obs_hidden),)
         for weight, hidden in ((self.obs_gates.weight, self.shape.obs_hidden), *extra,
                                (self.obs_w_hh, self.shape.obs_hidden),
@@ -185,7 +190,7 @@ class QNetwork(nn.Module):
         """:meth:`forward` with the label codes already split into bits ``(B, k, label_bits)``
         (the ONNX export computes them without a shift, which ONNX lacks for int64)."""
         move = None
-        if self.shape.move_slots and not self.shape.obs_features:
+        if self.shape.folds_moves:
             slots = self.shape.num_cells + 1
             move, obs = torch.div(obs, slots, rounding_mode="floor"), torch.remainder(obs, slots)
         gates = self.obs_gates(obs)

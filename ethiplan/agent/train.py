@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.explore import VisitCounts
-from ethiplan.agent.history import Histories, observed_cells
+from ethiplan.agent.history import Histories
 from ethiplan.agent.memory import with_label_history
 from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_table,
                                     greedy, masked)
@@ -293,14 +293,6 @@ class Trainer:
             return None
         return aware_features(z // self.num_frontiers, z % self.num_frontiers, self.shape)
 
-    def _cells(self, entries: np.ndarray) -> np.ndarray:
-        """Observation-window entries without their moves (``action_inputs``)."""
-        if not self.shape.move_slots:
-            return entries
-        if self.source.obs_features:
-            return entries[..., :self.source.obs_features]
-        return observed_cells(entries, self.source.num_cells)
-
     def q_values(self, net: QNetwork, obs, labels, z) -> torch.Tensor:
         o = self._obs_t(obs)
         lab, zt = self._t(labels), self._t(z)
@@ -371,7 +363,7 @@ class Trainer:
         # The exploration bonus goes to the replay only: the returns below are the task's.
         replayed = reward
         if self.visits is not None:
-            replayed = reward + self.visits.bonus(self._cells(next_obs[:, -1]), next_labels)
+            replayed = reward + self.visits.bonus(self.hist.observations(next_obs[:, -1]), next_labels)
         if self.teacher is not None:
             replayed = replayed + self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
