@@ -378,3 +378,94 @@ def test_the_evaluations_open_the_self_imitation_term_at_the_first_clean_one_and
     assert not resumed.found_clean_policy
     EvalCallback(spec, resumed.product, run.evaluation.reference, cfg).on_training_start(resumed)
     assert resumed.found_clean_policy
+
+
+# -- the exploration bonus until the first clean evaluation --------------------------------
+
+
+def test_a_sample_without_the_bonus_sums_the_rewards_less_it_where_the_replayed_sample_sums_both() -> None:
+    from ethiplan.agent.replay import Replay
+
+    T, N, g, n = 8, 2, 0.9, 3
+    r = Replay(T * N, N, p=1, k=1, num_actions=2, bonus_apart=True)
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=(T, N))
+    bonus = rng.uniform(0.1, 1.0, size=(T, N))
+    ended = rng.random((T, N)) < 0.3
+    for t in range(T):
+        r.add(np.zeros((N, 1)), np.zeros((N, 1)), np.zeros(N), np.zeros(N), base[t] + bonus[t], np.zeros(N, bool),
+              ended[t], np.zeros((N, 1)), np.zeros((N, 1)), np.zeros(N), np.ones((N, 2), bool),
+              without_bonus=base[t])
+    both = r.sample(64, np.random.default_rng(0), n, g)
+    alone = r.sample(64, np.random.default_rng(0), n, g, without_bonus=True)
+    assert np.array_equal(both.discount, alone.discount) and np.array_equal(both.action, alone.action)
+    # The same windows, so the difference is the discounted bonus over the steps each sample folds in:
+    # recomputed here from the sampled starts (the same generator draws), an independent walk.
+    draws = np.random.default_rng(0)
+    starts, cols = draws.integers(0, T - n + 1, size=64), draws.integers(0, N, size=64)
+    for i, (t, e) in enumerate(zip(starts, cols)):
+        want_base = want_bonus = 0.0
+        for j in range(n):
+            want_base += g ** j * base[t + j, e]
+            want_bonus += g ** j * bonus[t + j, e]
+            if ended[t + j, e]:
+                break
+        assert alone.ret[i] == pytest.approx(want_base, abs=1e-5)
+        assert both.ret[i] - alone.ret[i] == pytest.approx(want_bonus, abs=1e-5)
+    with pytest.raises(ValueError, match="bonus_apart"):
+        Replay(T * N, N, p=1, k=1, num_actions=2).sample(4, np.random.default_rng(0), n, g, without_bonus=True)
+    # a checkpoint of a ring that kept no bonus apart: its steps keep what they were replayed with
+    plain = Replay(T * N, N, p=1, k=1, num_actions=2)
+    plain.load_state_dict(r.state_dict())
+    again = Replay(T * N, N, p=1, k=1, num_actions=2, bonus_apart=True)
+    again.load_state_dict(plain.state_dict())
+    assert np.array_equal(again.without_bonus, r.reward)
+
+
+@pytest.mark.parametrize("until_clean", [False, True])
+def test_the_updates_replay_the_bonus_until_a_policy_is_clean_and_then_the_rewards_without_it(
+        until_clean: bool, monkeypatch) -> None:
+    from ethiplan.agent.replay import Replay
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 4, "learning_starts": 40,
+                                        "explore_bonus": 0.1, "explore_until_clean": until_clean})
+    t = Trainer(spec, cfg)
+    assert (t.replay.without_bonus is not None) == until_clean  # kept only where a sample needs it
+    asked: list[bool] = []
+    sample = Replay.sample
+
+    def spy(self, *args, without_bonus=False, **kwargs):
+        asked.append(without_bonus)
+        return sample(self, *args, without_bonus=without_bonus, **kwargs)
+
+    monkeypatch.setattr(Replay, "sample", spy)
+    for _ in range(20):
+        t.step()
+    assert asked and not any(asked)
+    t.found_clean_policy = True
+    del asked[:]
+    for _ in range(20):
+        t.step()
+    assert asked and all(a == until_clean for a in asked)
+    if until_clean:  # the replay keeps both: the reward as paid, and the task's without the bonus
+        written = t.replay.written
+        assert np.array_equal(t.replay.without_bonus[:written], t.replay.task_reward[:written])
+        assert (t.replay.reward[:written] > t.replay.without_bonus[:written]).all()
+
+
+def test_without_the_bonus_the_teachers_shaping_stays_in_the_replayed_reward() -> None:
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 6, "learning_starts": 10_000,
+                                        "explore_bonus": 0.1, "explore_until_clean": True, "teacher": True})
+    t = Trainer(spec, cfg)
+    for _ in range(30):
+        t.step()
+    written = t.replay.written
+    shaping = t.replay.without_bonus[:written] - t.replay.task_reward[:written]
+    assert (np.abs(shaping) > 1e-6).any()  # the shaping is kept apart from the task reward
+    bonus = t.replay.reward[:written] - t.replay.without_bonus[:written]
+    assert (bonus > 0).all()  # and every step's bonus apart from both

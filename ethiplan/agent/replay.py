@@ -21,7 +21,9 @@ advantage-learning target needs the best valid action of the sampled state.
 With ``returns`` the ring also keeps each step's task reward and, once its
 episode has ended (:meth:`Replay.close_episodes`), the discounted return the
 episode earned from that step on: the lower bound of a self-imitation term
-(``Batch.earned``; minus infinity while the episode runs).
+(``Batch.earned``; minus infinity while the episode runs). With ``bonus_apart`` it
+keeps each step's replayed reward less its exploration bonus, and a sample may sum
+those instead (``without_bonus``).
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ class Replay:
 
     def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int, *,
                  obs_shape: tuple[int, ...] = (), obs_dtype=np.int16, label_dtype=np.int16, z_dtype=np.int16,
-                 trap_flags: bool = False, returns: bool = False) -> None:
+                 trap_flags: bool = False, returns: bool = False, bonus_apart: bool = False) -> None:
         self.num_envs = num_envs
         self.T = T = max(1, capacity // num_envs)
         N = num_envs
@@ -102,6 +104,10 @@ class Replay:
             self.task_reward = np.zeros((T, N), dtype=np.float32)
             self.earned = np.full((T, N), -np.inf, dtype=np.float32)
             self.fields += ("task_reward", "earned")
+        self.without_bonus = None
+        if bonus_apart:
+            self.without_bonus = np.zeros((T, N), dtype=np.float32)
+            self.fields += ("without_bonus",)
         self.written = 0
 
     @property
@@ -110,11 +116,14 @@ class Replay:
         return min(self.written, self.T) * self.num_envs
 
     def add(self, obs, labels, z, action, reward, terminated, ended, next_obs, next_labels, next_z, next_mask,
-            trapped=None, task_reward=None, mask=None) -> None:
+            trapped=None, task_reward=None, mask=None, without_bonus=None) -> None:
         """Store one step of every copy (arrays with first axis N); ``trapped`` with ``trap_flags`` only,
         ``task_reward`` (the reward without any exploration bonus) with ``returns`` only; ``mask`` the
-        valid actions at the step's start (every action when not given)."""
+        valid actions at the step's start (every action when not given); ``without_bonus`` (``reward``
+        less its exploration bonus; ``reward`` when not given) with ``bonus_apart`` only."""
         i = self.written % self.T
+        if self.without_bonus is not None:
+            self.without_bonus[i] = reward if without_bonus is None else without_bonus
         if self.earned is not None:
             self.task_reward[i] = reward if task_reward is None else task_reward
             self.earned[i] = -np.inf
@@ -162,13 +171,16 @@ class Replay:
         return self.written >= n_step
 
     def sample(self, batch: int, rng: np.random.Generator, n_step: int = 1, gamma: float = 0.99,
-               terminal_value: float = 0.0) -> Batch:
+               terminal_value: float = 0.0, without_bonus: bool = False) -> Batch:
         """``batch`` uniform n-step samples (see the module docstring).
 
         ``terminal_value`` is the value of the state after a step into the trap (the
         trap's value when the trap is treated as absorbing, else 0); after any other
-        terminated step the value is 0.
+        terminated step the value is 0. With ``without_bonus`` (a ring with ``bonus_apart``)
+        the returns sum the replayed rewards less their exploration bonus.
         """
+        if without_bonus and self.without_bonus is None:
+            raise ValueError("replay: the rewards without the bonus are kept only by a ring with bonus_apart")
         assert self.can_sample(n_step), "replay: not enough steps for an n-step sample"
         lo = max(0, self.written - self.T)
         hi = self.written - n_step  # the last start whose n steps are all written
@@ -176,7 +188,7 @@ class Replay:
         e = rng.integers(0, self.num_envs, size=batch)
         steps = (t[:, None] + np.arange(n_step)) % self.T  # (B, n)
         cols = e[:, None]
-        rewards = self.reward[steps, cols].astype(np.float64)
+        rewards = (self.without_bonus if without_bonus else self.reward)[steps, cols].astype(np.float64)
         ended = self.ended[steps, cols]
         # alive[j]: no episode end among steps 0..j-1 of the window
         alive = np.ones_like(ended)
@@ -217,6 +229,11 @@ class Replay:
         for name in self.fields:
             if name in ("task_reward", "earned") and name not in state:
                 # A checkpoint of a run without returns: the held episodes' returns stay unknown.
+                continue
+            if name == "without_bonus" and name not in state:
+                # A checkpoint of a run that kept no bonus apart: its held steps keep the rewards they
+                # were replayed with, their bonus included (the ring's newer steps have it apart).
+                getattr(self, name)[...] = np.asarray(state["reward"])
                 continue
             if name == "mask" and name not in state:
                 continue  # an older checkpoint: rebuilt below from the steps before

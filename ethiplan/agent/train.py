@@ -184,7 +184,8 @@ class Trainer:
                                  (source.num_cells + 1) * max(1, self.shape.move_slots)),
                              label_dtype=small_int(1 << source.num_label_bits),
                              z_dtype=small_int(source.automaton_states * nF),
-                             trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0)
+                             trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0,
+                             bonus_apart=config.explore_until_clean)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
                               features=source.obs_features, moves=moves, num_actions=source.num_actions)
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
@@ -361,14 +362,15 @@ class Trainer:
         # Only a violation leads to the trap; an env's own termination (a goal) is a true terminal.
         trapped = None if self.source.trap_ends_only else terminated & end["violation"]
         # The exploration bonus goes to the replay only: the returns below are the task's.
-        replayed = reward
+        replayed = without_bonus = reward
         if self.visits is not None:
             replayed = reward + self.visits.bonus(self.hist.observations(next_obs[:, -1]), next_labels)
         if self.teacher is not None:
-            replayed = replayed + self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
+            shaping = self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
+            replayed, without_bonus = replayed + shaping, reward + shaping
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
                         next_obs, next_labels, next_z, next_mask, trapped=trapped, task_reward=reward,
-                        mask=self.mask)
+                        mask=self.mask, without_bonus=without_bonus)
         if self.replay.earned is not None and ended.any():
             self._close_episodes(ended, terminated, trapped)
         self.env_steps += cfg.num_envs
@@ -478,7 +480,11 @@ class Trainer:
     def update(self) -> float:
         """One gradient step on a batch of M (Algorithm 1, lines 15-17)."""
         cfg = self.cfg
-        b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma, self.trap_value)
+        # Once a policy does the task, the bonus has done its work: what it still pays for (views seen
+        # less often, such as a label window made by stepping off a goal and back) would bias the
+        # values of routes that are equal for the task.
+        drop_bonus = cfg.explore_until_clean and self.found_clean_policy
+        b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma, self.trap_value, without_bonus=drop_bonus)
         M = cfg.batch
         if cfg.double_dqn:
             # One forward of Q_e over the batch's states and its bootstrap states: for

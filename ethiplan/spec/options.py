@@ -130,6 +130,10 @@ class TrainingOptions:
     explore_bonus: float = option(
         0.1, "count-based exploration bonus beta: the replayed reward adds beta x accept / sqrt(n), n the visits "
              "of the agent's view (last observation and label window); 0: none", low=0.0)
+    explore_until_clean: bool = option(
+        False, "the exploration bonus only until the first clean evaluation; from then on the targets replay the "
+               "task's rewards alone (the bonus counts views, so it also pays for rare label windows on routes that "
+               "are otherwise equal)")
     prefix_starts: float = option(
         0.0, "fraction of training episodes that start after a random word of label sets: in the automaton state "
              "it leads to, with the word as the label window (0: none)", low=0.0, high=1.0)
