@@ -132,8 +132,8 @@ class TrainingOptions:
              "of the agent's view (last observation and label window); 0: none", low=0.0)
     explore_until_clean: bool = option(
         False, "the exploration bonus only until the first clean evaluation; from then on the targets replay the "
-               "task's rewards alone (the bonus counts views, so it also pays for rare label windows on routes that "
-               "are otherwise equal)")
+               "rewards without it (it pays for rarely seen views, such as a label window made by stepping off a "
+               "goal and back, on routes the task values alike)")
     prefix_starts: float = option(
         0.0, "fraction of training episodes that start after a random word of label sets: in the automaton state "
              "it leads to, with the word as the label window (0: none)", low=0.0, high=1.0)
