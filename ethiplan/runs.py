@@ -29,7 +29,8 @@ from ethiplan.agent.checkpoint import CHECKPOINT, CONFIG, MANIFEST, POLICY, SPEC
 from ethiplan.compile import Compiled, compile_spec
 from ethiplan.errors import ConfigError, RunFolderError, SpecError
 from ethiplan.spec.compare import spec_differences
-from ethiplan.spec.model import Spec
+from ethiplan.spec.dump import dumps
+from ethiplan.spec.model import FORMER_REWARDS, Spec
 from ethiplan.spec.options import DEFAULTS, FORMER_DEFAULTS, TrainingOptions, check_values, resolve, to_yaml
 
 RUN_INFO_KEYS = ("ethiplan_version", "torch_version", "spec")
@@ -74,6 +75,49 @@ def trained_spec(folder: RunFolder, manifest: dict | None) -> Spec:
                 f"restore {SPEC} (the recorded text is the 'spec' entry of {folder.path / MANIFEST}), or train "
                 "the edited spec into another folder (--out)")
     return spec
+
+
+def _rewards_given(source: str) -> set[str]:
+    from ethiplan.spec.parse import parse_sections
+
+    return {key.value for section in parse_sections(source) if section.kind == "rewards" for key, _ in section.value}
+
+
+def model_as_trained(spec: Spec, manifest: dict | None, where: Path) -> tuple[Spec, str | None]:
+    """``spec`` (the run's ``spec.eth`` as parsed today) with the model the run trained on, and a note when they differ.
+
+    A spec leaves some settings to their defaults (``rewards { frontier }``);
+    when such a default changed since the run started, today's parse is
+    another model than the one the checkpoint's networks and replay belong to.
+    ``run.json`` records that model (``spec_model``: every setting written
+    out); a folder made before the record existed gets the former defaults
+    it was created under (:data:`~ethiplan.spec.model.FORMER_REWARDS`, by its
+    ``created`` time). The note names what differs from today's defaults.
+    """
+    from dataclasses import replace
+
+    if manifest is None:
+        return spec, None
+    if "spec_model" in manifest:
+        model = _parse(manifest["spec_model"], f"{where} (its spec_model)")
+        differ = spec_differences(model, spec)
+        if not differ:
+            return spec, None
+        trained = replace(spec, **{name: getattr(model, name) for name in differ})
+        return trained, (f"{where} records the model the run started with; it differs from its spec as read "
+                         f"with today's defaults in: {', '.join(differ)}. The run continues on the recorded one")
+    if not spec.hard:  # the frontier setting, the one changed default, only concerns the hard norms' sets
+        return spec, None
+    given = _rewards_given(spec.source)
+    created = str(manifest.get("created", ""))
+    former = {key: value for key, (value, since) in FORMER_REWARDS.items()
+              if key not in given and created < since and getattr(spec.rewards, key) != value}
+    if not former:
+        return spec, None
+    settings = ", ".join(f"{key} {value} (today: {getattr(spec.rewards, key)})" for key, value in former.items())
+    return (replace(spec, rewards=replace(spec.rewards, **former)),
+            f"the run was created ({created}) before a default of its spec's rewards changed, and its spec "
+            f"leaves it out: it continues with the default it started with, {settings}")
 
 
 def run_config(folder: RunFolder, manifest: dict | None) -> dict[str, Any]:
@@ -234,7 +278,7 @@ def create_run(path: str | Path, compiled: Compiled, options: TrainingOptions, *
     # config.yaml records the window the run trains with, derived or not.
     options = with_label_history(options, compiled.spec, compiled.product)
     folder = RunFolder(path)
-    folder.create(compiled.spec.source, to_yaml(options, extra))
+    folder.create(compiled.spec.source, to_yaml(options, extra), spec_model=dumps(compiled.spec, explicit=True))
     if shield is not None:
         from ethiplan.shield.cache import FILENAME, save_shield
 
@@ -256,12 +300,15 @@ class ResumedRun:
         options: the resolved options.
         fresh: True when the run has no checkpoint yet (it was killed before its first):
             :meth:`restore` then starts it from the beginning.
+        note: set when the run trains on another model than its spec read with today's
+            defaults (:func:`model_as_trained`): what differs.
     """
 
     folder: RunFolder
     compiled: Compiled
     options: TrainingOptions
     fresh: bool = False
+    note: str | None = None
 
     def restore(self, trainer) -> None:
         """Load the checkpoint into ``trainer`` and drop the log rows written after it.
@@ -301,7 +348,9 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
     its ``training`` section is not used: the run's options are its
     ``config.yaml``). The options: the saved ``config.yaml``, then
     ``yaml_options``, then ``overrides`` (:func:`ethiplan.spec.options.resolve`).
-    A folder without ``run.json`` (a run of an older ethiplan) gets one.
+    A folder without ``run.json`` (a run of an older ethiplan) gets one. A
+    setting the spec leaves to a default that changed since the run started
+    keeps the run's value (:func:`model_as_trained`; :attr:`ResumedRun.note`).
 
     Raises:
         RunFolderError: no such run folder, another process writing it, a corrupt or edited file,
@@ -323,6 +372,7 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
                 raise RunFolderError(_differ_message(path, spec, differ, f"continue it without SPEC "
                                                                          f"(`ethiplan train --resume {path}`), or "
                                                                          "train this spec into another folder (--out)"))
+        trained, note = model_as_trained(trained, manifest, path / MANIFEST)
         saved = run_config(folder, manifest)
         options = resolve(None, saved | dict(yaml_options or {}), overrides)
         has_checkpoint = (path / CHECKPOINT).exists()
@@ -337,7 +387,7 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
             raise RunFolderError(f"{path / CHECKPOINT}: no such file, although {MANIFEST} records one "
                                  f"(at {manifest['checkpoint'].get('env_steps', '?')} steps): it was removed; "
                                  "the run cannot be continued")
-        return ResumedRun(folder, compile_spec(trained), options, fresh)
+        return ResumedRun(folder, compile_spec(trained), options, fresh, note)
     except BaseException:
         folder.close()
         raise

@@ -202,6 +202,87 @@ def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_again(trained
     assert RunFolder(run).load_checkpoint()["counters"]["env_steps"] == 200
 
 
+# -- the model a run trained on, whatever today's defaults ---------------------
+
+
+@pytest.fixture(scope="module")
+def obliged(tmp_path_factory) -> Path:
+    """A short run of the shipped conditional obligation: its hard norm has acceptance sets, so the
+    reward's frontier setting, which the spec leaves to its default, shapes the product."""
+    base = tmp_path_factory.mktemp("obliged")
+    conf, run = base / "c.yaml", base / "run"
+    conf.write_text(CONFIG)
+    r = invoke("train", ROOT / "specs" / "conditional.eth", "--out", run, "--config", conf, "--max-env-steps", 200,
+               "--plain")
+    assert r.exit_code == 0, r.output
+    return run
+
+
+def _edit_manifest(run: Path, edit) -> None:
+    import json
+
+    manifest = json.loads((run / MANIFEST).read_text())
+    edit(manifest)
+    (run / MANIFEST).write_text(json.dumps(manifest))
+
+
+def test_the_manifest_records_the_model_with_its_defaults_written_out(obliged) -> None:
+    import json
+
+    from ethiplan.spec import parse_spec
+    from ethiplan.spec.compare import spec_differences
+
+    manifest = json.loads((obliged / MANIFEST).read_text())
+    assert "frontier" not in (obliged / "spec.eth").read_text()  # the spec leaves it to the default
+    assert "  frontier task\n" in manifest["spec_model"]
+    assert spec_differences(parse_spec(manifest["spec_model"]), parse_spec((obliged / "spec.eth").read_text())) == []
+
+
+def test_a_resume_trains_on_the_recorded_model_after_a_default_changed(obliged, tmp_path) -> None:
+    from ethiplan.runs import resume_run
+
+    run = copy_run(obliged, tmp_path / "run")
+    # As if the run had started under a default of `frontier all`: its record says so, today's parse says task.
+    _edit_manifest(run, lambda m: m.update(spec_model=m["spec_model"].replace("frontier task", "frontier all")))
+    resumed = resume_run(run)
+    try:
+        assert resumed.compiled.spec.rewards.frontier == "all"
+        assert "differs from its spec as read with today's defaults in: rewards" in resumed.note
+    finally:
+        resumed.folder.close()
+    # The command says so (from scratch here: this checkpoint belongs to the other model).
+    _edit_manifest(run, lambda m: m.update(checkpoint=None))
+    (run / CHECKPOINT).unlink()
+    r = invoke("train", "--resume", run, "--plain", "--max-env-steps", 200)
+    assert r.exit_code == 0, r.output
+    assert "note:" in r.stderr and "continues on the recorded one" in r.stderr
+
+
+@pytest.mark.parametrize("created, explicit, frontier", [
+    ("2026-12-18T10:00:00Z", False, "all"),   # before `frontier task` was the default
+    ("2026-12-18T13:00:00Z", False, "task"),  # after
+    ("2026-12-18T10:00:00Z", True, "task"),   # before, but the spec sets it
+])
+def test_a_folder_without_the_record_resumes_with_the_defaults_of_its_creation_time(
+        obliged, tmp_path, created, explicit, frontier) -> None:
+    from ethiplan.runs import resume_run
+
+    run = copy_run(obliged, tmp_path / "run")
+    _edit_manifest(run, lambda m: (m.pop("spec_model"), m.update(created=created)))
+    if explicit:  # the same model in today's reading: accepted as an edit that changes nothing
+        text = (run / "spec.eth").read_text().replace("  step -0.01\n", "  step -0.01\n  frontier task\n")
+        assert "frontier task" in text
+        (run / "spec.eth").write_text(text)
+    resumed = resume_run(run)
+    try:
+        assert resumed.compiled.spec.rewards.frontier == frontier
+        assert (resumed.note is not None) == (frontier == "all")
+        if resumed.note:
+            assert "frontier all (today: task)" in resumed.note
+    finally:
+        resumed.folder.close()
+
+
 # -- temp files of atomic writes ----------------------------------------------
 
 

@@ -217,6 +217,17 @@ def test_dumps_then_parse_gives_the_same_spec(spec: Spec) -> None:
     assert dumps(back) == text
 
 
+@settings(max_examples=100, deadline=None)
+@given(specs())
+def test_an_explicit_dump_writes_every_reward_setting_and_means_the_same_spec(spec: Spec) -> None:
+    from ethiplan.spec.parse import parse_sections
+
+    text = dumps(spec, explicit=True)
+    assert strip_spans(parse_spec(text)) == spec
+    rewards = [section for section in parse_sections(text) if section.kind == "rewards"]
+    assert [key.value for key, _ in rewards[0].value] == ["accept", "step", "frontier"]
+
+
 def _chunks(text: str) -> list[str]:
     """Split dumps() output into its sections (each starts at a keyword line)."""
     chunks: list[str] = []

@@ -226,11 +226,14 @@ def _check_zip(path: Path) -> None:
                              "after it was written)")
 
 
-def new_manifest(spec_source: str, config_yaml: str, env: dict | None = None) -> dict:
+def new_manifest(spec_source: str, config_yaml: str, env: dict | None = None,
+                 spec_model: str | None = None) -> dict:
     """The ``run.json`` of a fresh run folder (no checkpoint yet).
 
     ``env``: the description of the wrapped env a :func:`ethiplan.train_env` run
-    trains on (its ``spec`` is then empty).
+    trains on (its ``spec`` is then empty). ``spec_model``: the spec with every
+    setting of its model written out, defaults too (``dumps(spec, explicit=True)``),
+    so a resume trains on the same model after a default changed.
     """
     from ethiplan.version import __version__
 
@@ -246,6 +249,8 @@ def new_manifest(spec_source: str, config_yaml: str, env: dict | None = None) ->
     }
     if env is not None:
         manifest["env"] = env
+    if spec_model is not None:
+        manifest["spec_model"] = spec_model
     return manifest
 
 
@@ -269,6 +274,8 @@ def check_manifest(data, where: Path) -> dict:
         raise RunFolderError(f"{where}: corrupt (its 'checkpoint' is not an object)")
     if "env" in data and not isinstance(data["env"], dict):
         raise RunFolderError(f"{where}: corrupt (its 'env' is not an object)")
+    if "spec_model" in data and not isinstance(data["spec_model"], str):
+        raise RunFolderError(f"{where}: corrupt (its 'spec_model' is not a str)")
     return data
 
 
@@ -391,7 +398,8 @@ class RunFolder:
                 f"{self.path}: not empty, and not an ethiplan run folder (it holds {shown}); ethiplan never "
                 "overwrites files it did not write: choose another --out, or empty the folder")
 
-    def create(self, spec_source: str | None, config_yaml: str, *, env: dict | None = None) -> None:
+    def create(self, spec_source: str | None, config_yaml: str, *, env: dict | None = None,
+               spec_model: str | None = None) -> None:
         """Start a fresh run folder, holding its lock until :meth:`close`.
 
         The folder must be missing or empty (a lock file and temp files
@@ -399,6 +407,7 @@ class RunFolder:
         ``config.yaml`` and the CSV headers. A run on a wrapped env
         (:func:`ethiplan.train_env`) has no spec (``spec_source`` None, no
         ``spec.eth``); ``run.json`` describes the env (``env``) instead.
+        ``spec_model``: see :func:`new_manifest`.
 
         Raises:
             RunFolderError: the folder holds a run or other files, cannot be created, or is locked.
@@ -414,7 +423,7 @@ class RunFolder:
         try:
             self.clean_temp_files()
             self.refuse_occupied()  # again under the lock: another writer may have just started here
-            manifest = new_manifest(spec_source or "", config_yaml, env)
+            manifest = new_manifest(spec_source or "", config_yaml, env, spec_model)
             self.write_manifest(manifest)
             if spec_source is not None:
                 atomic_write_bytes(self.path / SPEC, spec_source.encode("utf-8"))

@@ -178,6 +178,8 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
     if resume is not None:
         resumed = resume_run(resume, given, yaml_options, overrides)  # takes the folder's lock
         compiled, cfg, folder_path = resumed.compiled, resumed.options, resume
+        if resumed.note:
+            stderr.print(f"note: {resumed.note}")
     else:
         if given is None:
             raise RunFolderError("give a SPEC to train on, or --resume DIR to continue a run")

@@ -53,8 +53,8 @@ def load_spec(path: str | Path) -> Spec:
     return parse_spec(text, name)
 
 
-def dumps(spec: Spec) -> str:
-    """The spec as ``.eth`` text; ``parse_spec(dumps(s)) == s``."""
+def dumps(spec: Spec, *, explicit: bool = False) -> str:
+    """The spec as ``.eth`` text; ``parse_spec(dumps(s)) == s``; ``explicit`` writes the defaults too."""
     from ethiplan.spec.dump import dumps as _dumps
 
-    return _dumps(spec)
+    return _dumps(spec, explicit=explicit)

@@ -19,8 +19,13 @@ def _num(value: float) -> str:
     return repr(float(value))
 
 
-def dumps(spec: Spec) -> str:
-    """The spec as text, one section per paragraph, in the README's order."""
+def dumps(spec: Spec, *, explicit: bool = False) -> str:
+    """The spec as text, one section per paragraph, in the README's order.
+
+    With ``explicit`` every setting of the model is written, defaults too, so
+    the text means the same model whatever the defaults of a later ethiplan
+    (a run folder records it: :func:`ethiplan.runs.create_run`).
+    """
     width = max(len(sym) for row in spec.grid.rows for sym in row)
     out = [f"name {_quote(spec.name)}", "", "map {"]
     out += ["  " + " ".join(sym.ljust(width) for sym in row).rstrip() for row in spec.grid.rows]
@@ -38,7 +43,7 @@ def dumps(spec: Spec) -> str:
     out += [f"hard {h.text}" for h in spec.hard]
     out += [f"soft {s.label} {_num(s.reward)}" for s in spec.soft]
     out += ["", "rewards {", f"  accept {_num(spec.rewards.accept)}", f"  step {_num(spec.rewards.step)}"]
-    if spec.rewards.frontier != Rewards.frontier:
+    if explicit or spec.rewards.frontier != Rewards.frontier:
         out.append(f"  frontier {spec.rewards.frontier}")
     out.append("}")
     changed = {k: v for k, v in spec.training.items() if defaults().get(k, object()) != v}

@@ -150,6 +150,11 @@ class Observation:
 FRONTIERS = ("task", "all")
 """The values of ``rewards { frontier ... }`` (:class:`Rewards`)."""
 
+FORMER_REWARDS: dict[str, tuple[object, str]] = {"frontier": ("all", "2026-12-18T12:07:31Z")}
+"""Reward settings whose default changed: the former default and when the new one landed (UTC). A run
+folder whose ``run.json`` predates the record of the model it trained on (``spec_model``) and was
+created before that time trained with the former default where its spec leaves the setting out."""
+
 
 @dataclass(frozen=True)
 class Rewards:
