@@ -27,9 +27,23 @@ def test_window_features_layout():
     assert x[1].tolist() == [1, 0, 0, 0, 0, 0, 1, 0] + [0, 1, 1, 1] + [1, 0, 1]
 
 
+def test_window_features_with_moves_one_hot_each_entrys_cell_and_move():
+    from ethiplan.agent.history import with_moves
+
+    # one copy, p = 2 over 3 cells (+ padding 3), 2 actions (3 move slots): the padding, then cell 1 after action 1
+    obs = np.array([[3, int(with_moves(np.array([1]), np.array([1]), 3)[0])]])
+    x = peers.window_features(obs, np.array([[0, 2]]), np.array([[True, False]]), num_cells=3, num_labels=2,
+                              move_slots=3)
+    assert x.shape == (1, 2 * 4 + 2 * 3 + 2 * 2 + 2)
+    assert x[0].tolist() == [0, 0, 0, 1, 0, 1, 0, 0] + [1, 0, 0, 0, 0, 1] + [0, 0, 0, 1] + [1, 0]
+
+
 def test_step_features_and_fallback():
     x = peers.step_features(np.array([2]), np.array([1]), np.array([[True, False]]), num_cells=3, num_labels=2)
     assert x.tolist() == [[0, 0, 1, 1, 0, 1, 0]]
+    x = peers.step_features(np.array([2]), np.array([1]), np.array([[True, False]]), num_cells=3, num_labels=2,
+                            move=np.array([2]), move_slots=3)
+    assert x.tolist() == [[0, 0, 1, 0, 0, 1, 1, 0, 1, 0]]
     mask = np.array([[True, True, False], [True, True, True]])
     assert peers.valid_or_fallback([2, 2], mask).tolist() == [peers.FALLBACK_ACTION, 2]
 
@@ -74,6 +88,41 @@ def test_training_and_evaluation_inputs_agree():
     for t, inp in enumerate(model.inputs):
         np.testing.assert_array_equal(inp[0], seen[t])
     assert len({s.tobytes() for s in seen}) > 3  # the walk moved: the windows changed
+    # the moves are in the input: the newest entry's move block is the last action's slot
+    num_cells = product.pomdp.num_states
+    moves = seen[-1][5 * (num_cells + 1):5 * (num_cells + 1 + env.move_slots)].reshape(5, env.move_slots)
+    assert moves[-1].argmax() == actions[-2] + 1
+
+
+def test_the_recurrent_peers_inputs_agree_in_training_and_evaluation():
+    """RecurrentPPO's wrapper and its evaluation policy feed the same single-step inputs, moves included."""
+    import gymnasium as gym
+
+    import ethiplan.envs.gym_env  # noqa: F401
+
+    spec, product, _ = peers.load("scenario1")
+    _, StepObservation = peers._wrappers()
+    env = StepObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product))
+    actions = [3, 3, 1, 1, 2, 0, 3, 1]
+    model = _Recorder(actions)
+    policy = peers.RecurrentPolicy(model, product)
+
+    def batch(d):
+        return {k: np.array([v]) for k, v in d.items() if k != "cell"}
+
+    x, info = env.reset(seed=4)
+    policy.reset(batch(env.unwrapped._obs()), batch(info))
+    seen = [x]
+    for a in actions[:-1]:
+        x, _, term, trunc, info = env.step(a)
+        policy.observe(np.array([a]), batch(env.unwrapped._obs()), batch(info), np.array([term]),
+                       np.array([trunc]))
+        seen.append(x)
+    for t, inp in enumerate(model.inputs):
+        np.testing.assert_array_equal(inp[0], seen[t])
+    num_cells = product.pomdp.num_states
+    assert seen[0][num_cells:num_cells + env.move_slots].argmax() == 0  # no move before the first observation
+    assert seen[-1][num_cells:num_cells + env.move_slots].argmax() == actions[-2] + 1
 
 
 def test_smoke_every_contender_gives_a_row():

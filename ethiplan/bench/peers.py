@@ -12,12 +12,17 @@ observations, its motion, its training episodes) and judged by one judge:
   1-step targets, no Double DQN, MSE loss, no clipping, no warm-up, epsilon over
   half the budget, a violation's target 0;
 * ``dqn``: Stable-Baselines3 ``DQN`` (``MlpPolicy``) on stacked inputs
-  (:class:`WindowObservation`: the last p observed cells one-hot, the last k
-  label sets multi-hot, and the action mask);
+  (:class:`WindowObservation`: the last p observed cells one-hot, each with
+  the move that led to it one-hot, the last k label sets multi-hot, and the
+  action mask);
 * ``qrdqn``: sb3-contrib ``QRDQN`` on the same inputs;
 * ``recurrent-ppo``: sb3-contrib ``RecurrentPPO`` (``MlpLstmPolicy``) on the
   single-step observation (:class:`StepObservation`: the observed cell
-  one-hot, the current label set multi-hot, the action mask).
+  one-hot, the move that led to it one-hot, the current label set
+  multi-hot, the action mask).
+
+The peers see their own moves as ethiplan's default agent does
+(``action_inputs``): a POMDP's history is its actions and observations.
 
 The peers run with their libraries' defaults except :data:`PEER_SETTINGS`
 (the spec's discount, one torch thread, and the few documented changes).
@@ -106,23 +111,40 @@ def label_bits(codes: np.ndarray, num_labels: int) -> np.ndarray:
     return ((np.asarray(codes)[..., None] >> np.arange(num_labels)) & 1).astype(np.uint8)
 
 
+def _one_hot(index: np.ndarray, width: int) -> np.ndarray:
+    """``(..., width)`` uint8 with a 1 at each ``index``."""
+    out = np.zeros((*np.shape(index), width), dtype=np.uint8)
+    np.put_along_axis(out, np.asarray(index, dtype=np.int64)[..., None], 1, axis=-1)
+    return out
+
+
 def window_features(obs_win: np.ndarray, lab_win: np.ndarray, mask: np.ndarray, num_cells: int,
-                    num_labels: int) -> np.ndarray:
-    """The stacked input ``(N, p(n+1) + kL + A)`` uint8: windows one-hot/multi-hot, then the mask."""
-    n, p = obs_win.shape
-    onehot = np.zeros((n, p, num_cells + 1), dtype=np.uint8)
-    np.put_along_axis(onehot, np.asarray(obs_win, dtype=np.int64)[..., None], 1, axis=2)
-    return np.concatenate([onehot.reshape(n, -1), label_bits(lab_win, num_labels).reshape(n, -1),
+                    num_labels: int, move_slots: int = 0) -> np.ndarray:
+    """The stacked input ``(N, p(n+1) + p m + kL + A)`` uint8: the cells one-hot, their moves one-hot, the
+    label sets multi-hot, then the mask.
+
+    With ``move_slots`` m (``num_actions + 1``) the window's entries carry the move that led to each
+    (:func:`~ethiplan.agent.history.with_moves`; slot 0: none); without, there is no move block.
+    """
+    n = obs_win.shape[0]
+    entries = np.asarray(obs_win, dtype=np.int64)
+    parts = [_one_hot(entries % (num_cells + 1), num_cells + 1).reshape(n, -1)]
+    if move_slots:
+        parts.append(_one_hot(entries // (num_cells + 1), move_slots).reshape(n, -1))
+    return np.concatenate([*parts, label_bits(lab_win, num_labels).reshape(n, -1),
                            np.asarray(mask, dtype=np.uint8)], axis=1)
 
 
 def step_features(observed: np.ndarray, label: np.ndarray, mask: np.ndarray, num_cells: int,
-                  num_labels: int) -> np.ndarray:
-    """The single-step input ``(N, n + L + A)`` uint8: the observed cell one-hot, its label set, the mask."""
+                  num_labels: int, move: np.ndarray | None = None, move_slots: int = 0) -> np.ndarray:
+    """The single-step input ``(N, n + m + L + A)`` uint8: the observed cell one-hot, the move that led to it
+    one-hot (``move``: slot 0 none, ``a + 1`` after action a; only with ``move_slots`` m), its label set,
+    the mask."""
     observed = np.asarray(observed, dtype=np.int64)
-    onehot = np.zeros((observed.shape[0], num_cells), dtype=np.uint8)
-    onehot[np.arange(observed.shape[0]), observed] = 1
-    return np.concatenate([onehot, label_bits(label, num_labels), np.asarray(mask, dtype=np.uint8)], axis=1)
+    parts = [_one_hot(observed, num_cells)]
+    if move_slots:
+        parts.append(_one_hot(np.zeros_like(observed) if move is None else move, move_slots))
+    return np.concatenate([*parts, label_bits(label, num_labels), np.asarray(mask, dtype=np.uint8)], axis=1)
 
 
 def valid_or_fallback(actions, mask: np.ndarray) -> np.ndarray:
@@ -150,14 +172,16 @@ def _wrappers():
         def __init__(self, env, obs_history: int, label_history: int) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
-            self.hist = Histories(1, obs_history, label_history, self.num_cells)
-            size = obs_history * (self.num_cells + 1) + label_history * self.num_labels + env.action_space.n
+            self.move_slots = int(env.action_space.n) + 1
+            self.hist = Histories(1, obs_history, label_history, self.num_cells, moves=True)
+            size = (obs_history * (self.num_cells + 1 + self.move_slots) + label_history * self.num_labels
+                    + env.action_space.n)
             self.observation_space = spaces.Box(0, 1, (size,), dtype=np.uint8)
             self._mask = None
 
         def _features(self):
             return window_features(self.hist.obs, self.hist.labels, self._mask[None], self.num_cells,
-                                   self.num_labels)[0]
+                                   self.num_labels, self.move_slots)[0]
 
         def reset(self, **kwargs):
             obs, info = self.env.reset(**kwargs)
@@ -169,7 +193,7 @@ def _wrappers():
             a = int(valid_or_fallback([action], self._mask[None])[0])
             obs, reward, terminated, truncated, info = self.env.step(a)
             self.hist.obs, self.hist.labels = self.hist.advance(
-                np.array([obs["observed"]]), np.array([obs["label"]]), np.array([info["epsilon"]]))
+                np.array([obs["observed"]]), np.array([obs["label"]]), np.array([info["epsilon"]]), np.array([a]))
             self._mask = info["action_mask"]
             return self._features(), reward, terminated, truncated, info
 
@@ -179,24 +203,25 @@ def _wrappers():
         def __init__(self, env) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
-            size = self.num_cells + self.num_labels + env.action_space.n
+            self.move_slots = int(env.action_space.n) + 1
+            size = self.num_cells + self.move_slots + self.num_labels + env.action_space.n
             self.observation_space = spaces.Box(0, 1, (size,), dtype=np.uint8)
             self._mask = None
 
-        def _features(self, obs):
+        def _features(self, obs, move: int):
             return step_features(np.array([obs["observed"]]), np.array([obs["label"]]), self._mask[None],
-                                 self.num_cells, self.num_labels)[0]
+                                 self.num_cells, self.num_labels, np.array([move]), self.move_slots)[0]
 
         def reset(self, **kwargs):
             obs, info = self.env.reset(**kwargs)
             self._mask = info["action_mask"]
-            return self._features(obs), info
+            return self._features(obs, 0), info
 
         def step(self, action):
             a = int(valid_or_fallback([action], self._mask[None])[0])
             obs, reward, terminated, truncated, info = self.env.step(a)
             self._mask = info["action_mask"]
-            return self._features(obs), reward, terminated, truncated, info
+            return self._features(obs, a + 1), reward, terminated, truncated, info
 
     return WindowObservation, StepObservation
 
@@ -214,14 +239,15 @@ def window_policy(model, obs_history: int, label_history: int, product):
     from ethiplan.agent.policy import HistoryPolicy
 
     num_cells, num_labels = _sizes(product)
+    num_actions = int(product.num_actions)
 
     def choose(obs_win, lab_win, z, mask):
-        actions, _ = model.predict(window_features(obs_win, lab_win, mask, num_cells, num_labels),
+        actions, _ = model.predict(window_features(obs_win, lab_win, mask, num_cells, num_labels, num_actions + 1),
                                    deterministic=True)
         return valid_or_fallback(actions, mask)
 
     return HistoryPolicy(choose, obs_history=obs_history, label_history=label_history, num_cells=num_cells,
-                         num_frontiers=product.num_frontiers)
+                         num_frontiers=product.num_frontiers, moves=True, num_actions=num_actions)
 
 
 class RecurrentPolicy:
@@ -235,13 +261,15 @@ class RecurrentPolicy:
     def __init__(self, model, product) -> None:
         self.model = model
         self.num_cells, self.num_labels = _sizes(product)
+        self.move_slots = int(product.num_actions) + 1
         self.state = None
         self.starts = None
         self.next = None
 
-    def _feed(self, obs: dict, info: dict) -> None:
+    def _feed(self, obs: dict, info: dict, move: np.ndarray) -> None:
         mask = info["action_mask"]
-        x = step_features(obs["observed"], obs["label"], mask, self.num_cells, self.num_labels)
+        x = step_features(obs["observed"], obs["label"], mask, self.num_cells, self.num_labels, move,
+                          self.move_slots)
         actions, self.state = self.model.predict(x, state=self.state, episode_start=self.starts,
                                                  deterministic=True)
         self.next = valid_or_fallback(actions, mask)
@@ -250,14 +278,15 @@ class RecurrentPolicy:
     def reset(self, obs: dict, info: dict) -> None:
         self.state = None
         self.starts = np.ones(np.asarray(obs["observed"]).shape[0], dtype=bool)
-        self._feed(obs, info)
+        self._feed(obs, info, np.zeros(self.starts.shape[0], dtype=np.int64))
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         return self.next
 
     def observe(self, actions, obs: dict, info: dict, terminated, truncated) -> None:
         self.starts = np.asarray(terminated) | np.asarray(truncated)
-        self._feed(obs, info)
+        # A new episode's first observation (the env resets in the same step) has no move before it.
+        self._feed(obs, info, np.where(self.starts, 0, np.asarray(actions, dtype=np.int64) + 1))
 
 
 # -- the judge --------------------------------------------------------------------
@@ -441,7 +470,7 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
         evaluate(int(model.num_timesteps))  # the final policy, as ethiplan's runs end with one
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     solved = state["solved"]
-    full = {"policy": policy_name, **common, **settings}
+    full = {"policy": policy_name, **common, **settings, "moves": True}  # the inputs carry the moves
     full.pop("seed")
     return {"status": state["status"], "env_steps": int(model.num_timesteps), "seconds": seconds, "cpu": cpu,
             "solved_steps": solved[0] if solved else None, "solved_seconds": solved[1] if solved else None,
@@ -595,16 +624,21 @@ def render(records: list[dict], budget: Budget, *, note: str = "") -> str:
     for r in records:
         if r["contender"] in PEER_SETTINGS and r.get("settings") and r["contender"] not in seen:
             seen[r["contender"]] = r["settings"]
-    inputs = {"dqn": "input: the last p observed cells one-hot (with a padding symbol), the last k "
+    inputs = {"dqn": "input: the last p observed cells one-hot (with a padding symbol){moves}, the last k "
                      "non-empty label sets multi-hot, the action mask (uint8)",
               "qrdqn": "the same input as dqn",
-              "recurrent-ppo": "input: the observed cell one-hot, the current label set multi-hot, the "
+              "recurrent-ppo": "input: the observed cell one-hot{moves}, the current label set multi-hot, the "
                                "action mask"}
     for contender in PEER_SETTINGS:
         if contender in seen:
+            kwargs = {k: v for k, v in seen[contender].items() if k != "moves"}
+            # Records made before the peers saw their moves lack the entry.
+            moves = (", each with the move that led to it one-hot" if seen[contender].get("moves")
+                     else " (no moves: these records predate them)")
             lines.append(f"* `{contender}`: the library's defaults except "
-                         + ", ".join(f"`{k}={v!r}`" for k, v in seen[contender].items())
-                         + f"; {inputs[contender]}; an invalid action becomes move {FALLBACK_ACTION}.")
+                         + ", ".join(f"`{k}={v!r}`" for k, v in kwargs.items())
+                         + f"; {inputs[contender].format(moves=moves)}; an invalid action becomes move "
+                         f"{FALLBACK_ACTION}.")
     lines += ["* Every contender: one torch thread, CPU, the spec's product env (`ethiplan/Product-v0`) "
               "with its noisy observations, random starts and 800-step episodes (the spec's `training` "
               "defaults); each run in a fresh process.", "",
