@@ -92,13 +92,12 @@ def model_as_trained(spec: Spec, manifest: dict | None, where: Path) -> tuple[Sp
     ``run.json`` records that model (``spec_model``: every setting written
     out); a folder made before the record existed gets the former defaults
     it was created under (:data:`~ethiplan.spec.model.FORMER_REWARDS`, by its
-    ``created`` time). The note names what differs from today's defaults.
+    ``created`` time; a folder without ``run.json`` predates them all). The
+    note names what differs from today's defaults.
     """
     from dataclasses import replace
 
-    if manifest is None:
-        return spec, None
-    if "spec_model" in manifest:
+    if manifest is not None and "spec_model" in manifest:
         model = _parse(manifest["spec_model"], f"{where} (its spec_model)")
         differ = spec_differences(model, spec)
         if not differ:
@@ -109,14 +108,15 @@ def model_as_trained(spec: Spec, manifest: dict | None, where: Path) -> tuple[Sp
     if not spec.hard:  # the frontier setting, the one changed default, only concerns the hard norms' sets
         return spec, None
     given = _rewards_given(spec.source)
-    created = str(manifest.get("created", ""))
+    created = "" if manifest is None else str(manifest.get("created", ""))
     former = {key: value for key, (value, since) in FORMER_REWARDS.items()
               if key not in given and created < since and getattr(spec.rewards, key) != value}
     if not former:
         return spec, None
     settings = ", ".join(f"{key} {value} (today: {getattr(spec.rewards, key)})" for key, value in former.items())
+    when = f"created {created}" if created else f"without {MANIFEST}"
     return (replace(spec, rewards=replace(spec.rewards, **former)),
-            f"the run was created ({created}) before a default of its spec's rewards changed, and its spec "
+            f"the run was made ({when}) before a default of its spec's rewards changed, and its spec "
             f"leaves it out: it continues with the default it started with, {settings}")
 
 
@@ -379,7 +379,8 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
         if manifest is None:
             from ethiplan.agent.checkpoint import new_manifest
 
-            adopted = new_manifest(folder.read_spec_source(), folder.read_config_text())
+            adopted = new_manifest(folder.read_spec_source(), folder.read_config_text(),
+                                   spec_model=dumps(trained, explicit=True))
             folder.write_manifest({**adopted, "checkpoint": {} if has_checkpoint else None})
             manifest = folder.manifest
         fresh = not has_checkpoint and manifest.get("checkpoint") is None

@@ -283,6 +283,23 @@ def test_a_folder_without_the_record_resumes_with_the_defaults_of_its_creation_t
         resumed.folder.close()
 
 
+def test_a_folder_without_a_manifest_predates_the_changed_default_and_keeps_it_when_adopted(obliged, tmp_path) -> None:
+    import json
+
+    from ethiplan.runs import resume_run
+
+    run = copy_run(obliged, tmp_path / "run")
+    (run / MANIFEST).unlink()  # a folder of an ethiplan before run.json: before `frontier task` too
+    for attempt in range(2):  # the first resume writes a manifest; the second reads the model it recorded
+        resumed = resume_run(run)
+        try:
+            assert resumed.compiled.spec.rewards.frontier == "all"
+            assert resumed.note is not None
+        finally:
+            resumed.folder.close()
+    assert "frontier all" in json.loads((run / MANIFEST).read_text())["spec_model"]
+
+
 # -- temp files of atomic writes ----------------------------------------------
 
 
