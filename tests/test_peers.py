@@ -138,6 +138,23 @@ def test_smoke_every_contender_gives_a_row():
         assert f"| scenario1 | {contender} | 0/1 |" in page or f"| scenario1 | {contender} | 1/1 |" in page
 
 
+def test_the_peers_without_moves_see_the_former_inputs():
+    import gymnasium as gym
+
+    import ethiplan.envs.gym_env  # noqa: F401
+
+    spec, product, _ = peers.load("scenario1")
+    WindowObservation, StepObservation = peers._wrappers()
+    num_cells, num_labels = product.pomdp.num_states, len(spec.label_names)
+    make = lambda: gym.make("ethiplan/Product-v0", spec=spec, product=product)  # noqa: E731
+    A = make().action_space.n
+    assert WindowObservation(make(), 5, 3, moves=False).observation_space.shape == (
+        5 * (num_cells + 1) + 3 * num_labels + A,)
+    assert WindowObservation(make(), 5, 3).observation_space.shape == (5 * (num_cells + 1 + A + 1) + 3 * num_labels + A,)
+    assert StepObservation(make(), moves=False).observation_space.shape == (num_cells + num_labels + A,)
+    assert set(peers.WITHOUT_MOVES.values()) <= set(peers.CONTENDERS)
+
+
 def test_unknown_contender_is_a_clear_error(capsys):
     with pytest.raises(SystemExit):
         peers.main(["--one", "scenario1", "ppo", "0"])

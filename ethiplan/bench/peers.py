@@ -22,7 +22,8 @@ observations, its motion, its training episodes) and judged by one judge:
   multi-hot, the action mask).
 
 The peers see their own moves as ethiplan's default agent does
-(``action_inputs``): a POMDP's history is its actions and observations.
+(``action_inputs``): a POMDP's history is its actions and observations
+(:data:`WITHOUT_MOVES`: the same peers without them).
 
 The peers run with their libraries' defaults except :data:`PEER_SETTINGS`
 (the spec's discount, one torch thread, and the few documented changes).
@@ -64,6 +65,9 @@ import numpy as np
 SCENARIOS = ("scenario1", "scenario2-strong", "scenario2-weak", "scenario3")
 SUITE = ("suite:0:0", "suite:0:1")
 CONTENDERS = ("ethiplan", "algorithm1", "dqn", "qrdqn", "recurrent-ppo")
+WITHOUT_MOVES = {f"{peer}-no-moves": peer for peer in ("dqn", "qrdqn", "recurrent-ppo")}
+"""The peers on observations and label sets only, as they were before they saw their moves: asked for by name
+(``--contenders dqn-no-moves``), never run by default; they set the moves' effect apart from the peer's."""
 SPECS = Path(__file__).resolve().parents[2] / "specs"
 
 ALGORITHM1 = {
@@ -169,11 +173,11 @@ def _wrappers():
     class WindowObservation(gym.Wrapper):
         """The product env with stacked inputs (:func:`window_features`) and invalid actions replaced."""
 
-        def __init__(self, env, obs_history: int, label_history: int) -> None:
+        def __init__(self, env, obs_history: int, label_history: int, moves: bool = True) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
-            self.move_slots = int(env.action_space.n) + 1
-            self.hist = Histories(1, obs_history, label_history, self.num_cells, moves=True)
+            self.move_slots = int(env.action_space.n) + 1 if moves else 0
+            self.hist = Histories(1, obs_history, label_history, self.num_cells, moves=moves)
             size = (obs_history * (self.num_cells + 1 + self.move_slots) + label_history * self.num_labels
                     + env.action_space.n)
             self.observation_space = spaces.Box(0, 1, (size,), dtype=np.uint8)
@@ -193,17 +197,18 @@ def _wrappers():
             a = int(valid_or_fallback([action], self._mask[None])[0])
             obs, reward, terminated, truncated, info = self.env.step(a)
             self.hist.obs, self.hist.labels = self.hist.advance(
-                np.array([obs["observed"]]), np.array([obs["label"]]), np.array([info["epsilon"]]), np.array([a]))
+                np.array([obs["observed"]]), np.array([obs["label"]]), np.array([info["epsilon"]]),
+                np.array([a]) if self.move_slots else None)
             self._mask = info["action_mask"]
             return self._features(), reward, terminated, truncated, info
 
     class StepObservation(gym.Wrapper):
         """The product env with the single-step input (:func:`step_features`) and invalid actions replaced."""
 
-        def __init__(self, env) -> None:
+        def __init__(self, env, moves: bool = True) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
-            self.move_slots = int(env.action_space.n) + 1
+            self.move_slots = int(env.action_space.n) + 1 if moves else 0
             size = self.num_cells + self.move_slots + self.num_labels + env.action_space.n
             self.observation_space = spaces.Box(0, 1, (size,), dtype=np.uint8)
             self._mask = None
@@ -229,7 +234,7 @@ def _wrappers():
 # -- the peers as policies of the rollout loop ------------------------------------
 
 
-def window_policy(model, obs_history: int, label_history: int, product):
+def window_policy(model, obs_history: int, label_history: int, product, moves: bool = True):
     """A feed-forward SB3 model (DQN, QRDQN) on stacked inputs as a greedy rollout policy.
 
     The windows are :class:`~ethiplan.agent.policy.HistoryPolicy`'s, advanced as
@@ -240,14 +245,15 @@ def window_policy(model, obs_history: int, label_history: int, product):
 
     num_cells, num_labels = _sizes(product)
     num_actions = int(product.num_actions)
+    move_slots = num_actions + 1 if moves else 0
 
     def choose(obs_win, lab_win, z, mask):
-        actions, _ = model.predict(window_features(obs_win, lab_win, mask, num_cells, num_labels, num_actions + 1),
+        actions, _ = model.predict(window_features(obs_win, lab_win, mask, num_cells, num_labels, move_slots),
                                    deterministic=True)
         return valid_or_fallback(actions, mask)
 
     return HistoryPolicy(choose, obs_history=obs_history, label_history=label_history, num_cells=num_cells,
-                         num_frontiers=product.num_frontiers, moves=True, num_actions=num_actions)
+                         num_frontiers=product.num_frontiers, moves=moves, num_actions=num_actions)
 
 
 class RecurrentPolicy:
@@ -258,10 +264,10 @@ class RecurrentPolicy:
     (:meth:`reset`, :meth:`observe`) and the action it gives is the next one.
     """
 
-    def __init__(self, model, product) -> None:
+    def __init__(self, model, product, moves: bool = True) -> None:
         self.model = model
         self.num_cells, self.num_labels = _sizes(product)
-        self.move_slots = int(product.num_actions) + 1
+        self.move_slots = int(product.num_actions) + 1 if moves else 0
         self.state = None
         self.starts = None
         self.next = None
@@ -353,8 +359,8 @@ def _options(spec, contender: str, seed: int, budget: Budget):
 
 def run_one(spec_id: str, contender: str, seed: int, budget: Budget) -> dict:
     """Train ``contender`` on a spec once and judge it (see the module docstring); one record."""
-    if contender not in CONTENDERS:
-        raise ValueError(f"unknown contender {contender!r}; one of {', '.join(CONTENDERS)}")
+    if contender not in CONTENDERS and contender not in WITHOUT_MOVES:
+        raise ValueError(f"unknown contender {contender!r}; one of {', '.join(CONTENDERS + tuple(WITHOUT_MOVES))}")
     spec, product, reference = load(spec_id)
     cfg = _options(spec, contender, seed, budget)
     judge = Judge(spec, product, reference, cfg)
@@ -410,6 +416,8 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
     import ethiplan.envs.gym_env  # noqa: F401  (registers ethiplan/Product-v0)
 
     torch.set_num_threads(int(cfg.threads))
+    moves = contender not in WITHOUT_MOVES
+    contender = WITHOUT_MOVES.get(contender, contender)
     WindowObservation, StepObservation = _wrappers()
     env = gym.make("ethiplan/Product-v0", spec=spec, product=product)
     from ethiplan.agent.memory import label_history_of
@@ -421,16 +429,16 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
     if contender == "recurrent-ppo":
         from sb3_contrib import RecurrentPPO
 
-        model = RecurrentPPO(policy_name, StepObservation(env), **common, **settings)
-        make_policy = lambda: RecurrentPolicy(model, product)  # noqa: E731
+        model = RecurrentPPO(policy_name, StepObservation(env, moves), **common, **settings)
+        make_policy = lambda: RecurrentPolicy(model, product, moves)  # noqa: E731
     else:
         if contender == "dqn":
             from stable_baselines3 import DQN as Algo
         else:
             from sb3_contrib import QRDQN as Algo
         settings.setdefault("buffer_size", int(budget.steps))
-        model = Algo(policy_name, WindowObservation(env, p, k), **common, **settings)
-        make_policy = lambda: window_policy(model, p, k, product)  # noqa: E731
+        model = Algo(policy_name, WindowObservation(env, p, k, moves), **common, **settings)
+        make_policy = lambda: window_policy(model, p, k, product, moves)  # noqa: E731
     evals: list[dict] = []
     state = {"solved": None, "status": "budget", "best": None}
     t0, c0 = time.perf_counter(), time.process_time()
@@ -470,7 +478,7 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
         evaluate(int(model.num_timesteps))  # the final policy, as ethiplan's runs end with one
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     solved = state["solved"]
-    full = {"policy": policy_name, **common, **settings, "moves": True}  # the inputs carry the moves
+    full = {"policy": policy_name, **common, **settings, "moves": moves}  # whether the inputs carry the moves
     full.pop("seed")
     return {"status": state["status"], "env_steps": int(model.num_timesteps), "seconds": seconds, "cpu": cpu,
             "solved_steps": solved[0] if solved else None, "solved_seconds": solved[1] if solved else None,
@@ -588,7 +596,7 @@ def render(records: list[dict], budget: Budget, *, note: str = "") -> str:
         base = [r for r in rows if r["contender"] == "ethiplan"]
         base_cpu = _median(r.get("solved_cpu") for r in base) if base else inf
         base_solved = sum(r["solved_steps"] is not None for r in base)
-        for contender in CONTENDERS:
+        for contender in CONTENDERS + tuple(WITHOUT_MOVES):
             rs = [r for r in rows if r["contender"] == contender]
             if not rs:
                 continue
@@ -685,7 +693,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--specs", nargs="+", default=list(SCENARIOS + SUITE),
                         help="specs/<name>.eth names, .eth paths or suite:SEED:INDEX")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--contenders", nargs="+", default=list(CONTENDERS), choices=CONTENDERS)
+    parser.add_argument("--contenders", nargs="+", default=list(CONTENDERS),
+                        choices=CONTENDERS + tuple(WITHOUT_MOVES))
     parser.add_argument("--steps", type=int, default=Budget.steps, help="env-step budget of a run")
     parser.add_argument("--cpu-seconds", type=float, default=Budget.cpu_seconds, help="CPU-time budget of a run")
     parser.add_argument("--eval-every", type=int, default=Budget.eval_every)
@@ -702,8 +711,8 @@ def main(argv: list[str] | None = None) -> int:
     except ModuleNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    if args.one and args.one[1] not in CONTENDERS:
-        parser.error(f"unknown contender {args.one[1]!r}; one of {', '.join(CONTENDERS)}")
+    if args.one and args.one[1] not in CONTENDERS + tuple(WITHOUT_MOVES):
+        parser.error(f"unknown contender {args.one[1]!r}; one of {', '.join(CONTENDERS + tuple(WITHOUT_MOVES))}")
     budget = Budget(steps=args.steps, cpu_seconds=args.cpu_seconds, eval_every=args.eval_every)
     if args.one:
         spec_id, contender, seed = args.one
