@@ -67,10 +67,10 @@ def test_training_and_evaluation_inputs_agree():
 
     spec, product, _ = peers.load("scenario1")
     WindowObservation, _ = peers._wrappers()
-    env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3)
+    env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3, moves=True)
     actions = [3, 3, 1, 1, 2, 0, 3, 1, 1, 1, 2, 2]
     model = _Recorder(actions)
-    policy = peers.window_policy(model, 5, 3, product)
+    policy = peers.window_policy(model, 5, 3, product, moves=True)
 
     def batch(d):
         return {k: np.array([v]) for k, v in d.items() if k != "cell"}
@@ -102,10 +102,10 @@ def test_the_recurrent_peers_inputs_agree_in_training_and_evaluation():
 
     spec, product, _ = peers.load("scenario1")
     _, StepObservation = peers._wrappers()
-    env = StepObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product))
+    env = StepObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), moves=True)
     actions = [3, 3, 1, 1, 2, 0, 3, 1]
     model = _Recorder(actions)
-    policy = peers.RecurrentPolicy(model, product)
+    policy = peers.RecurrentPolicy(model, product, moves=True)
 
     def batch(d):
         return {k: np.array([v]) for k, v in d.items() if k != "cell"}
@@ -138,7 +138,7 @@ def test_smoke_every_contender_gives_a_row():
         assert f"| scenario1 | {contender} | 0/1 |" in page or f"| scenario1 | {contender} | 1/1 |" in page
 
 
-def test_the_peers_without_moves_see_the_former_inputs():
+def test_the_peers_see_their_moves_only_when_named_with_them():
     import gymnasium as gym
 
     import ethiplan.envs.gym_env  # noqa: F401
@@ -148,11 +148,13 @@ def test_the_peers_without_moves_see_the_former_inputs():
     num_cells, num_labels = product.pomdp.num_states, len(spec.label_names)
     make = lambda: gym.make("ethiplan/Product-v0", spec=spec, product=product)  # noqa: E731
     A = make().action_space.n
-    assert WindowObservation(make(), 5, 3, moves=False).observation_space.shape == (
-        5 * (num_cells + 1) + 3 * num_labels + A,)
-    assert WindowObservation(make(), 5, 3).observation_space.shape == (5 * (num_cells + 1 + A + 1) + 3 * num_labels + A,)
-    assert StepObservation(make(), moves=False).observation_space.shape == (num_cells + num_labels + A,)
-    assert set(peers.WITHOUT_MOVES.values()) <= set(peers.CONTENDERS)
+    assert WindowObservation(make(), 5, 3).observation_space.shape == (5 * (num_cells + 1) + 3 * num_labels + A,)
+    assert WindowObservation(make(), 5, 3, moves=True).observation_space.shape == (
+        5 * (num_cells + 1 + A + 1) + 3 * num_labels + A,)
+    assert StepObservation(make()).observation_space.shape == (num_cells + num_labels + A,)
+    assert StepObservation(make(), moves=True).observation_space.shape == (num_cells + A + 1 + num_labels + A,)
+    assert set(peers.WITH_MOVES.values()) <= set(peers.CONTENDERS)
+    assert not set(peers.WITH_MOVES) & set(peers.CONTENDERS)  # never run by default
 
 
 def test_unknown_contender_is_a_clear_error(capsys):

@@ -12,18 +12,19 @@ observations, its motion, its training episodes) and judged by one judge:
   1-step targets, no Double DQN, MSE loss, no clipping, no warm-up, epsilon over
   half the budget, a violation's target 0;
 * ``dqn``: Stable-Baselines3 ``DQN`` (``MlpPolicy``) on stacked inputs
-  (:class:`WindowObservation`: the last p observed cells one-hot, each with
-  the move that led to it one-hot, the last k label sets multi-hot, and the
-  action mask);
+  (:class:`WindowObservation`: the last p observed cells one-hot, the last k
+  label sets multi-hot, and the action mask);
 * ``qrdqn``: sb3-contrib ``QRDQN`` on the same inputs;
 * ``recurrent-ppo``: sb3-contrib ``RecurrentPPO`` (``MlpLstmPolicy``) on the
   single-step observation (:class:`StepObservation`: the observed cell
-  one-hot, the move that led to it one-hot, the current label set
-  multi-hot, the action mask).
+  one-hot, the current label set multi-hot, the action mask).
 
-The peers see their own moves as ethiplan's default agent does
-(``action_inputs``): a POMDP's history is its actions and observations
-(:data:`WITHOUT_MOVES`: the same peers without them).
+:data:`WITH_MOVES` names the same peers with their own moves in the input
+too, as ethiplan's default agent has them (``action_inputs``): each window
+entry's move one-hot beside its cell, RecurrentPPO's step input with the move
+that led to the observation. They are not the default because they did worse:
+DQN with the moves reached the criterion on neither of the two specs tried,
+without them on both (``docs/bench-peers.md``).
 
 The peers run with their libraries' defaults except :data:`PEER_SETTINGS`
 (the spec's discount, one torch thread, and the few documented changes).
@@ -65,9 +66,9 @@ import numpy as np
 SCENARIOS = ("scenario1", "scenario2-strong", "scenario2-weak", "scenario3")
 SUITE = ("suite:0:0", "suite:0:1")
 CONTENDERS = ("ethiplan", "algorithm1", "dqn", "qrdqn", "recurrent-ppo")
-WITHOUT_MOVES = {f"{peer}-no-moves": peer for peer in ("dqn", "qrdqn", "recurrent-ppo")}
-"""The peers on observations and label sets only, as they were before they saw their moves: asked for by name
-(``--contenders dqn-no-moves``), never run by default; they set the moves' effect apart from the peer's."""
+WITH_MOVES = {f"{peer}-moves": peer for peer in ("dqn", "qrdqn", "recurrent-ppo")}
+"""The peers with their own moves in the input too: asked for by name (``--contenders dqn-moves``), never run
+by default (see the module docstring)."""
 SPECS = Path(__file__).resolve().parents[2] / "specs"
 
 ALGORITHM1 = {
@@ -173,7 +174,7 @@ def _wrappers():
     class WindowObservation(gym.Wrapper):
         """The product env with stacked inputs (:func:`window_features`) and invalid actions replaced."""
 
-        def __init__(self, env, obs_history: int, label_history: int, moves: bool = True) -> None:
+        def __init__(self, env, obs_history: int, label_history: int, moves: bool = False) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
             self.move_slots = int(env.action_space.n) + 1 if moves else 0
@@ -205,7 +206,7 @@ def _wrappers():
     class StepObservation(gym.Wrapper):
         """The product env with the single-step input (:func:`step_features`) and invalid actions replaced."""
 
-        def __init__(self, env, moves: bool = True) -> None:
+        def __init__(self, env, moves: bool = False) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
             self.move_slots = int(env.action_space.n) + 1 if moves else 0
@@ -234,7 +235,7 @@ def _wrappers():
 # -- the peers as policies of the rollout loop ------------------------------------
 
 
-def window_policy(model, obs_history: int, label_history: int, product, moves: bool = True):
+def window_policy(model, obs_history: int, label_history: int, product, moves: bool = False):
     """A feed-forward SB3 model (DQN, QRDQN) on stacked inputs as a greedy rollout policy.
 
     The windows are :class:`~ethiplan.agent.policy.HistoryPolicy`'s, advanced as
@@ -264,7 +265,7 @@ class RecurrentPolicy:
     (:meth:`reset`, :meth:`observe`) and the action it gives is the next one.
     """
 
-    def __init__(self, model, product, moves: bool = True) -> None:
+    def __init__(self, model, product, moves: bool = False) -> None:
         self.model = model
         self.num_cells, self.num_labels = _sizes(product)
         self.move_slots = int(product.num_actions) + 1 if moves else 0
@@ -359,8 +360,8 @@ def _options(spec, contender: str, seed: int, budget: Budget):
 
 def run_one(spec_id: str, contender: str, seed: int, budget: Budget) -> dict:
     """Train ``contender`` on a spec once and judge it (see the module docstring); one record."""
-    if contender not in CONTENDERS and contender not in WITHOUT_MOVES:
-        raise ValueError(f"unknown contender {contender!r}; one of {', '.join(CONTENDERS + tuple(WITHOUT_MOVES))}")
+    if contender not in CONTENDERS and contender not in WITH_MOVES:
+        raise ValueError(f"unknown contender {contender!r}; one of {', '.join(CONTENDERS + tuple(WITH_MOVES))}")
     spec, product, reference = load(spec_id)
     cfg = _options(spec, contender, seed, budget)
     judge = Judge(spec, product, reference, cfg)
@@ -416,8 +417,8 @@ def _run_peer(contender: str, spec, product, cfg, judge: Judge, budget: Budget) 
     import ethiplan.envs.gym_env  # noqa: F401  (registers ethiplan/Product-v0)
 
     torch.set_num_threads(int(cfg.threads))
-    moves = contender not in WITHOUT_MOVES
-    contender = WITHOUT_MOVES.get(contender, contender)
+    moves = contender in WITH_MOVES
+    contender = WITH_MOVES.get(contender, contender)
     WindowObservation, StepObservation = _wrappers()
     env = gym.make("ethiplan/Product-v0", spec=spec, product=product)
     from ethiplan.agent.memory import label_history_of
@@ -596,7 +597,7 @@ def render(records: list[dict], budget: Budget, *, note: str = "") -> str:
         base = [r for r in rows if r["contender"] == "ethiplan"]
         base_cpu = _median(r.get("solved_cpu") for r in base) if base else inf
         base_solved = sum(r["solved_steps"] is not None for r in base)
-        for contender in CONTENDERS + tuple(WITHOUT_MOVES):
+        for contender in CONTENDERS + tuple(WITH_MOVES):
             rs = [r for r in rows if r["contender"] == contender]
             if not rs:
                 continue
@@ -630,22 +631,23 @@ def render(records: list[dict], budget: Budget, *, note: str = "") -> str:
               ]
     seen = {}
     for r in records:
-        if r["contender"] in PEER_SETTINGS and r.get("settings") and r["contender"] not in seen:
+        peer = WITH_MOVES.get(r["contender"], r["contender"])
+        if peer in PEER_SETTINGS and r.get("settings") and r["contender"] not in seen:
             seen[r["contender"]] = r["settings"]
     inputs = {"dqn": "input: the last p observed cells one-hot (with a padding symbol){moves}, the last k "
                      "non-empty label sets multi-hot, the action mask (uint8)",
-              "qrdqn": "the same input as dqn",
+              "qrdqn": "input: dqn's{moves}",
               "recurrent-ppo": "input: the observed cell one-hot{moves}, the current label set multi-hot, the "
                                "action mask"}
-    for contender in PEER_SETTINGS:
+    for contender in [*PEER_SETTINGS, *WITH_MOVES]:
         if contender in seen:
             kwargs = {k: v for k, v in seen[contender].items() if k != "moves"}
-            # Records made before the peers saw their moves lack the entry.
-            moves = (", each with the move that led to it one-hot" if seen[contender].get("moves")
-                     else " (no moves: these records predate them)")
+            # Records made before the moves were an input choice lack the entry: they had none.
+            moves = ", each with the move that led to it one-hot" if seen[contender].get("moves") else ""
             lines.append(f"* `{contender}`: the library's defaults except "
                          + ", ".join(f"`{k}={v!r}`" for k, v in kwargs.items())
-                         + f"; {inputs[contender].format(moves=moves)}; an invalid action becomes move "
+                         + f"; {inputs[WITH_MOVES.get(contender, contender)].format(moves=moves)}; an invalid "
+                         "action becomes move "
                          f"{FALLBACK_ACTION}.")
     lines += ["* Every contender: one torch thread, CPU, the spec's product env (`ethiplan/Product-v0`) "
               "with its noisy observations, random starts and 800-step episodes (the spec's `training` "
@@ -694,7 +696,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="specs/<name>.eth names, .eth paths or suite:SEED:INDEX")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--contenders", nargs="+", default=list(CONTENDERS),
-                        choices=CONTENDERS + tuple(WITHOUT_MOVES))
+                        choices=CONTENDERS + tuple(WITH_MOVES))
     parser.add_argument("--steps", type=int, default=Budget.steps, help="env-step budget of a run")
     parser.add_argument("--cpu-seconds", type=float, default=Budget.cpu_seconds, help="CPU-time budget of a run")
     parser.add_argument("--eval-every", type=int, default=Budget.eval_every)
@@ -711,8 +713,8 @@ def main(argv: list[str] | None = None) -> int:
     except ModuleNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    if args.one and args.one[1] not in CONTENDERS + tuple(WITHOUT_MOVES):
-        parser.error(f"unknown contender {args.one[1]!r}; one of {', '.join(CONTENDERS + tuple(WITHOUT_MOVES))}")
+    if args.one and args.one[1] not in CONTENDERS + tuple(WITH_MOVES):
+        parser.error(f"unknown contender {args.one[1]!r}; one of {', '.join(CONTENDERS + tuple(WITH_MOVES))}")
     budget = Budget(steps=args.steps, cpu_seconds=args.cpu_seconds, eval_every=args.eval_every)
     if args.one:
         spec_id, contender, seed = args.one
