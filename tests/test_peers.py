@@ -59,19 +59,8 @@ class _Recorder:
         return np.array([self.actions[len(self.inputs) - 1]] * len(x)), None
 
 
-def test_training_and_evaluation_inputs_agree():
-    """The training wrapper and the evaluation policy build the same input from the same steps."""
-    import gymnasium as gym
-
-    import ethiplan.envs.gym_env  # noqa: F401
-
-    spec, product, _ = peers.load("scenario1")
-    WindowObservation, _ = peers._wrappers()
-    env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3, moves=True)
-    actions = [3, 3, 1, 1, 2, 0, 3, 1, 1, 1, 2, 2]
-    model = _Recorder(actions)
-    policy = peers.window_policy(model, 5, 3, product, moves=True)
-
+def _walk(env, policy, actions) -> list:
+    """The wrapper's inputs along a walk of ``actions[:-1]`` from seed 4, the policy observing the same steps."""
     def batch(d):
         return {k: np.array([v]) for k, v in d.items() if k != "cell"}
 
@@ -84,6 +73,22 @@ def test_training_and_evaluation_inputs_agree():
         policy.observe(np.array([a]), batch(env.unwrapped._obs()), batch(info), np.array([term]),
                        np.array([trunc]))
         seen.append(x)
+    return seen
+
+
+def test_training_and_evaluation_inputs_agree():
+    """The training wrapper and the evaluation policy build the same input from the same steps."""
+    import gymnasium as gym
+
+    import ethiplan.envs.gym_env  # noqa: F401
+
+    spec, product, _ = peers.load("scenario1")
+    WindowObservation, _ = peers._wrappers()
+    env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3, moves=True)
+    actions = [3, 3, 1, 1, 2, 0, 3, 1, 1, 1, 2, 2]
+    model = _Recorder(actions)
+    policy = peers.window_policy(model, 5, 3, product, moves=True)
+    seen = _walk(env, policy, actions)
     assert len(model.inputs) == len(actions) - 1
     for t, inp in enumerate(model.inputs):
         np.testing.assert_array_equal(inp[0], seen[t])
@@ -106,18 +111,8 @@ def test_the_recurrent_peers_inputs_agree_in_training_and_evaluation():
     actions = [3, 3, 1, 1, 2, 0, 3, 1]
     model = _Recorder(actions)
     policy = peers.RecurrentPolicy(model, product, moves=True)
-
-    def batch(d):
-        return {k: np.array([v]) for k, v in d.items() if k != "cell"}
-
-    x, info = env.reset(seed=4)
-    policy.reset(batch(env.unwrapped._obs()), batch(info))
-    seen = [x]
-    for a in actions[:-1]:
-        x, _, term, trunc, info = env.step(a)
-        policy.observe(np.array([a]), batch(env.unwrapped._obs()), batch(info), np.array([term]),
-                       np.array([trunc]))
-        seen.append(x)
+    seen = _walk(env, policy, actions)
+    assert len(model.inputs) == len(actions)  # one per observation: the first, then one per step
     for t, inp in enumerate(model.inputs):
         np.testing.assert_array_equal(inp[0], seen[t])
     num_cells = product.pomdp.num_states
