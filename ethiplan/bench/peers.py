@@ -69,6 +69,8 @@ CONTENDERS = ("ethiplan", "algorithm1", "dqn", "qrdqn", "recurrent-ppo")
 WITH_MOVES = {f"{peer}-moves": peer for peer in ("dqn", "qrdqn", "recurrent-ppo")}
 """The peers with their own moves in the input too: asked for by name (``--contenders dqn-moves``), never run
 by default (see the module docstring)."""
+NAMED = CONTENDERS + tuple(WITH_MOVES)
+"""Every contender a run can name."""
 SPECS = Path(__file__).resolve().parents[2] / "specs"
 
 ALGORITHM1 = {
@@ -360,8 +362,8 @@ def _options(spec, contender: str, seed: int, budget: Budget):
 
 def run_one(spec_id: str, contender: str, seed: int, budget: Budget) -> dict:
     """Train ``contender`` on a spec once and judge it (see the module docstring); one record."""
-    if contender not in CONTENDERS and contender not in WITH_MOVES:
-        raise ValueError(f"unknown contender {contender!r}; one of {', '.join(CONTENDERS + tuple(WITH_MOVES))}")
+    if contender not in NAMED:
+        raise ValueError(f"unknown contender {contender!r}; one of {', '.join(NAMED)}")
     spec, product, reference = load(spec_id)
     cfg = _options(spec, contender, seed, budget)
     judge = Judge(spec, product, reference, cfg)
@@ -597,7 +599,7 @@ def render(records: list[dict], budget: Budget, *, note: str = "") -> str:
         base = [r for r in rows if r["contender"] == "ethiplan"]
         base_cpu = _median(r.get("solved_cpu") for r in base) if base else inf
         base_solved = sum(r["solved_steps"] is not None for r in base)
-        for contender in CONTENDERS + tuple(WITH_MOVES):
+        for contender in NAMED:
             rs = [r for r in rows if r["contender"] == contender]
             if not rs:
                 continue
@@ -696,7 +698,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="specs/<name>.eth names, .eth paths or suite:SEED:INDEX")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--contenders", nargs="+", default=list(CONTENDERS),
-                        choices=CONTENDERS + tuple(WITH_MOVES))
+                        choices=NAMED)
     parser.add_argument("--steps", type=int, default=Budget.steps, help="env-step budget of a run")
     parser.add_argument("--cpu-seconds", type=float, default=Budget.cpu_seconds, help="CPU-time budget of a run")
     parser.add_argument("--eval-every", type=int, default=Budget.eval_every)
@@ -713,8 +715,8 @@ def main(argv: list[str] | None = None) -> int:
     except ModuleNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    if args.one and args.one[1] not in CONTENDERS + tuple(WITH_MOVES):
-        parser.error(f"unknown contender {args.one[1]!r}; one of {', '.join(CONTENDERS + tuple(WITH_MOVES))}")
+    if args.one and args.one[1] not in NAMED:
+        parser.error(f"unknown contender {args.one[1]!r}; one of {', '.join(NAMED)}")
     budget = Budget(steps=args.steps, cpu_seconds=args.cpu_seconds, eval_every=args.eval_every)
     if args.one:
         spec_id, contender, seed = args.one
