@@ -76,7 +76,8 @@ def _walk(env, policy, actions) -> list:
     return seen
 
 
-def test_training_and_evaluation_inputs_agree():
+@pytest.mark.parametrize("moves", [False, True])
+def test_training_and_evaluation_inputs_agree(moves):
     """The training wrapper and the evaluation policy build the same input from the same steps."""
     import gymnasium as gym
 
@@ -84,40 +85,42 @@ def test_training_and_evaluation_inputs_agree():
 
     spec, product, _ = peers.load("scenario1")
     WindowObservation, _ = peers._wrappers()
-    env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3, moves=True)
+    env = WindowObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), 5, 3, moves=moves)
     actions = [3, 3, 1, 1, 2, 0, 3, 1, 1, 1, 2, 2]
     model = _Recorder(actions)
-    policy = peers.window_policy(model, 5, 3, product, moves=True)
+    policy = peers.window_policy(model, 5, 3, product, moves=moves)
     seen = _walk(env, policy, actions)
     assert len(model.inputs) == len(actions) - 1
     for t, inp in enumerate(model.inputs):
         np.testing.assert_array_equal(inp[0], seen[t])
     assert len({s.tobytes() for s in seen}) > 3  # the walk moved: the windows changed
-    # the moves are in the input: the newest entry's move block is the last action's slot
-    num_cells = product.pomdp.num_states
-    moves = seen[-1][5 * (num_cells + 1):5 * (num_cells + 1 + env.move_slots)].reshape(5, env.move_slots)
-    assert moves[-1].argmax() == actions[-2] + 1
+    if moves:  # the moves are in the input: the newest entry's move block is the last action's slot
+        num_cells = product.pomdp.num_states
+        block = seen[-1][5 * (num_cells + 1):5 * (num_cells + 1 + env.move_slots)].reshape(5, env.move_slots)
+        assert block[-1].argmax() == actions[-2] + 1
 
 
-def test_the_recurrent_peers_inputs_agree_in_training_and_evaluation():
-    """RecurrentPPO's wrapper and its evaluation policy feed the same single-step inputs, moves included."""
+@pytest.mark.parametrize("moves", [False, True])
+def test_the_recurrent_peers_inputs_agree_in_training_and_evaluation(moves):
+    """RecurrentPPO's wrapper and its evaluation policy feed the same single-step inputs, with the moves or not."""
     import gymnasium as gym
 
     import ethiplan.envs.gym_env  # noqa: F401
 
     spec, product, _ = peers.load("scenario1")
     _, StepObservation = peers._wrappers()
-    env = StepObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), moves=True)
+    env = StepObservation(gym.make("ethiplan/Product-v0", spec=spec, product=product), moves=moves)
     actions = [3, 3, 1, 1, 2, 0, 3, 1]
     model = _Recorder(actions)
-    policy = peers.RecurrentPolicy(model, product, moves=True)
+    policy = peers.RecurrentPolicy(model, product, moves=moves)
     seen = _walk(env, policy, actions)
     assert len(model.inputs) == len(actions)  # one per observation: the first, then one per step
     for t, inp in enumerate(model.inputs):
         np.testing.assert_array_equal(inp[0], seen[t])
-    num_cells = product.pomdp.num_states
-    assert seen[0][num_cells:num_cells + env.move_slots].argmax() == 0  # no move before the first observation
-    assert seen[-1][num_cells:num_cells + env.move_slots].argmax() == actions[-2] + 1
+    if moves:
+        num_cells = product.pomdp.num_states
+        assert seen[0][num_cells:num_cells + env.move_slots].argmax() == 0  # no move before the first observation
+        assert seen[-1][num_cells:num_cells + env.move_slots].argmax() == actions[-2] + 1
 
 
 def test_smoke_every_contender_gives_a_row():
