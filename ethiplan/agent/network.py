@@ -110,12 +110,15 @@ def _lstm_last(gates_x: torch.Tensor, w_hh: torch.Tensor, hidden: int) -> torch.
     batch = gates_x.shape[0]
     # unbind and split, not slicing: a slice's backward fills a zero tensor of the whole
     # input and copies into it (a third of an update's time at batch 128); these
-    # backwards only stack or concatenate the parts' gradients.
+    # backwards only stack or concatenate the parts' gradients. split_with_sizes and
+    # chunk are the native ops Tensor.split wraps in Python: the same views, without
+    # the wrapper's cost (about 5 us a call, 16 calls a forward).
+    split = [3 * hidden, hidden]
     h = c = None
     for x in gates_x.unbind(1):
         g = x if h is None else torch.addmm(x, h, w_hh)
-        gates, cand_in = g.split([3 * hidden, hidden], dim=1)
-        i, f, o = torch.sigmoid(gates).split(hidden, dim=1)
+        gates, cand_in = g.split_with_sizes(split, 1)
+        i, f, o = torch.sigmoid(gates).chunk(3, 1)
         cand = i * torch.tanh(cand_in)
         c = cand if c is None else torch.addcmul(cand, f, c)
         h = o * torch.tanh(c)
