@@ -169,6 +169,63 @@ def test_replay_n_step_folds_rewards_and_stops_at_episode_ends() -> None:
     assert int(b.obs[:, 0].max()) <= 8 - 3  # every sample has its n steps written
 
 
+def filled_prioritized(T=8, N=2) -> Replay:
+    r = Replay(T * N, N, p=2, k=1, num_actions=3, priorities=True)
+    for t in range(T):
+        r.add(np.array([[t, t]] * N), np.zeros((N, 1)), np.zeros(N), np.arange(N),
+              np.array([1.0 + t + 100 * e for e in range(N)]), np.zeros(N, bool), np.zeros(N, bool),
+              np.array([[t, t + 1]] * N), np.zeros((N, 1)), np.zeros(N), np.ones((N, 3), dtype=bool))
+    return r
+
+
+def test_prioritized_replay_draws_steps_in_proportion_to_their_priorities() -> None:
+    T, N = 8, 2
+    r = filled_prioritized(T, N)
+    rows, cols = np.meshgrid(np.arange(T), np.arange(N), indexing="ij")
+    prio = np.arange(1, T * N + 1, dtype=np.float64).reshape(T, N)
+    r.set_priorities((rows.ravel(), cols.ravel()), prio.ravel())
+    draws = 40_000
+    b = r.sample(draws, np.random.default_rng(0), n_step=3, gamma=0.9, beta=0.5)
+    # Only starts with their n steps written (t <= T - 3), in proportion to their priorities.
+    held = prio[:T - 2]
+    want = held / held.sum()
+    t, e = b.obs[:, 0].astype(int), b.action.astype(int)
+    assert t.max() <= T - 3
+    seen = np.zeros_like(held)
+    np.add.at(seen, (t, e), 1)
+    sd = np.sqrt(want * (1 - want) / draws)
+    assert (np.abs(seen / draws - want) < 5 * sd).all()
+    # The batch's slots are the drawn steps; weights (N P)^-beta over the batch's largest.
+    assert (b.slots[0] == t).all() and (b.slots[1] == e).all()
+    w = (held.size * want[t, e]) ** -0.5
+    assert np.allclose(b.weights, w / w.max())
+    # A new step gets the largest priority given so far.
+    r.add(np.array([[T, T]] * N), np.zeros((N, 1)), np.zeros(N), np.arange(N), np.zeros(N), np.zeros(N, bool),
+          np.zeros(N, bool), np.array([[T, T + 1]] * N), np.zeros((N, 1)), np.zeros(N), np.ones((N, 3), bool))
+    assert (r.priority[T % r.T] == prio.max()).all()
+
+
+def test_prioritized_replay_checkpoints_its_priorities_and_uniform_sampling_is_unchanged() -> None:
+    r = filled_prioritized()
+    r.set_priorities((np.array([1, 2]), np.array([0, 1])), np.array([7.0, 9.0]))
+    restored = Replay(16, 2, p=2, k=1, num_actions=3, priorities=True)
+    restored.load_state_dict(r.state_dict())
+    assert np.array_equal(restored.priority, r.priority) and restored.max_priority == 9.0
+    a = r.sample(32, np.random.default_rng(3), n_step=2, gamma=0.9, beta=1.0)
+    b = restored.sample(32, np.random.default_rng(3), n_step=2, gamma=0.9, beta=1.0)
+    assert np.array_equal(a.ret, b.ret) and np.array_equal(a.weights, b.weights)
+    # A checkpoint without priorities: every held step alike. Without beta the draw is uniform,
+    # the same as a ring without priorities from the same generator.
+    plain = filled_replay()
+    restored.load_state_dict(plain.state_dict())
+    assert (restored.priority == 1.0).all()
+    u = restored.sample(32, np.random.default_rng(5), n_step=2, gamma=0.9)
+    v = plain.sample(32, np.random.default_rng(5), n_step=2, gamma=0.9)
+    assert u.weights is None and u.slots is None and np.array_equal(u.ret, v.ret)
+    with pytest.raises(ValueError, match="priorities"):
+        plain.sample(4, np.random.default_rng(0), beta=0.5)
+
+
 def test_replay_ring_overwrites_oldest() -> None:
     r = Replay(4, 1, p=1, k=1, num_actions=2)
     for t in range(10):

@@ -1,5 +1,5 @@
 """The learner's options off by default: starts after a word of labels, the privileged teacher, advantage learning,
-self-imitation."""
+prioritized replay, self-imitation."""
 
 from __future__ import annotations
 
@@ -208,6 +208,38 @@ def test_advantage_learning_lowers_each_target_by_alpha_times_its_actions_gap() 
     assert torch.equal(t.targets(b)[1], y)
     t.found_clean_policy = True
     assert torch.allclose(t.targets(b)[1], y_al, atol=1e-6)
+
+
+def test_prioritized_updates_weight_the_loss_and_give_the_sampled_steps_their_td_errors() -> None:
+    import copy
+
+    import torch
+    import torch.nn.functional as F
+
+    from ethiplan.agent.train import PRIORITY_FLOOR, Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2, "prioritized_replay": 0.6,
+                                        "learning_starts": 100_000})
+    t = Trainer(spec, cfg)
+    for _ in range(100):
+        t.step()
+    held = t.replay.priority[:100]
+    assert t.updates == 0 and (held == 1.0).all()  # nothing replayed yet: every step at the first priority
+    beta = 0.4 + 0.6 * t.env_steps / cfg.budget_steps
+    # The batch the update will draw (the same generator state), and its errors before the step.
+    b = t.replay.sample(cfg.batch, copy.deepcopy(t.rng), cfg.n_step, cfg.gamma, t.trap_value, beta=beta)
+    action, y = t.targets(b)
+    with torch.no_grad():
+        q = t.q_values(t.net, b.obs, b.labels, b.z).gather(1, action.unsqueeze(1)).squeeze(1)
+    loss = (torch.from_numpy(b.weights).float() * F.smooth_l1_loss(q, y, reduction="none")).mean()
+    t.update()
+    assert t.last_loss == pytest.approx(float(loss), rel=1e-5)
+    want = (np.abs((q - y).numpy().astype(np.float64)) + PRIORITY_FLOOR) ** 0.6
+    assert np.allclose(t.replay.priority[b.slots], want, rtol=1e-5)
+    untouched = np.ones(held.shape, bool)
+    untouched[b.slots] = False
+    assert (held[untouched] == 1.0).all()
 
 
 # -- self-imitation -----------------------------------------------------------------

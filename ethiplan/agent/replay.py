@@ -24,6 +24,14 @@ episode earned from that step on: the lower bound of a self-imitation term
 (``Batch.earned``; minus infinity while the episode runs). With ``bonus_apart`` it
 keeps each step's replayed reward less its exploration bonus, and a sample may sum
 those instead (``without_bonus``).
+
+With ``priorities`` the ring keeps a sampling priority per step (proportional
+prioritized replay, Schaul et al. 2016): a sample draws step i with probability
+``P(i) = p_i / sum_j p_j`` (a cumulative sum over the held steps, exact; no
+sum-tree is needed at these sizes), a new step gets the largest priority given
+so far, and :meth:`Replay.set_priorities` replaces the sampled steps' priorities
+after the update. The batch carries the steps' slots and their importance
+weights ``(N P(i))^-beta``, divided by the batch's largest.
 """
 
 from __future__ import annotations
@@ -53,6 +61,10 @@ class Batch:
     """the valid actions at the sampled steps' own states"""
     earned: np.ndarray | None = None
     """the discounted task return the episode earned from the sampled step (-inf: not ended yet); ``returns`` only"""
+    slots: tuple[np.ndarray, np.ndarray] | None = None
+    """the sampled steps' ring rows and columns (:meth:`Replay.set_priorities`); prioritized samples only"""
+    weights: np.ndarray | None = None
+    """the importance weights of a prioritized sample (the largest is 1)"""
 
 
 def small_int(n: int) -> type:
@@ -80,7 +92,8 @@ class Replay:
 
     def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int, *,
                  obs_shape: tuple[int, ...] = (), obs_dtype=np.int16, label_dtype=np.int16, z_dtype=np.int16,
-                 trap_flags: bool = False, returns: bool = False, bonus_apart: bool = False) -> None:
+                 trap_flags: bool = False, returns: bool = False, bonus_apart: bool = False,
+                 priorities: bool = False) -> None:
         self.num_envs = num_envs
         self.T = T = max(1, capacity // num_envs)
         N = num_envs
@@ -108,6 +121,11 @@ class Replay:
         if bonus_apart:
             self.without_bonus = np.zeros((T, N), dtype=np.float32)
             self.fields += ("without_bonus",)
+        self.priority = None
+        if priorities:
+            self.priority = np.zeros((T, N), dtype=np.float64)
+            self.fields += ("priority",)
+        self.max_priority = 1.0
         self.written = 0
 
     @property
@@ -142,6 +160,9 @@ class Replay:
         self.next_z[i] = next_z
         self.next_mask[i] = next_mask
         self.mask[i] = True if mask is None else mask
+        if self.priority is not None:
+            # The largest priority given so far: a new step is replayed soon, whatever its error.
+            self.priority[i] = self.max_priority
         self.written += 1
 
     def close_episodes(self, cols: np.ndarray, starts: np.ndarray, tail: np.ndarray, gamma: float) -> None:
@@ -171,21 +192,28 @@ class Replay:
         return self.written >= n_step
 
     def sample(self, batch: int, rng: np.random.Generator, n_step: int = 1, gamma: float = 0.99,
-               terminal_value: float = 0.0, without_bonus: bool = False) -> Batch:
-        """``batch`` uniform n-step samples (see the module docstring).
+               terminal_value: float = 0.0, without_bonus: bool = False, beta: float | None = None) -> Batch:
+        """``batch`` n-step samples (see the module docstring): uniform, or by priority with ``beta``.
 
         ``terminal_value`` is the value of the state after a step into the trap (the
         trap's value when the trap is treated as absorbing, else 0); after any other
         terminated step the value is 0. With ``without_bonus`` (a ring with ``bonus_apart``)
-        the returns sum the replayed rewards less their exploration bonus.
+        the returns sum the replayed rewards less their exploration bonus. ``beta`` (a ring
+        with ``priorities``) draws by priority, with importance weights of that exponent.
         """
         if without_bonus and self.without_bonus is None:
             raise ValueError("replay: the rewards without the bonus are kept only by a ring with bonus_apart")
+        if beta is not None and self.priority is None:
+            raise ValueError("replay: a prioritized sample needs a ring with priorities")
         assert self.can_sample(n_step), "replay: not enough steps for an n-step sample"
         lo = max(0, self.written - self.T)
         hi = self.written - n_step  # the last start whose n steps are all written
-        t = rng.integers(lo, hi + 1, size=batch)
-        e = rng.integers(0, self.num_envs, size=batch)
+        weights = None
+        if beta is None:
+            t = rng.integers(lo, hi + 1, size=batch)
+            e = rng.integers(0, self.num_envs, size=batch)
+        else:
+            t, e, weights = self._by_priority(batch, rng, lo, hi, float(beta))
         steps = (t[:, None] + np.arange(n_step)) % self.T  # (B, n)
         cols = e[:, None]
         rewards = (self.without_bonus if without_bonus else self.reward)[steps, cols].astype(np.float64)
@@ -217,7 +245,30 @@ class Replay:
             next_mask=self.next_mask[last, e],
             mask=self.mask[first, e],
             earned=None if self.earned is None else self.earned[first, e],
+            slots=None if weights is None else (first, e),
+            weights=weights,
         )
+
+    def _by_priority(self, batch: int, rng: np.random.Generator, lo: int, hi: int,
+                     beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Starts ``t`` (absolute steps in ``lo..hi``) and columns ``e`` drawn by priority, and their weights."""
+        starts = np.arange(lo, hi + 1)
+        p = self.priority[starts % self.T].ravel()  # row-major: start, then column
+        cum = np.cumsum(p)
+        total = cum[-1]
+        if not total > 0:  # nothing prioritized yet: every held step alike
+            p, cum = np.ones_like(p), np.arange(1, p.size + 1, dtype=np.float64)
+            total = cum[-1]
+        flat = np.minimum(np.searchsorted(cum, rng.random(batch) * total, side="right"), p.size - 1)
+        t, e = starts[flat // self.num_envs], flat % self.num_envs
+        w = (p.size * p[flat] / total) ** -beta
+        return t, e, w / w.max()
+
+    def set_priorities(self, slots: tuple[np.ndarray, np.ndarray], priority: np.ndarray) -> None:
+        """Replace the priorities of the steps at ``slots`` (a prioritized :class:`Batch`'s)."""
+        rows, cols = slots
+        self.priority[rows, cols] = priority
+        self.max_priority = max(self.max_priority, float(np.max(priority)))
 
     def state_dict(self) -> dict:
         """The ring's contents as numpy arrays (for a checkpoint)."""
@@ -237,12 +288,18 @@ class Replay:
                 continue
             if name == "mask" and name not in state:
                 continue  # an older checkpoint: rebuilt below from the steps before
+            if name == "priority" and name not in state:
+                # A checkpoint of a run without priorities: its held steps start alike.
+                self.priority[:min(int(state["written"]), self.T)] = 1.0
+                continue
             target = getattr(self, name)
             src = np.asarray(state[name])
             if src.shape != target.shape:
                 raise ValueError(f"replay field {name}: shape {src.shape}, expected {target.shape}")
             target[...] = src
         self.written = int(state["written"])
+        if self.priority is not None:
+            self.max_priority = max(1.0, float(self.priority.max()))
         if "mask" not in state:
             self.mask[...] = self._masks_from_previous_steps()
 

@@ -49,6 +49,8 @@ from ethiplan.agent.sources import Source, SourceError, grid_source
 from ethiplan.envs.batched import step_end
 from ethiplan.envs.rollout import random_valid_actions
 
+# Added to a step's |TD error| before the exponent: a step learnt exactly is still replayed now and then.
+PRIORITY_FLOOR = 0.01
 
 
 class Callback:
@@ -185,7 +187,7 @@ class Trainer:
                              label_dtype=small_int(1 << source.num_label_bits),
                              z_dtype=small_int(source.automaton_states * nF),
                              trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0,
-                             bonus_apart=config.explore_until_clean)
+                             bonus_apart=config.explore_until_clean, priorities=config.prioritized_replay > 0)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
                               features=source.obs_features, moves=moves, num_actions=source.num_actions)
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
@@ -484,7 +486,12 @@ class Trainer:
         # less often, such as a label window made by stepping off a goal and back) would bias the
         # values of routes that are equal for the task.
         drop_bonus = cfg.explore_until_clean and self.found_clean_policy
-        b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma, self.trap_value, without_bonus=drop_bonus)
+        alpha = float(cfg.prioritized_replay)
+        # Importance weights from beta 0.4 to 1 over the budget (Schaul et al. 2016): full correction
+        # by the end, where the values must be unbiased.
+        beta = 0.4 + 0.6 * min(1.0, self.env_steps / max(1, cfg.budget_steps)) if alpha > 0 else None
+        b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma, self.trap_value, without_bonus=drop_bonus,
+                               beta=beta)
         M = cfg.batch
         if cfg.double_dqn:
             # One forward of Q_e over the batch's states and its bootstrap states: for
@@ -496,7 +503,13 @@ class Trainer:
             q_all, q_next_eval = self.q_values(self.net, b.obs, b.labels, b.z), None
         action, y = self.targets(b, q_next_eval)
         q = q_all.gather(1, action.unsqueeze(1)).squeeze(1)
-        loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+        if b.weights is None:
+            loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+        else:
+            per = (F.smooth_l1_loss(q, y, reduction="none") if cfg.huber else F.mse_loss(q, y, reduction="none"))
+            loss = (torch.from_numpy(b.weights).to(self.device, torch.float32) * per).mean()
+            error = (q.detach() - y).abs().cpu().numpy().astype(np.float64)
+            self.replay.set_priorities(b.slots, (error + PRIORITY_FLOOR) ** alpha)
         if b.earned is not None and self.found_clean_policy:
             # Self-imitation (Oh et al. 2018): where an episode earned more from (s, a) than Q says,
             # pull Q up to it; never down. Returns not yet known are -inf and add nothing.

@@ -134,6 +134,10 @@ class TrainingOptions:
         False, "the exploration bonus only until the first clean evaluation; from then on the targets replay the "
                "rewards without it (it pays for rarely seen views, such as a label window made by stepping off a "
                "goal and back, on routes the task values alike)")
+    prioritized_replay: float = option(
+        0.0, "alpha of proportional prioritized replay (Schaul et al. 2016): a step is replayed with probability "
+             "proportional to (|TD error| + 0.01)^alpha, its update weighted by (N P)^-beta, beta from 0.4 to 1 over "
+             "the step budget (0: uniform replay)", low=0.0, high=1.0)
     prefix_starts: float = option(
         0.0, "fraction of training episodes that start after a random word of label sets: in the automaton state "
              "it leads to, with the word as the label window (0: none)", low=0.0, high=1.0)
