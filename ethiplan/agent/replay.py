@@ -27,11 +27,12 @@ those instead (``without_bonus``).
 
 With ``priorities`` the ring keeps a sampling priority per step (proportional
 prioritized replay, Schaul et al. 2016): a sample draws step i with probability
-``P(i) = p_i / sum_j p_j`` (a cumulative sum over the held steps, exact; no
-sum-tree is needed at these sizes), a new step gets the largest priority given
-so far, and :meth:`Replay.set_priorities` replaces the sampled steps' priorities
-after the update. The batch carries the steps' slots and their importance
-weights ``(N P(i))^-beta``, divided by the batch's largest.
+``P(i) = p_i / sum_j p_j``, exactly, in two stages: a ring row by its sum over
+the copies (a cumulative sum over the T rows, not the T x N steps: a third of
+the time), then a copy within the row. A new step gets the largest priority
+given so far, and :meth:`Replay.set_priorities` replaces the sampled steps'
+priorities after the update. The batch carries the steps' slots and their
+importance weights ``(N P(i))^-beta``, divided by the batch's largest.
 """
 
 from __future__ import annotations
@@ -121,9 +122,10 @@ class Replay:
         if bonus_apart:
             self.without_bonus = np.zeros((T, N), dtype=np.float32)
             self.fields += ("without_bonus",)
-        self.priority = None
+        self.priority = self.row_priority = None
         if priorities:
             self.priority = np.zeros((T, N), dtype=np.float64)
+            self.row_priority = np.zeros(T, dtype=np.float64)  # each row's sum over the copies
             self.fields += ("priority",)
         self.max_priority = 1.0
         self.written = 0
@@ -163,6 +165,7 @@ class Replay:
         if self.priority is not None:
             # The largest priority given so far: a new step is replayed soon, whatever its error.
             self.priority[i] = self.max_priority
+            self.row_priority[i] = self.priority[i].sum()
         self.written += 1
 
     def close_episodes(self, cols: np.ndarray, starts: np.ndarray, tail: np.ndarray, gamma: float) -> None:
@@ -252,22 +255,24 @@ class Replay:
     def _by_priority(self, batch: int, rng: np.random.Generator, lo: int, hi: int,
                      beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Starts ``t`` (absolute steps in ``lo..hi``) and columns ``e`` drawn by priority, and their weights."""
-        starts = np.arange(lo, hi + 1)
-        p = self.priority[starts % self.T].ravel()  # row-major: start, then column
-        cum = np.cumsum(p)
-        total = cum[-1]
-        if not total > 0:  # nothing prioritized yet: every held step alike
-            p, cum = np.ones_like(p), np.arange(1, p.size + 1, dtype=np.float64)
-            total = cum[-1]
-        flat = np.minimum(np.searchsorted(cum, rng.random(batch) * total, side="right"), p.size - 1)
-        t, e = starts[flat // self.num_envs], flat % self.num_envs
-        w = (p.size * p[flat] / total) ** -beta
+        T = self.T
+        rows = self.row_priority.copy()
+        rows[np.arange(hi + 1, self.written) % T] = 0.0  # starts whose n steps are not all written yet
+        cum = np.cumsum(rows)
+        row = np.minimum(np.searchsorted(cum, rng.random(batch) * cum[-1], side="right"), T - 1)
+        within = np.cumsum(self.priority[row], axis=1)
+        e = np.minimum((within <= (rng.random(batch) * within[:, -1])[:, None]).sum(axis=1), self.num_envs - 1)
+        t = lo + (row - lo) % T  # the one start in lo..hi held in that row
+        held = (hi + 1 - lo) * self.num_envs
+        w = (held * self.priority[row, e] / cum[-1]) ** -beta
         return t, e, w / w.max()
 
     def set_priorities(self, slots: tuple[np.ndarray, np.ndarray], priority: np.ndarray) -> None:
         """Replace the priorities of the steps at ``slots`` (a prioritized :class:`Batch`'s)."""
         rows, cols = slots
         self.priority[rows, cols] = priority
+        touched = np.unique(rows)
+        self.row_priority[touched] = self.priority[touched].sum(axis=1)
         self.max_priority = max(self.max_priority, float(np.max(priority)))
 
     def state_dict(self) -> dict:
@@ -299,6 +304,7 @@ class Replay:
             target[...] = src
         self.written = int(state["written"])
         if self.priority is not None:
+            self.row_priority[...] = self.priority.sum(axis=1)
             self.max_priority = max(1.0, float(self.priority.max()))
         if "mask" not in state:
             self.mask[...] = self._masks_from_previous_steps()
