@@ -176,20 +176,28 @@ def test_the_trainer_replays_the_task_reward_plus_the_teachers_shaping() -> None
 # -- advantage learning ----------------------------------------------------------------
 
 
+def collected_trainer(**options):
+    """A trainer on the guarded spec after 100 steps of its 4 copies, no update yet, with ``options``."""
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2, "learning_starts": 100_000,
+                                        **options})
+    t = Trainer(spec, cfg)
+    for _ in range(100):
+        t.step()
+    return t
+
+
 def test_advantage_learning_lowers_each_target_by_alpha_times_its_actions_gap() -> None:
     import dataclasses
 
     import torch
 
     from ethiplan.agent.network import masked
-    from ethiplan.agent.train import Trainer
 
-    spec = guarded()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2, "advantage_learning": 0.5,
-                                        "learning_starts": 100_000})
-    t = Trainer(spec, cfg)
-    for _ in range(100):
-        t.step()
+    t = collected_trainer(advantage_learning=0.5)
+    cfg = t.cfg
     b = t.replay.sample(32, np.random.default_rng(0), cfg.n_step, cfg.gamma, t.trap_value)
     action, y_al = t.targets(b)
     t.cfg = dataclasses.replace(cfg, advantage_learning=0.0)
@@ -216,14 +224,10 @@ def test_prioritized_updates_weight_the_loss_and_give_the_sampled_steps_their_td
     import torch
     import torch.nn.functional as F
 
-    from ethiplan.agent.train import PRIORITY_FLOOR, Trainer
+    from ethiplan.agent.train import PRIORITY_FLOOR
 
-    spec = guarded()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 2, "prioritized_replay": 0.6,
-                                        "learning_starts": 100_000})
-    t = Trainer(spec, cfg)
-    for _ in range(100):
-        t.step()
+    t = collected_trainer(prioritized_replay=0.6)
+    cfg = t.cfg
     held = t.replay.priority[:100]
     assert t.updates == 0 and (held == 1.0).all()  # nothing replayed yet: every step at the first priority
     beta = 0.4 + 0.6 * t.env_steps / cfg.budget_steps
