@@ -28,8 +28,8 @@ those instead (``without_bonus``).
 With ``priorities`` the ring keeps a sampling priority per step (proportional
 prioritized replay, Schaul et al. 2016): a sample draws step i with probability
 ``P(i) = p_i / sum_j p_j``, exactly, in two stages: a ring row by its sum over
-the copies (a cumulative sum over the T rows, not the T x N steps: a third of
-the time), then a copy within the row. A new step gets the largest priority
+the copies (a cumulative sum over the T rows, not the T x N steps), then a copy
+within the row. A new step gets the largest priority
 given so far, and :meth:`Replay.set_priorities` replaces the sampled steps'
 priorities after the update. The batch carries the steps' slots and their
 importance weights ``(N P(i))^-beta``, divided by the batch's largest.
