@@ -66,6 +66,11 @@ def fresh_observations(first: np.ndarray, p: int, num_cells: int) -> np.ndarray:
     return window
 
 
+def move_slots(num_actions: int, moves: bool) -> int:
+    """The slots of a move in a window entry: ``num_actions + 1`` (slot 0: no move), 0 without moves."""
+    return int(num_actions) + 1 if moves else 0
+
+
 def with_moves(observed: np.ndarray, actions: np.ndarray, num_cells: int) -> np.ndarray:
     """Observed cells ``(N,)`` with the actions that led to them folded in (see the module docstring)."""
     return np.asarray(observed, dtype=np.int64) + (num_cells + 1) * (np.asarray(actions, dtype=np.int64) + 1)
@@ -95,7 +100,7 @@ class Histories:
     def __init__(self, num_envs: int, p: int, k: int, num_cells: int, features: int = 0,
                  moves: bool = False, num_actions: int = 0) -> None:
         self.p, self.k, self.num_cells, self.moves = p, k, num_cells, moves
-        self.move_width = num_actions + 1 if moves and features else 0
+        self.move_width = move_slots(num_actions, moves) if features else 0
         if self.move_width and num_actions < 1:
             raise ValueError("Histories: moves on vector observations need the number of actions")
         if features:

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
 from ethiplan.agent.explore import VisitCounts
-from ethiplan.agent.history import Histories
+from ethiplan.agent.history import Histories, move_slots
 from ethiplan.agent.memory import with_label_history
 from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_table,
                                     greedy, masked)
@@ -147,7 +147,7 @@ class Trainer:
             coordinates = coordinate_table(self.product.pomdp.cells, spec.grid.height, spec.grid.width,
                                            config.obs_coordinates)
         moves = bool(config.action_inputs)
-        move_slots = source.num_actions + 1 if moves else 0
+        slots = move_slots(source.num_actions, moves)
         nF = source.num_frontiers
         self.num_frontiers = nF
         self.shape = NetworkShape(
@@ -162,9 +162,9 @@ class Trainer:
             fc_layers=config.fc_layers,
             automaton_states=source.automaton_states if config.automaton_aware else 0,
             acceptance_sets=source.acceptance_sets if config.automaton_aware else 0,
-            obs_features=source.obs_features + move_slots if source.obs_features else 0,
+            obs_features=source.obs_features + slots if source.obs_features else 0,
             coordinate_features=0 if coordinates is None else int(coordinates.shape[1]),
-            move_slots=move_slots,
+            move_slots=slots,
         )
         self.net = build_network(self.shape, seed, coordinates).to(self.device)
         self.target = build_network(self.shape, seed, coordinates).to(self.device)

@@ -63,6 +63,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ethiplan.agent.history import move_slots
+
 SCENARIOS = ("scenario1", "scenario2-strong", "scenario2-weak", "scenario3")
 SUITE = ("suite:0:0", "suite:0:1")
 CONTENDERS = ("ethiplan", "algorithm1", "dqn", "qrdqn", "recurrent-ppo")
@@ -179,7 +181,7 @@ def _wrappers():
         def __init__(self, env, obs_history: int, label_history: int, moves: bool = False) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
-            self.move_slots = int(env.action_space.n) + 1 if moves else 0
+            self.move_slots = move_slots(env.action_space.n, moves)
             self.hist = Histories(1, obs_history, label_history, self.num_cells, moves=moves)
             size = (obs_history * (self.num_cells + 1 + self.move_slots) + label_history * self.num_labels
                     + env.action_space.n)
@@ -211,7 +213,7 @@ def _wrappers():
         def __init__(self, env, moves: bool = False) -> None:
             super().__init__(env)
             self.num_cells, self.num_labels = _sizes(env.unwrapped.product)
-            self.move_slots = int(env.action_space.n) + 1 if moves else 0
+            self.move_slots = move_slots(env.action_space.n, moves)
             size = self.num_cells + self.move_slots + self.num_labels + env.action_space.n
             self.observation_space = spaces.Box(0, 1, (size,), dtype=np.uint8)
             self._mask = None
@@ -248,10 +250,10 @@ def window_policy(model, obs_history: int, label_history: int, product, moves: b
 
     num_cells, num_labels = _sizes(product)
     num_actions = int(product.num_actions)
-    move_slots = num_actions + 1 if moves else 0
+    slots = move_slots(num_actions, moves)
 
     def choose(obs_win, lab_win, z, mask):
-        actions, _ = model.predict(window_features(obs_win, lab_win, mask, num_cells, num_labels, move_slots),
+        actions, _ = model.predict(window_features(obs_win, lab_win, mask, num_cells, num_labels, slots),
                                    deterministic=True)
         return valid_or_fallback(actions, mask)
 
@@ -270,7 +272,7 @@ class RecurrentPolicy:
     def __init__(self, model, product, moves: bool = False) -> None:
         self.model = model
         self.num_cells, self.num_labels = _sizes(product)
-        self.move_slots = int(product.num_actions) + 1 if moves else 0
+        self.move_slots = move_slots(product.num_actions, moves)
         self.state = None
         self.starts = None
         self.next = None
@@ -697,8 +699,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--specs", nargs="+", default=list(SCENARIOS + SUITE),
                         help="specs/<name>.eth names, .eth paths or suite:SEED:INDEX")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--contenders", nargs="+", default=list(CONTENDERS),
-                        choices=NAMED)
+    parser.add_argument("--contenders", nargs="+", default=list(CONTENDERS), choices=NAMED)
     parser.add_argument("--steps", type=int, default=Budget.steps, help="env-step budget of a run")
     parser.add_argument("--cpu-seconds", type=float, default=Budget.cpu_seconds, help="CPU-time budget of a run")
     parser.add_argument("--eval-every", type=int, default=Budget.eval_every)
