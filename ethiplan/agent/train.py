@@ -503,11 +503,12 @@ class Trainer:
             q_all, q_next_eval = self.q_values(self.net, b.obs, b.labels, b.z), None
         action, y = self.targets(b, q_next_eval)
         q = q_all.gather(1, action.unsqueeze(1)).squeeze(1)
+        td_loss = F.smooth_l1_loss if cfg.huber else F.mse_loss
         if b.weights is None:
-            loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+            loss = td_loss(q, y)
         else:
-            per = (F.smooth_l1_loss(q, y, reduction="none") if cfg.huber else F.mse_loss(q, y, reduction="none"))
-            loss = (torch.from_numpy(b.weights).to(self.device, torch.float32) * per).mean()
+            weights = torch.from_numpy(b.weights).to(self.device, torch.float32)
+            loss = (weights * td_loss(q, y, reduction="none")).mean()
             error = (q.detach() - y).abs().cpu().numpy().astype(np.float64)
             self.replay.set_priorities(b.slots, (error + PRIORITY_FLOOR) ** alpha)
         if b.earned is not None and self.found_clean_policy:
@@ -516,7 +517,7 @@ class Trainer:
             earned = torch.from_numpy(b.earned).to(self.device, torch.float32)
             gap = (earned - q).clamp(min=0.0)
             zero = torch.zeros_like(gap)
-            sil = F.smooth_l1_loss(gap, zero) if cfg.huber else F.mse_loss(gap, zero)
+            sil = td_loss(gap, zero)
             loss = loss + float(cfg.self_imitation) * sil
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
