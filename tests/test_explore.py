@@ -87,3 +87,113 @@ def test_the_bonus_reaches_the_replay_only(accept) -> None:
     assert (extra > 0).all() and (extra <= first + 1e-5).all()
     assert extra.max() == pytest.approx(first, rel=1e-5)
     assert extra.min() < first  # views seen again pay less
+
+
+# -- temporally extended epsilon-greedy ---------------------------------------
+
+def _excursions(mu: float, cap: int, steps: int, copies: int = 64) -> np.ndarray:
+    """The lengths of the excursions started with epsilon 1 on a mask where every action is valid."""
+    from ethiplan.agent.explore import RepeatedMoves
+
+    rng = np.random.default_rng(5)
+    moves = RepeatedMoves(copies, mu, cap)
+    mask = np.ones((copies, 4), dtype=bool)
+    warmup = np.zeros(copies, dtype=bool)
+    lengths, before = [], np.zeros(copies, dtype=np.int64)
+    for _ in range(steps):
+        explore, _ = moves.choose(rng.integers(0, 4, copies), warmup, mask, 1.0, rng)
+        assert explore.all()
+        started = before == 0  # the copy's excursion ended last step: this step starts one
+        lengths.extend((moves.left[started] + 1).tolist())
+        before = moves.left.copy()
+    return np.asarray(lengths)
+
+
+@pytest.mark.parametrize("mu", [2.0, 3.0])
+def test_excursions_last_a_zeta_distributed_number_of_steps_capped(mu) -> None:
+    def zeta(s: float) -> float:  # Riemann's zeta: a partial sum and the integral of its tail
+        k = np.arange(1, 100_001, dtype=np.float64)
+        return float(np.sum(k ** -s) + 100_000.5 ** (1 - s) / (s - 1))
+
+    cap = 6
+    lengths = _excursions(mu, cap, 3_000)
+    assert lengths.min() == 1 and lengths.max() == cap
+    n = len(lengths)
+    for k in range(1, cap):
+        p = k ** -mu / zeta(mu)
+        share = np.mean(lengths == k)
+        assert abs(share - p) < 5 * np.sqrt(p * (1 - p) / n), (k, share, p)
+    tail = 1 - sum(k ** -mu / zeta(mu) for k in range(1, cap))
+    assert abs(np.mean(lengths == cap) - tail) < 5 * np.sqrt(tail * (1 - tail) / n)
+
+
+def test_an_excursion_repeats_its_move_until_it_is_invalid_or_the_episode_ends() -> None:
+    from ethiplan.agent.explore import RepeatedMoves
+
+    rng = np.random.default_rng(0)
+    moves = RepeatedMoves(1, 2.0, 10)
+    mask = np.ones((1, 5), dtype=bool)
+    no = np.zeros(1, dtype=bool)
+    moves.choose(np.array([2]), no, mask, 1.0, rng)
+    moves.left[:] = 3  # a long excursion of move 2
+    for _ in range(2):
+        explore, action = moves.choose(np.array([0]), no, mask, 0.0, rng)
+        assert explore[0] and action[0] == 2
+    blocked = mask.copy()
+    blocked[0, 2] = False  # move 2 is no longer valid: the excursion ends, epsilon 0 acts greedily
+    explore, action = moves.choose(np.array([1]), no, blocked, 0.0, rng)
+    assert not explore[0] and moves.left[0] == 0
+    moves.choose(np.array([3]), no, mask, 1.0, rng)
+    moves.left[:] = 3
+    moves.end(np.array([0]))
+    explore, _ = moves.choose(np.array([1]), no, mask, 0.0, rng)
+    assert not explore[0]
+
+
+def test_warmup_steps_and_epsilon_jumps_start_no_excursion() -> None:
+    from ethiplan.agent.explore import RepeatedMoves
+
+    rng = np.random.default_rng(1)
+    moves = RepeatedMoves(200, 1.5, 50, num_moves=4)
+    mask = np.ones((200, 6), dtype=bool)
+    rand = np.tile(np.arange(6), 34)[:200]
+    explore, action = moves.choose(rand, np.ones(200, dtype=bool), mask, 1.0, rng)
+    assert explore.all() and (action == rand).all() and (moves.left == 0).all()
+    moves.choose(rand, np.zeros(200, dtype=bool), mask, 1.0, rng)
+    assert (moves.left[rand >= 4] == 0).all()  # a jump is taken once
+    assert (moves.left[rand < 4] > 0).any()
+
+
+def test_explore_repeat_must_be_a_zeta_exponent() -> None:
+    from ethiplan.errors import ConfigError
+    from ethiplan.spec.options import resolve
+
+    from agent_fixtures import corridor
+
+    with pytest.raises(ConfigError, match="explore_repeat"):
+        resolve(corridor().training, None, {"explore_repeat": 0.5})
+
+
+def test_the_trainer_repeats_moves_up_to_the_maps_longer_side() -> None:
+    from agent_fixtures import corridor
+
+    from ethiplan.agent.train import Trainer
+    from ethiplan.spec.options import resolve
+
+    spec = corridor()
+    runs = {}
+    for mu in (0.0, 2.0):
+        cfg = resolve(spec.training, None, {"num_envs": 8, "device": "cpu", "explore_repeat": mu, "seed": 3,
+                                            "learning_starts": 10_000, "epsilon_decay_steps": 100_000})
+        t = Trainer(spec, cfg)
+        if mu:
+            assert (t.repeats.cap, t.repeats.num_moves) == (5, 4)  # a 1 x 5 map, 4 moves
+        actions = []
+        for _ in range(300):
+            before = t.elapsed.copy()
+            t.step()
+            taken = t.replay.action[(t.replay.written - 1) % t.replay.T].astype(np.int64)
+            actions.append(np.where(before >= cfg.obs_history, taken, -1))  # -1: a random warm-up step
+        a = np.asarray(actions)
+        runs[mu] = np.mean(a[1:][a[1:] >= 0] == a[:-1][a[1:] >= 0])  # share of steps repeating the last one
+    assert runs[2.0] > runs[0.0] + 0.15, runs

@@ -1,5 +1,6 @@
-"""A count-based exploration bonus on what the agent sees.
+"""Exploration beyond one-step epsilon-greedy: a count-based bonus, and repeated moves.
 
+:class:`VisitCounts`, the bonus: 
 The replayed reward of a transition gets ``beta / sqrt(n)``, where ``n`` counts
 how often the learner has reached the same *view*: its last observation and
 its label window (the network's own inputs, no hidden state of the product).
@@ -9,6 +10,11 @@ bonus next to the start, a wall it idles against) and fades where it has
 been, the MBIE-EB / #Exploration form of Strehl & Littman (2008) and Tang et
 al. (2017). Only the replay sees it: the episode returns in ``metrics.csv``
 and every evaluation are the task's rewards alone.
+
+:class:`RepeatedMoves`, temporally extended epsilon-greedy (Dabney, Ostrovski &
+Barreto 2021): an exploratory move is kept for a heavy-tailed number of steps,
+so a random excursion crosses a room or runs down a corridor instead of
+dithering around where the greedy policy left it.
 """
 
 from __future__ import annotations
@@ -51,3 +57,54 @@ class VisitCounts:
 
     def load_state_dict(self, state: dict) -> None:
         self.counts = dict(zip(np.asarray(state["keys"]).tolist(), np.asarray(state["values"]).tolist()))
+
+
+class RepeatedMoves:
+    """Which copies explore, and with what action, under temporally extended epsilon-greedy.
+
+    A copy that is not repeating a move starts an excursion with probability epsilon: a
+    uniformly random valid action and, if it is a move (not an epsilon-jump), a duration
+    ``n`` drawn from the zeta distribution ``P(n) ~ n^-mu`` (``n >= 1``), capped at
+    ``cap``. The copy then repeats the move for ``n`` steps in all, as long as the move
+    stays valid, without asking the greedy policy. With ``mu`` 2 and a cap of 20 an
+    excursion lasts 2.8 steps on average, one in twelve of them 8 or more.
+
+    Args:
+        num_envs: the copies.
+        mu: the zeta exponent (above 1).
+        cap: the longest excursion, in steps.
+        num_moves: the moves among the actions (the first ones; 0: every action is a move).
+    """
+
+    def __init__(self, num_envs: int, mu: float, cap: int, num_moves: int = 0) -> None:
+        if mu <= 1.0:
+            raise ValueError(f"RepeatedMoves: mu must be above 1, got {mu}")
+        self.mu, self.cap, self.num_moves = float(mu), max(1, int(cap)), int(num_moves)
+        self.left = np.zeros(num_envs, dtype=np.int64)  # steps still to repeat after this one
+        self.action = np.zeros(num_envs, dtype=np.int64)
+
+    def choose(self, rand: np.ndarray, warmup: np.ndarray, mask: np.ndarray, epsilon: float,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``(explore, action)`` for one step of every copy: bool ``(N,)``, int64 ``(N,)``.
+
+        ``rand`` holds a random valid action per copy, ``warmup`` the copies whose episode is
+        still in its random first steps (they take ``rand`` and start no excursion), ``mask``
+        the valid actions. Where ``explore`` is false the caller acts greedily.
+        """
+        n = len(rand)
+        going = (self.left > 0) & ~warmup & mask[np.arange(n), self.action]
+        start = ~going & ~warmup & (rng.random(n) < epsilon)
+        action = np.where(going, self.action, rand)
+        self.left[going] -= 1
+        self.left[~going] = 0
+        rows = np.flatnonzero(start)
+        if rows.size:
+            length = np.minimum(rng.zipf(self.mu, rows.size), self.cap)
+            moves = rand[rows] < self.num_moves if self.num_moves else np.ones(rows.size, dtype=bool)
+            self.left[rows] = np.where(moves, length - 1, 0)
+            self.action[rows] = rand[rows]
+        return warmup | going | start, action
+
+    def end(self, rows: np.ndarray) -> None:
+        """The copies in ``rows`` start new episodes: their excursions end."""
+        self.left[rows] = 0

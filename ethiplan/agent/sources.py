@@ -92,6 +92,8 @@ class Source:
         accept_reward: the reward of an accepting visit (the scale of the exploration bonus).
         trap_ends_only: every termination is a violation (the grid, ``end_on_violation``);
             otherwise the env also terminates where the run goes on satisfied (FrozenLake's goal).
+        num_moves: the physical actions among ``num_actions`` (the first ones; 0: all of them).
+        longest_run: the most steps one move can usefully repeat (a grid's longer side; 0: unknown).
     """
 
     env: object
@@ -105,6 +107,8 @@ class Source:
     step_cost: float
     trap_ends_only: bool
     accept_reward: float = 1.0
+    num_moves: int = 0
+    longest_run: int = 0
 
     @property
     def num_envs(self) -> int:
@@ -121,7 +125,8 @@ def grid_source(spec, env, product) -> Source:
                   num_label_bits=len(spec.label_names), num_actions=product.num_actions,
                   automaton_states=product.ldgba.num_states, acceptance_sets=product.num_sets,
                   step_cost=float(spec.rewards.step), trap_ends_only=True,
-                  accept_reward=float(spec.rewards.accept))
+                  accept_reward=float(spec.rewards.accept), num_moves=product.num_physical,
+                  longest_run=max(spec.grid.height, spec.grid.width))
 
 
 class SourceError(EthiplanError, ValueError):
@@ -191,7 +196,8 @@ def vector_source(make_env: Callable[[], object], num_envs: int, seed: int) -> S
                     automaton_states=int(ldgba.num_states), acceptance_sets=int(ldgba.num_sets),
                     step_cost=float(_attr(first, "step_cost")), trap_ends_only=False,
                     # a NormProduct's accept reward; the contract does not require one
-                    accept_reward=float(_attr(first, "accept", 1.0)))
+                    accept_reward=float(_attr(first, "accept", 1.0)),
+                    num_moves=int(_attr(first, "num_physical", 0)))
     # Seeds each copy's generator; the learner's own reset (seed None) then starts its episodes.
     env.reset(seed=[int(seed) * 1_000_003 + i for i in range(num_envs)])
     return source

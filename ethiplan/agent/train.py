@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
-from ethiplan.agent.explore import VisitCounts
+from ethiplan.agent.explore import RepeatedMoves, VisitCounts
 from ethiplan.agent.history import Histories, move_slots
 from ethiplan.agent.memory import with_label_history
 from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_table,
@@ -193,6 +193,10 @@ class Trainer:
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
         beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.visits = VisitCounts(beta) if beta > 0 else None
+        self.repeats = None
+        if config.explore_repeat > 0:
+            self.repeats = RepeatedMoves(config.num_envs, config.explore_repeat,
+                                         source.longest_run or int(config.steps), source.num_moves)
         self.prefixes = None
         if config.prefix_starts > 0 and self.product is not None and self.shield is None:
             from ethiplan.agent.starts import PrefixStarts
@@ -336,11 +340,19 @@ class Trainer:
         self.hist.labels[rows] = windows
 
     def act(self) -> np.ndarray:
-        """One action per copy: random for the first p steps, then epsilon-greedy (line 9)."""
+        """One action per copy: random for the first p steps, then epsilon-greedy (line 9).
+
+        With ``explore_repeat`` an exploratory move is repeated for a random number of steps
+        (:class:`~ethiplan.agent.explore.RepeatedMoves`).
+        """
         N = self.cfg.num_envs
         mask = self.mask
         rand = random_valid_actions(mask, self.rng)
-        explore = (self.elapsed < self.cfg.obs_history) | (self.rng.random(N) < self.epsilon)
+        warmup = self.elapsed < self.cfg.obs_history
+        if self.repeats is None:
+            explore = warmup | (self.rng.random(N) < self.epsilon)
+        else:
+            explore, rand = self.repeats.choose(rand, warmup, mask, self.epsilon, self.rng)
         if explore.all():
             return rand
         with torch.inference_mode():
@@ -388,6 +400,8 @@ class Trainer:
         if ended.any():
             self.hist.restart(np.flatnonzero(ended), read.observed(obs, info))
             self.elapsed[ended] = 0
+            if self.repeats is not None:
+                self.repeats.end(np.flatnonzero(ended))
         self.mask = info["action_mask"]
         self.z = info["q"] * self.num_frontiers + info["frontier"]
         self.cell = info.get("cell")

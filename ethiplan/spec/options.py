@@ -134,6 +134,11 @@ class TrainingOptions:
         False, "the exploration bonus only until the first clean evaluation; from then on the targets replay the "
                "rewards without it (it pays for rarely seen views, such as a label window made by stepping off a "
                "goal and back, on routes the task values alike)")
+    explore_repeat: float = option(
+        0.0, "temporally extended epsilon-greedy (Dabney et al. 2021): an exploratory move is repeated for n steps, "
+             "n drawn from a zeta distribution of this exponent mu (P(n) ~ n^-mu), at most the map's longer side "
+             "(the episode length on a wrapped env), while it stays valid; 0: one step (plain epsilon-greedy)",
+        low=0.0, high=10.0)
     prioritized_replay: float = option(
         0.0, "alpha of proportional prioritized replay (Schaul et al. 2016): a step is replayed with probability "
              "proportional to (|TD error| + 0.01)^alpha, its update weighted by (N P)^-beta, beta from 0.4 to 1 over "
@@ -310,6 +315,8 @@ def cross_check(values: dict[str, Any]) -> tuple[str, str] | None:
         return "epsilon_end", "epsilon_end must not exceed epsilon_start"
     if values["replay_size"] < values["batch"]:
         return "replay_size", "replay_size must be at least the batch size"
+    if 0.0 < values["explore_repeat"] <= 1.0:
+        return "explore_repeat", "explore_repeat must be 0 (off) or above 1 (a zeta exponent; 2 is Dabney et al.'s)"
     return None
 
 
