@@ -234,3 +234,17 @@ def test_the_learner_stores_violations_as_trap_steps_and_goals_as_terminals():
     assert trapped.any() and (terminated & ~trapped).any()
     assert np.array_equal(trapped, terminated & np.isin(reached, [0, N_CELLS - 1]))
     assert np.all(reached[terminated & ~trapped] == GOAL)
+
+
+def test_repeated_moves_on_a_wrapped_env_repeat_its_physical_actions_up_to_the_episode_length():
+    from ethiplan.agent.train import Trainer
+    from ethiplan.gymtrain import resolve_env_options
+
+    cfg = resolve_env_options({**SMALL, "learning_starts": 10**6, "explore_repeat": 2.0})
+    source = vector_source(make_corridor, cfg.num_envs, 0)
+    assert source.num_moves == make_corridor().num_physical and source.longest_run == 0
+    trainer = Trainer(None, cfg, source=source)
+    assert (trainer.repeats.num_moves, trainer.repeats.cap) == (source.num_moves, int(cfg.steps))
+    for _ in range(100):
+        trainer.step()
+    assert trainer.metrics  # episodes ran to their ends under the repeated moves

@@ -1,9 +1,9 @@
 """Exploration beyond one-step epsilon-greedy: a count-based bonus, and repeated moves.
 
-:class:`VisitCounts`, the bonus: 
-The replayed reward of a transition gets ``beta / sqrt(n)``, where ``n`` counts
-how often the learner has reached the same *view*: its last observation and
-its label window (the network's own inputs, no hidden state of the product).
+:class:`VisitCounts`, the bonus: the replayed reward of a transition gets
+``beta / sqrt(n)``, where ``n`` counts how often the learner has reached the
+same *view*: its last observation and its label window (the network's own
+inputs, no hidden state of the product).
 A view seen once pays ``beta``; one seen a hundred times a tenth of it, so the
 bonus steers exploration away from a corner the agent already knows (a soft
 bonus next to the start, a wall it idles against) and fades where it has
