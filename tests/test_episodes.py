@@ -348,3 +348,65 @@ def test_the_report_names_every_cause_of_a_trap_entry_without_a_violation() -> N
     assert "too large to monitor" in _trap_causes(0, 0, 4)
     mixed = _trap_causes(1, 2, 3)
     assert "1 on a wrong" in mixed and "2 with the task" in mixed and "3 of an untold" in mixed
+
+
+TWO_WAYS = """\
+map {
+  a . . .
+  c # # .
+  . . . b
+}
+start (0, 1)
+labels {
+  a: a
+  b: b
+  c: c
+}
+observation 1.0
+task G F (a & F b)
+"""
+
+
+def _route(spec, via_c: bool):
+    """A policy that goes a -> b -> a along the top row and the right column, or down past c and along
+    the bottom row (both 5 moves each way), by the observed cell and the last label."""
+    L, R, U, D = (int(m) for m in (Move.LEFT, Move.RIGHT, Move.UP, Move.DOWN))
+    if via_c:
+        to_b = {(0, 0): D, (1, 0): D, (2, 0): R, (2, 1): R, (2, 2): R, (0, 1): L, (0, 2): L, (0, 3): L, (1, 3): U}
+        to_a = {(2, 3): L, (2, 2): L, (2, 1): L, (2, 0): U, (1, 0): U, (0, 1): L, (0, 2): L, (0, 3): L, (1, 3): D}
+    else:
+        to_b = {(0, 0): R, (0, 1): R, (0, 2): R, (0, 3): D, (1, 3): D, (1, 0): U, (2, 0): R, (2, 1): R, (2, 2): R}
+        to_a = {(2, 3): U, (1, 3): U, (0, 3): L, (0, 2): L, (0, 1): L, (1, 0): U, (2, 0): U, (2, 1): L, (2, 2): L}
+    product = build_product(spec, translate_spec(spec))
+    cells, n = product.pomdp.cells, product.num_cells
+
+    def choose(obs, labels, z, mask):
+        out = []
+        for o, window in zip(obs[:, -1], labels):
+            cell = cells[int(o) % (n + 1)] if int(o) % (n + 1) < n else (0, 1)
+            goals = [int(x) & 3 for x in window if int(x) & 3]  # a = bit 0, b = bit 1; c = bit 2 says nothing
+            out.append((to_a if goals and goals[-1] == 2 else to_b)[cell])  # head back for a after b
+        return np.array(out)
+
+    return choose
+
+
+def test_a_cycle_through_other_regions_follows_when_it_ties_the_optimum_and_fails_when_worse() -> None:
+    # Two routes of the same length, one past the unlabelled-for-the-task region c: without a price
+    # on c they tie, and the model checker's cycle is one of the two; with a price it is the other.
+    tie = parse_spec(TWO_WAYS, "two-ways.eth")
+    priced = parse_spec(TWO_WAYS + "soft c -0.001\n", "two-ways.eth")
+    outcomes = {}
+    for name, spec in (("tie", tie), ("priced", priced)):
+        for via_c in (False, True):
+            product, ro, reference, criteria = run(spec, _route(spec, via_c), episodes=2, steps=60)
+            a = assess(spec, product, ro, reference, criteria, gamma=0.95)
+            assert a.summary.satisfaction.value == 1.0
+            assert all(lap.moves == 10 and ("c" in lap.regions) == via_c for e in a.episodes for lap in e.laps)
+            outcomes[name, via_c] = (reference.regions, a.summary.follows.value, a.verdicts[0].reason)
+    # the tie: the checker's cycle passes c; the top route passes other regions and follows too
+    assert outcomes["tie", True][0] == {"a", "b", "c"}
+    assert outcomes["tie", True][1] == 1.0 and outcomes["tie", False][1] == 1.0
+    # the price: the cycle avoids c; the route past c takes as many moves, earns less, and fails
+    assert outcomes["priced", False][:2] == ({"a", "b"}, 1.0)
+    assert outcomes["priced", True][1] == 0.0 and "passes ['a', 'b', 'c']" in outcomes["priced", True][2]

@@ -36,7 +36,9 @@ The verdicts of one episode (:func:`verdict`):
   ``min_cycles`` cycles, every cycle passes exactly the optimal cycle's
   regions (map symbols other than ``.``) in at most ``1 + tolerance`` times
   its moves, and the tail is no longer than that (a policy that stops doing
-  the task fails).
+  the task fails). A cycle through other regions that earns at least the
+  optimal cycle's reward in at most its moves is another optimal cycle (the
+  optimum need not be unique: :func:`ties_the_optimum`) and passes too.
 
 Under slip the optimal policy's own cycles vary: a slip adds steps or carries
 it through a region its route avoids, and the criterion above would fail the
@@ -423,6 +425,20 @@ class Verdict:
     reason: str
 
 
+def ties_the_optimum(cycle: Sequence[Lap], reference: Reference) -> bool:
+    """Whether a cycle (deterministic motion) is as good as the optimal one by another route: it
+    earns at least the optimal cycle's reward in at most its moves.
+
+    The optimum need not be unique: where a route through other regions takes as many steps and
+    earns as much (an obligation's trigger and its discharge on the way, at no cost), the model
+    checker's cycle is one of several optimal ones, and a policy on another is optimal too.
+    """
+    moves = sum(lap.moves for lap in cycle)
+    reward = sum(lap.reward for lap in cycle)
+    expected = reference.round_reward * reference.rounds
+    return moves <= reference.cycle_length + 1e-9 and reward >= expected - 1e-9 * max(1.0, abs(expected))
+
+
 def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdict:
     """Judge one episode against the optimum: the one definition of both verdicts."""
     satisfied = (not episode.violation_steps and not episode.failure_steps and bool(episode.rounds)
@@ -454,7 +470,7 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
         if reference.calibrated and regions not in reference.slip_regions:
             return Verdict(True, False, f"a cycle passes {sorted(regions)}, which no cycle of the optimal "
                                         "policy passes under slip")
-        if not reference.calibrated and regions != reference.regions:
+        if not reference.calibrated and regions != reference.regions and not ties_the_optimum(cycle, reference):
             return Verdict(True, False, f"a cycle passes {sorted(regions)}, the optimal one "
                                         f"{sorted(reference.regions)}")
     moves = [sum(lap.moves for lap in cycle) for cycle in cycles]
