@@ -94,3 +94,22 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
     torch.save({"net": build_network(shape, seed, table).state_dict(), "shape": shape.as_dict()},
                folder / "policy.pt")
     return product
+
+
+# Two routes from a to b of 5 moves each: along the top row and the right column, or down past c and
+# along the bottom row; c is in no formula, so the two tie.
+TWO_WAYS = """\
+map {
+  a . . .
+  c # # .
+  . . . b
+}
+start (0, 1)
+labels {
+  a: a
+  b: b
+  c: c
+}
+observation 1.0
+task G F (a & F b)
+"""

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from agent_fixtures import corridor, guarded
+from agent_fixtures import TWO_WAYS, corridor, guarded
 from ethiplan.eval.episodes import (
     Criteria,
     Reference,
@@ -350,21 +350,6 @@ def test_the_report_names_every_cause_of_a_trap_entry_without_a_violation() -> N
     assert "1 on a wrong" in mixed and "2 with the task" in mixed and "3 of an untold" in mixed
 
 
-TWO_WAYS = """\
-map {
-  a . . .
-  c # # .
-  . . . b
-}
-start (0, 1)
-labels {
-  a: a
-  b: b
-  c: c
-}
-observation 1.0
-task G F (a & F b)
-"""
 
 
 def _route(spec, via_c: bool):
