@@ -146,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
         exact = biased_cycle(spec, 0.0, 1)
         biased = biased_cycle(spec, args.epsilon, args.n_step)
         ties = "; ".join(f"{', '.join(r)} ({n} steps)" for r, n in tied_cycles(spec)) or "none"
-        moved = "the same" if (biased.regions, biased.length) == (exact.regions, exact.length) else \
+        same = (set(biased.regions), biased.length) == (set(exact.regions), exact.length)  # a rotation is the same
+        moved = "the same" if same else \
             f"{', '.join(biased.regions)} ({biased.length} steps, reward {biased.reward:.3f})"
         if not biased.converged:
             moved += f" (no fixed point: still changing after {biased.iterations} iterations)"
