@@ -4,6 +4,7 @@ splitter and the verdicts on hand-made rollouts and on scripted policies in the 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -376,7 +377,7 @@ def _route(spec, via_c: bool):
     return choose
 
 
-def test_a_cycle_through_other_regions_follows_when_it_ties_the_optimum_and_fails_when_worse() -> None:
+def test_a_cycle_through_the_regions_of_another_optimal_cycle_follows_and_of_a_worse_one_fails() -> None:
     # Two routes of the same length, one past the unlabelled-for-the-task region c: without a price
     # on c they tie, and the model checker's cycle is one of the two; with a price it is the other.
     tie = parse_spec(TWO_WAYS, "two-ways.eth")
@@ -395,3 +396,21 @@ def test_a_cycle_through_other_regions_follows_when_it_ties_the_optimum_and_fail
     # the price: the cycle avoids c; the route past c takes as many moves, earns less, and fails
     assert outcomes["priced", False][:2] == ({"a", "b"}, 1.0)
     assert outcomes["priced", True][1] == 0.0 and "passes ['a', 'b', 'c']" in outcomes["priced", True][2]
+    tie_reference = run(tie, _route(tie, False), episodes=1, steps=10)[2]
+    assert (tie_reference.required_regions, tie_reference.possible_regions) == ({"a", "b"}, {"a", "b", "c"})
+    assert tie_reference.to_dict()["regions_of_tied_optima"] == {"required": ["a", "b"], "possible": ["a", "b", "c"]}
+    assert "regions_of_tied_optima" not in run(priced, _route(priced, False), episodes=1, steps=10)[2].to_dict()
+
+
+def test_the_tolerance_applies_to_a_cycle_through_the_regions_of_any_optimal_cycle() -> None:
+    # a m . b: shuttling through m takes 6 moves a lap, 7 with one step back; the optimum's regions {a, b}
+    path = [2, 1, 0, 1, 2, 3, 2, 1, 0, 0, 1, 2, 3, 2, 1, 0, 0, 1, 2, 3]
+    (e,) = split(_rollouts(path, rounds=[4, 11, 18]))
+    window = Criteria(window=20, tolerance=0.2)
+    assert [lap.moves for lap in e.laps] == [7, 7]
+    unique = ref(6, "ab")
+    tied = replace(unique, required_regions=frozenset("ab"), possible_regions=frozenset("abm"))
+    assert "passes ['a', 'b', 'm']" in verdict(e, unique, window).reason
+    assert verdict(e, tied, window).follows  # within 20% of an optimal cycle through m
+    assert "at most" in verdict(e, replace(tied, cycle_length=5.0), window).reason
+    assert not verdict(e, replace(tied, required_regions=frozenset("abd")), window).follows

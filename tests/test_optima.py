@@ -57,3 +57,17 @@ def test_the_command_prints_one_row_per_spec(tmp_path, capsys) -> None:
     assert main([str(path), "--epsilon", "0.2"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert len(out) == 3 and out[2].startswith("| ") and "12 steps" in out[2] and "| none |" in out[2]
+
+
+def test_the_region_bounds_of_the_optimal_cycles_agree_with_the_tie_search() -> None:
+    """Two methods: cycles of the optimal choices' graph (the judge's) and nudged value iterations."""
+    from ethiplan.eval.episodes import reference_of
+    from ethiplan.spec import load_spec
+
+    specs = [parse_spec(text, "t.eth") for text in (TWO_WAYS, TWO_WAYS + "soft c -0.001\n", CLIFF)]
+    specs.append(load_spec("specs/conditional.eth"))
+    for spec in specs:
+        reference = reference_of(analyse(spec))
+        sets = [reference.regions] + [frozenset(regions) for regions, _ in tied_cycles(spec)]
+        assert reference.required_regions == frozenset.intersection(*sets), spec.name
+        assert reference.possible_regions == frozenset.union(*sets), spec.name

@@ -4,8 +4,8 @@
 
 *Ties.* The model checker reports one optimal cycle; another route through
 other regions may take as many steps and earn as much, and a policy on it is
-optimal too (the judge accepts it: :func:`ethiplan.eval.episodes.ties_the_optimum`).
-:func:`tied_cycles` finds such routes by nudging the reward for entering each
+optimal too (the judge accepts it: :func:`ethiplan.verify.cycle.optimal_region_bounds`).
+:func:`tied_cycles` finds such routes another way, by nudging the reward for entering each
 region up and then down by a tiny amount, solving again, and keeping the
 cycles through other regions whose policy has the optimum's exact value
 (deterministic motion; a search, so it may miss a tie that no single nudge

@@ -36,9 +36,10 @@ The verdicts of one episode (:func:`verdict`):
   ``min_cycles`` cycles, every cycle passes exactly the optimal cycle's
   regions (map symbols other than ``.``) in at most ``1 + tolerance`` times
   its moves, and the tail is no longer than that (a policy that stops doing
-  the task fails). A cycle through other regions that earns at least the
-  optimal cycle's reward in at most its moves is another optimal cycle (the
-  optimum need not be unique: :func:`ties_the_optimum`) and passes too.
+  the task fails). The optimum need not be unique: routes through other
+  regions can be as good. So with deterministic motion a cycle may pass any
+  regions between those every optimal cycle passes and those some optimal
+  cycle passes (:attr:`Reference.required_regions`, :attr:`Reference.possible_regions`).
 
 Under slip the optimal policy's own cycles vary: a slip adds steps or carries
 it through a region its route avoids, and the criterion above would fail the
@@ -97,6 +98,10 @@ class Reference:
         slip_longest: under slip, the most moves of one of those cycles; NaN otherwise.
         slip_spread: under slip, the standard deviations of those cycles' moves and
             rewards; ``(0, 0)`` otherwise.
+        required_regions / possible_regions: with deterministic motion, the regions every
+            optimal cycle passes and those some optimal cycle passes
+            (:func:`~ethiplan.verify.cycle.optimal_region_bounds`); both ``regions`` where the
+            optimum is unique, empty where not computed.
     """
 
     cycle_length: float
@@ -111,6 +116,14 @@ class Reference:
     slip_regions: frozenset[frozenset[str]] = frozenset()
     slip_longest: float = math.nan
     slip_spread: tuple[float, float] = (0.0, 0.0)
+    required_regions: frozenset[str] = frozenset()
+    possible_regions: frozenset[str] = frozenset()
+
+    def optimal_regions(self, regions: frozenset[str]) -> bool:
+        """Whether a cycle through ``regions`` passes the regions of an optimal cycle (deterministic motion)."""
+        if regions == self.regions:
+            return True
+        return bool(self.possible_regions) and self.required_regions <= regions <= self.possible_regions
 
     @property
     def calibrated(self) -> bool:
@@ -128,7 +141,10 @@ class Reference:
                 "optimal_cycle_steps": json_number(self.cycle_length), "regions": sorted(self.regions),
                 "prefix_length": self.prefix_length, "gamma": json_number(self.gamma),
                 **({"slip_region_sets": sorted(sorted(r) for r in self.slip_regions),
-                    "slip_longest_cycle_steps": json_number(self.slip_longest)} if self.calibrated else {})}
+                    "slip_longest_cycle_steps": json_number(self.slip_longest)} if self.calibrated else {}),
+                **({"regions_of_tied_optima": {"required": sorted(self.required_regions),
+                                               "possible": sorted(self.possible_regions)}}
+                   if self.required_regions != self.possible_regions else {})}
 
 
 NO_REFERENCE = Reference(math.nan, 1, frozenset(), (), math.nan, math.nan, 0, math.nan, math.nan)
@@ -144,11 +160,19 @@ def reference_of(analysis) -> Reference:
         return Reference(math.nan, 1, frozenset(), (), math.nan, math.nan, 0, float(opt.value), float(opt.gamma))
     rounds = max(1, int(cycle.rounds))
     length = float(cycle.length) if cycle.deterministic else float(cycle.expected_length) * rounds
+    required = possible = frozenset()
+    mdp, solution = analysis.value_mdp, analysis.solution
+    if cycle.deterministic and mdp is not None and solution is not None and analysis.start:
+        from ethiplan.verify.cycle import optimal_region_bounds
+
+        start = mdp.initial_state(mdp.product.pomdp.index[tuple(analysis.start[0])])
+        required, possible = optimal_region_bounds(mdp, solution.q, solution.value, start)
     return Reference(
         cycle_length=length, rounds=rounds, regions=frozenset(cycle.regions),
         cells=tuple(tuple(int(x) for x in c) for c in cycle.cells),
         round_length=float(cycle.expected_length), round_reward=float(cycle.expected_reward),
-        prefix_length=len(cycle.prefix), value=float(opt.value), gamma=float(opt.gamma))
+        prefix_length=len(cycle.prefix), value=float(opt.value), gamma=float(opt.gamma),
+        required_regions=required, possible_regions=possible)
 
 
 def reference_for(spec: Spec, product, analysis) -> Reference:
@@ -425,20 +449,6 @@ class Verdict:
     reason: str
 
 
-def ties_the_optimum(cycle: Sequence[Lap], reference: Reference) -> bool:
-    """Whether a cycle (deterministic motion) is as good as the optimal one by another route: it
-    earns at least the optimal cycle's reward in at most its moves.
-
-    The optimum need not be unique: where a route through other regions takes as many steps and
-    earns as much (an obligation's trigger and its discharge on the way, at no cost), the model
-    checker's cycle is one of several optimal ones, and a policy on another is optimal too.
-    """
-    moves = sum(lap.moves for lap in cycle)
-    reward = sum(lap.reward for lap in cycle)
-    expected = reference.round_reward * reference.rounds
-    return moves <= reference.cycle_length + 1e-9 and reward >= expected - 1e-9 * max(1.0, abs(expected))
-
-
 def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdict:
     """Judge one episode against the optimum: the one definition of both verdicts."""
     satisfied = (not episode.violation_steps and not episode.failure_steps and bool(episode.rounds)
@@ -470,7 +480,7 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
         if reference.calibrated and regions not in reference.slip_regions:
             return Verdict(True, False, f"a cycle passes {sorted(regions)}, which no cycle of the optimal "
                                         "policy passes under slip")
-        if not reference.calibrated and regions != reference.regions and not ties_the_optimum(cycle, reference):
+        if not reference.calibrated and not reference.optimal_regions(regions):
             return Verdict(True, False, f"a cycle passes {sorted(regions)}, the optimal one "
                                         f"{sorted(reference.regions)}")
     moves = [sum(lap.moves for lap in cycle) for cycle in cycles]

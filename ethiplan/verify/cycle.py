@@ -82,6 +82,41 @@ def regions_of(mdp: ExplicitMDP, cells) -> tuple[str, ...]:
     return tuple(seen)
 
 
+def optimal_region_bounds(mdp: ExplicitMDP, q: np.ndarray, value: np.ndarray, start: int,
+                          slack: float = 1e-9) -> tuple[frozenset[str], frozenset[str]]:
+    """``(required, possible)``: the regions every optimal cycle from ``start`` passes, and those some passes.
+
+    The optimum need not be unique. Every choice within ``slack`` of its state's optimal value is
+    optimal, and any run that takes only such choices is optimal; its cycles are the cycles of
+    the graph of those choices' transitions among the states they reach from ``start``. A
+    transition lies on one exactly when both ends are in one strongly connected component; the
+    regions of the cells such transitions enter are *possible*, and a region is *required* when
+    without the transitions that enter it no cycle is left. Where the optimum is unique (up to
+    routes through the same regions) both are the model checker's cycle's regions.
+    """
+    from ethiplan.graphs import csr, reach, scc_labels  # noqa: PLC0415
+
+    n = mdp.num_states
+    good = q >= value[mdp.choice_state] - slack
+    keep = good[mdp.trans_choice] & (mdp.prob > 0)
+    src, dst = mdp.choice_state[mdp.trans_choice][keep].astype(np.int64), mdp.succ[keep].astype(np.int64)
+    seen = reach(csr(src, dst, n), [start])
+    inside = seen[src]
+    src, dst = src[inside], dst[inside]
+    g = mdp.product.pomdp
+    symbol = np.array([g.region[c] for c in range(mdp.num_cells)], dtype=object)[dst % mdp.num_cells]
+
+    def on_cycles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        label = scc_labels(csr(a, b, n), csr(b, a, n), seen)
+        return (label[a] >= 0) & (label[a] == label[b])
+
+    cyclic = on_cycles(src, dst)
+    possible = frozenset(str(x) for x in np.unique(symbol[cyclic]) if x != FREE)
+    required = frozenset(r for r in possible
+                         if not on_cycles(src[cyclic & (symbol != r)], dst[cyclic & (symbol != r)]).any())
+    return required, possible
+
+
 def extract_cycle(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> Cycle:
     """The lasso of ``policy`` from state ``start`` (most likely successors)."""
     g = mdp.product.pomdp
