@@ -166,7 +166,7 @@ def reference_of(analysis) -> Reference:
         from ethiplan.verify.cycle import optimal_region_bounds
 
         start = mdp.initial_state(mdp.product.pomdp.index[tuple(analysis.start[0])])
-        required, possible = optimal_region_bounds(mdp, solution.q, solution.value, start)
+        required, possible = optimal_region_bounds(mdp, solution.q, solution.value, solution.policy, start)
     return Reference(
         cycle_length=length, rounds=rounds, regions=frozenset(cycle.regions),
         cells=tuple(tuple(int(x) for x in c) for c in cycle.cells),

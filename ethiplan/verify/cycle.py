@@ -82,39 +82,61 @@ def regions_of(mdp: ExplicitMDP, cells) -> tuple[str, ...]:
     return tuple(seen)
 
 
-def optimal_region_bounds(mdp: ExplicitMDP, q: np.ndarray, value: np.ndarray, start: int,
+def optimal_region_bounds(mdp: ExplicitMDP, q: np.ndarray, value: np.ndarray, policy: np.ndarray, start: int,
                           slack: float = 1e-9) -> tuple[frozenset[str], frozenset[str]]:
-    """``(required, possible)``: the regions every optimal cycle from ``start`` passes, and those some passes.
+    """``(required, possible)``: the regions every optimal cycle passes, and those some passes.
 
     The optimum need not be unique. Every choice within ``slack`` of its state's optimal value is
-    optimal, and any run that takes only such choices is optimal; its cycles are the cycles of
-    the graph of those choices' transitions among the states they reach from ``start``. A
-    transition lies on one exactly when both ends are in one strongly connected component; the
-    regions of the cells such transitions enter are *possible*, and a region is *required* when
-    without the transitions that enter it no cycle is left. Where the optimum is unique (up to
-    routes through the same regions) both are the model checker's cycle's regions.
+    optimal, and any run that takes only such choices is optimal. Its cycles through the
+    model checker's cycle (that of ``policy`` from ``start``) are those of the strongly connected
+    component of that cycle in the graph of the optimal choices' transitions: the states both
+    reachable from the cycle and reaching it, two searches. The regions of the cells its
+    transitions enter are *possible*; a region is *required* when without the transitions that
+    enter it the component has no cycle left. Where the optimum is unique (up to routes through
+    the same regions) both are the checker's cycle's regions. An optimal cycle in another
+    component (a tie between two recurrent classes reached by different approaches) is not
+    counted: the bounds err towards the checker's cycle.
     """
-    from ethiplan.graphs import csr, reach, scc_labels  # noqa: PLC0415
+    from ethiplan.graphs import csr, reach  # noqa: PLC0415
 
     n = mdp.num_states
+    # a state on the checker's cycle: walk the deterministic policy from the start until a repeat
+    seen: set[int] = set()
+    x = int(start)
+    while x not in seen:
+        seen.add(x)
+        x = int(mdp.succ[mdp.trans_start[int(policy[x])]])
     good = q >= value[mdp.choice_state] - slack
     keep = good[mdp.trans_choice] & (mdp.prob > 0)
     src, dst = mdp.choice_state[mdp.trans_choice][keep].astype(np.int64), mdp.succ[keep].astype(np.int64)
-    seen = reach(csr(src, dst, n), [start])
-    inside = seen[src]
+    component = reach(csr(src, dst, n), [x]) & reach(csr(dst, src, n), [x])
+    inside = component[src] & component[dst]
     src, dst = src[inside], dst[inside]
     g = mdp.product.pomdp
     symbol = np.array([g.region[c] for c in range(mdp.num_cells)], dtype=object)[dst % mdp.num_cells]
-
-    def on_cycles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        label = scc_labels(csr(a, b, n), csr(b, a, n), seen)
-        return (label[a] >= 0) & (label[a] == label[b])
-
-    cyclic = on_cycles(src, dst)
-    possible = frozenset(str(x) for x in np.unique(symbol[cyclic]) if x != FREE)
-    required = frozenset(r for r in possible
-                         if not on_cycles(src[cyclic & (symbol != r)], dst[cyclic & (symbol != r)]).any())
+    possible = frozenset(str(r) for r in set(symbol.tolist()) if r != FREE)
+    required = frozenset(r for r in possible if not _has_cycle(src[symbol != r], dst[symbol != r]))
     return required, possible
+
+
+def _has_cycle(src: np.ndarray, dst: np.ndarray) -> bool:
+    """Whether the edges ``src -> dst`` have a cycle (Kahn: strip nodes no edge enters; a cycle keeps its edges)."""
+    from ethiplan.graphs import csr, expand  # noqa: PLC0415
+
+    if not len(src):
+        return False
+    nodes, index = np.unique(np.concatenate([src, dst]), return_inverse=True)
+    a, b = index[:len(src)], index[len(src):]
+    graph = csr(a, b, len(nodes))
+    indegree = np.bincount(b, minlength=len(nodes))
+    frontier, stripped = np.flatnonzero(indegree == 0), 0
+    while len(frontier):
+        out = expand(graph, frontier)
+        stripped += len(out)
+        np.subtract.at(indegree, out, 1)
+        out = np.unique(out)
+        frontier = out[indegree[out] == 0]
+    return stripped < len(src)
 
 
 def extract_cycle(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> Cycle:
