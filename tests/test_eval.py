@@ -385,3 +385,15 @@ def test_eval_names_the_moving_average_when_the_run_saved_it(shuttle_run, weight
     assert ("moving average of the weights" in result.stdout) == (weights == "average")
     data = json.loads(invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 40, "--json").stdout)
     assert data["selected_by"]["weights"] == weights
+
+
+def test_the_report_names_the_regions_tied_optima_may_pass_or_skip(tmp_path) -> None:
+    from agent_fixtures import TWO_WAYS
+
+    path = tmp_path / "two-ways.eth"
+    path.write_text(TWO_WAYS)
+    run = make_run(tmp_path / "run", TWO_WAYS)
+    text = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 20).output
+    assert "(regions a, b, c; tied optima may skip c)" in " ".join(text.split()), text
+    as_json = json.loads(invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 20, "--json").stdout)
+    assert as_json["optimal"]["regions_of_tied_optima"] == {"required": ["a", "b"], "possible": ["a", "b", "c"]}

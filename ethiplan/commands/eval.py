@@ -150,6 +150,10 @@ def rows(report) -> list[tuple[str, str]]:
                                                           f"{_ratio(report.cycle_reward_ratio)})"),
         ("follows the optimal cycle", f"{s.follows_count}/{report.episodes} = " + _pm(s.follows)
          + f"  (regions {', '.join(sorted(opt.regions)) or 'none'}"
+         + (f"; tied optima may also pass {', '.join(sorted(opt.possible_regions - opt.regions))}"
+            if opt.possible_regions - opt.regions else "")
+         + (f"; tied optima may skip {', '.join(sorted(opt.regions - opt.required_regions))}"
+            if opt.required_regions and opt.regions - opt.required_regions else "")
          + ("; under slip, against the optimal policy's own cycles)" if opt.calibrated else ")")),
     ]
     if report.selected is not None:
