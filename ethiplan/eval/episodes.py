@@ -120,7 +120,8 @@ class Reference:
     possible_regions: frozenset[str] = frozenset()
 
     def optimal_regions(self, regions: frozenset[str]) -> bool:
-        """Whether a cycle through ``regions`` passes the regions of an optimal cycle (deterministic motion)."""
+        """Whether a cycle's ``regions`` are the optimal cycle's, or lie between those every optimal cycle
+        passes and those some optimal cycle passes (deterministic motion, where the optimum is not unique)."""
         if regions == self.regions:
             return True
         return bool(self.possible_regions) and self.required_regions <= regions <= self.possible_regions
