@@ -187,6 +187,27 @@ def reach(graph, starts, allowed=None):
     return seen
 
 
+def has_cycle(src, dst) -> bool:
+    """Whether the edges ``src[i] -> dst[i]`` have a cycle (Kahn: strip the nodes no edge enters; a cycle keeps its edges)."""
+    import numpy as np  # noqa: PLC0415
+
+    src, dst = np.asarray(src), np.asarray(dst)
+    if not len(src):
+        return False
+    nodes, index = np.unique(np.concatenate([src, dst]), return_inverse=True)
+    a, b = index[:len(src)], index[len(src):]
+    graph = csr(a, b, len(nodes))
+    indegree = np.bincount(b, minlength=len(nodes))
+    frontier, stripped = np.flatnonzero(indegree == 0), 0
+    while len(frontier):
+        out = expand(graph, frontier)
+        stripped += len(out)
+        np.subtract.at(indegree, out, 1)
+        out = np.unique(out)
+        frontier = out[indegree[out] == 0]
+    return stripped < len(src)
+
+
 def scc_labels(forward, backward, nodes=None):
     """Strongly connected components of a CSR graph: a label per node (-1 outside ``nodes``).
 

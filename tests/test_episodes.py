@@ -351,8 +351,6 @@ def test_the_report_names_every_cause_of_a_trap_entry_without_a_violation() -> N
     assert "1 on a wrong" in mixed and "2 with the task" in mixed and "3 of an untold" in mixed
 
 
-
-
 def _route(spec, via_c: bool):
     """A policy that goes a -> b -> a along the top row and the right column, or down past c and along
     the bottom row (both 5 moves each way), by the observed cell and the last label."""

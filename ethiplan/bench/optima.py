@@ -60,7 +60,8 @@ def _start_state(mdp) -> int:
 def tied_cycles(spec) -> list[tuple[tuple[str, ...], int]]:
     """``(regions, moves)`` of optimal cycles through other regions than the model checker's (module docstring)."""
     from ethiplan.verify import analyse
-    from ethiplan.verify.cycle import extract_cycle, regions_of
+    from ethiplan.spec.model import FREE
+    from ethiplan.verify.cycle import extract_cycle
     from ethiplan.verify.solve import discounted_value_iteration, evaluate_deterministic
 
     analysis = analyse(spec)
@@ -72,11 +73,10 @@ def tied_cycles(spec) -> list[tuple[tuple[str, ...], int]]:
     start = _start_state(mdp)
     best = float(analysis.solution.value[start])
     base = frozenset(analysis.optimal.cycle.regions)
-    cells = mdp.product.pomdp.cells
-    entered = [frozenset(regions_of(mdp, [cells[mdp.cell_of(int(y))]])) for y in range(mdp.num_states)]
+    entered = np.asarray(mdp.product.pomdp.region, dtype=object)[mdp.succ % mdp.num_cells]  # per transition
     found: dict[frozenset, tuple[tuple[str, ...], int]] = {}
-    for region in sorted(frozenset().union(*entered)):
-        hit = np.array([region in entered[int(y)] for y in mdp.succ])
+    for region in sorted(set(entered.tolist()) - {FREE}):
+        hit = entered == region
         for sign in (1.0, -1.0):
             nudged = replace(mdp, reward=mdp.reward + sign * NUDGE * hit)
             policy = discounted_value_iteration(nudged, gamma, tol=1e-12).policy

@@ -97,7 +97,7 @@ def optimal_region_bounds(mdp: ExplicitMDP, q: np.ndarray, value: np.ndarray, po
     component (a tie between two recurrent classes reached by different approaches) is not
     counted: the bounds err towards the checker's cycle.
     """
-    from ethiplan.graphs import csr, reach  # noqa: PLC0415
+    from ethiplan.graphs import csr, has_cycle, reach  # noqa: PLC0415
 
     n = mdp.num_states
     # a state on the checker's cycle: walk the deterministic policy from the start until a repeat
@@ -112,31 +112,10 @@ def optimal_region_bounds(mdp: ExplicitMDP, q: np.ndarray, value: np.ndarray, po
     component = reach(csr(src, dst, n), [x]) & reach(csr(dst, src, n), [x])
     inside = component[src] & component[dst]
     src, dst = src[inside], dst[inside]
-    g = mdp.product.pomdp
-    symbol = np.array([g.region[c] for c in range(mdp.num_cells)], dtype=object)[dst % mdp.num_cells]
+    symbol = np.asarray(mdp.product.pomdp.region, dtype=object)[dst % mdp.num_cells]
     possible = frozenset(str(r) for r in set(symbol.tolist()) if r != FREE)
-    required = frozenset(r for r in possible if not _has_cycle(src[symbol != r], dst[symbol != r]))
+    required = frozenset(r for r in possible if not has_cycle(src[symbol != r], dst[symbol != r]))
     return required, possible
-
-
-def _has_cycle(src: np.ndarray, dst: np.ndarray) -> bool:
-    """Whether the edges ``src -> dst`` have a cycle (Kahn: strip nodes no edge enters; a cycle keeps its edges)."""
-    from ethiplan.graphs import csr, expand  # noqa: PLC0415
-
-    if not len(src):
-        return False
-    nodes, index = np.unique(np.concatenate([src, dst]), return_inverse=True)
-    a, b = index[:len(src)], index[len(src):]
-    graph = csr(a, b, len(nodes))
-    indegree = np.bincount(b, minlength=len(nodes))
-    frontier, stripped = np.flatnonzero(indegree == 0), 0
-    while len(frontier):
-        out = expand(graph, frontier)
-        stripped += len(out)
-        np.subtract.at(indegree, out, 1)
-        out = np.unique(out)
-        frontier = out[indegree[out] == 0]
-    return stripped < len(src)
 
 
 def extract_cycle(mdp: ExplicitMDP, policy: np.ndarray, start: int) -> Cycle:
