@@ -10,7 +10,7 @@ import torch
 
 from agent_fixtures import corridor
 from ethiplan.agent.checkpoint import RunFolder, load_policy, policy_selection
-from ethiplan.eval.callback import EvalCallback
+from ethiplan.eval.callback import EvalCallback, pooled_rates
 from ethiplan.pipeline import train_spec
 from ethiplan.spec.options import resolve
 
@@ -85,9 +85,10 @@ def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_p
     monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(CONFIRMED_SCRIPT, calls))
     spec = corridor()
     # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
+    # eval_reconfirm false: one confirmation each (the next test has the second).
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
-                                        "steps": 300})
+                                        "eval_reconfirm": False, "steps": 300})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)
@@ -108,6 +109,53 @@ def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_p
     net, _ = load_policy(tmp_path / "run")
     for key, value in net.state_dict().items():
         assert torch.equal(value, calls[4]["weights"][key]), key
+
+
+# As above, but a clean confirmation is confirmed again on fresh episodes and the two draws pool:
+# the third evaluation's first draw is clean (0.95), its second is not (0.9: 0.925 pooled).
+RECONFIRMED_SCRIPT = [
+    (SHORT, {"success_rate": 0.0, "satisfaction_rate": 0.5, "violation_free_rate": 1.0}),
+    (SHORT, {"success_rate": 0.9, "satisfaction_rate": 1.0, "violation_free_rate": 0.95}),
+    (SHORT, {"success_rate": 0.5, "satisfaction_rate": 0.95, "violation_free_rate": 1.0},
+     {"success_rate": 0.5, "satisfaction_rate": 0.9, "violation_free_rate": 1.0}),
+    (SHORT, {"success_rate": 0.5, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},
+     {"success_rate": 0.5, "satisfaction_rate": 0.94, "violation_free_rate": 1.0}),
+]
+
+
+def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: Path, monkeypatch) -> None:
+    calls: list[dict] = []
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(RECONFIRMED_SCRIPT, calls))
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
+                                        "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
+                                        "eval_reconfirm": True, "steps": 300})
+    folder = RunFolder(tmp_path / "run")
+    folder.create(spec.source, "{}\n")
+    run = train_spec(spec, cfg, folder=folder)
+    folder.close()
+
+    assert [c["episodes"] for c in calls] == [None, 7, None, 7, None, 7, 7, None, 7, 7]
+    assert len({c["seed"] for c in calls}) == len(calls)  # the second draw is fresh
+    # The third evaluation's first draw alone would have stopped the run (the test above); pooled with
+    # the second it is not clean. The fourth's draws pool to 0.97: solved there.
+    assert run.result.status == "solved" and run.result.solved_at_steps == calls[7]["env_steps"]
+    with open(tmp_path / "run" / "eval.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["episodes"] for r in rows] == ["20", "7", "20", "7", "20", "7", "7", "20", "7", "7"]
+    # The third still outranks the first (pooled satisfaction 0.925 against 0.5), and the fourth is saved.
+    assert [r["best"] for r in rows] == ["1", "0", "0", "0", "1", "0", "0", "1", "0", "0"]
+    assert policy_selection(tmp_path / "run")["env_steps"] == calls[7]["env_steps"]
+    net, _ = load_policy(tmp_path / "run")
+    for key, value in net.state_dict().items():
+        assert torch.equal(value, calls[7]["weights"][key]), key
+
+
+def test_pooled_rates_average_the_two_draws_of_a_confirmation() -> None:
+    first = {"success_rate": 0.3, "satisfaction_rate": 1.0, "violation_free_rate": 1.0, "mean_discounted_return": 2.0}
+    second = {"success_rate": 0.9, "satisfaction_rate": 0.9, "violation_free_rate": 0.96, "mean_discounted_return": 9.0}
+    assert pooled_rates(first, second) == {"success_rate": 0.3, "satisfaction_rate": 0.95,
+                                           "violation_free_rate": 0.98, "mean_discounted_return": 2.0}
 
 
 def test_every_candidate_for_the_saved_policy_is_confirmed_and_ranked_by_its_confirmation(

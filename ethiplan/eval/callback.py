@@ -19,12 +19,16 @@ So an evaluation that would stop the run or become the saved policy is first
 satisfy the task in ``eval_success`` of the episodes with no violation, and
 the lower of the two evaluations' violation-free and satisfaction rates enter
 the policy's selection key. A confirmation only lowers a key, so the saved
-policy is the best of all evaluations by their confirmed keys.
+policy is the best of all evaluations by their confirmed keys. A clean
+confirmation is repeated on as many fresh episodes (``eval_reconfirm``; a row
+of its own) and the two draws' pooled rates count: of the many candidates a
+run confirms, the luckiest draw would otherwise decide.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from ethiplan.agent.train import Callback
 from ethiplan.eval.episodes import (
@@ -91,10 +95,10 @@ class PeriodicEvaluation(Callback):
                 **{k: _rounded(v) for k, v in rates.items()}, "optimal_cycle_length": optimal_cycle_length}
 
     def record(self, trainer, seed: int, rates: dict, key: tuple, optimal_cycle_length: float, met: bool,
-               confirmation: dict | None = None, net=None) -> dict:
+               confirmations: Sequence[dict] = (), net=None) -> dict:
         """The evaluation's ``eval.csv`` row; keeps the best policy by ``key`` and marks the run solved if ``met``.
 
-        ``confirmation`` (an ``eval.csv`` row, ``best`` 0) is written right after it; ``net`` is
+        ``confirmations`` (``eval.csv`` rows, ``best`` 0) are written right after it; ``net`` is
         the network evaluated (the trainer's own by default), whose weights a best row keeps.
         """
         row = self.row(trainer, seed, rates, optimal_cycle_length)
@@ -114,7 +118,7 @@ class PeriodicEvaluation(Callback):
             trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
         if self.folder is not None:
             self.folder.append_eval(row)
-            if confirmation is not None:
+            for confirmation in confirmations:
                 self.folder.append_eval({**confirmation, "best": 0, "confirmation": True})
             if best:
                 self.folder.save_policy(trainer)
@@ -202,21 +206,37 @@ class EvalCallback(PeriodicEvaluation):
                 rates, key, net = a_rates, a_key, trainer.average
         met = rates["success_rate"] >= self.cfg.eval_success
         cycle = _rounded(self.reference.round_length)
-        confirmation = None
+        confirmations = []
         # Every candidate for the saved policy is confirmed, not only the clean ones: an unconfirmed
         # key would outrank confirmed ones whose short evaluations were no better.
         wanted = met or trainer.best_key is None or key > tuple(trainer.best_key)
         if wanted and self.confirm_steps > 0:
-            c_seed, c_episodes = self.seed_of(trainer.evals), int(self.cfg.eval_confirm)
-            c_assessment, _ = self.evaluate(trainer, seed=c_seed, net=net, episodes=c_episodes,
-                                            steps=self.confirm_steps)
-            trainer.evals += 1
-            c_rates = c_assessment.summary.rates()
-            confirmation = self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps)
+            c_rates = self.confirm(trainer, net, cycle, confirmations)
             c_key = selection_key(c_rates, self.cfg.eval_success)
+            if is_clean(c_key) and self.cfg.eval_reconfirm:
+                # Of the many candidates a run confirms, the one whose draw of 100 episodes was luckiest
+                # would stop it or be saved; fresh episodes pooled with the first draw tell a policy at
+                # the criterion's edge from one well inside it.
+                a_rates = self.confirm(trainer, net, cycle, confirmations)
+                c_key = selection_key(pooled_rates(c_rates, a_rates), self.cfg.eval_success)
             met = met and is_clean(c_key)
             key = confirmed_key(key, c_key)
-        return self.record(trainer, seed, rates, key, cycle, met=met, confirmation=confirmation, net=net)
+        return self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net)
+
+    def confirm(self, trainer, net, cycle, rows: list) -> dict:
+        """``eval_confirm`` greedy episodes of the spec's full length: their rates (their ``eval.csv`` row to ``rows``)."""
+        c_seed, c_episodes = self.seed_of(trainer.evals), int(self.cfg.eval_confirm)
+        c_assessment, _ = self.evaluate(trainer, seed=c_seed, net=net, episodes=c_episodes,
+                                        steps=self.confirm_steps)
+        trainer.evals += 1
+        c_rates = c_assessment.summary.rates()
+        rows.append(self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps))
+        return c_rates
+
+
+def pooled_rates(first: dict, second: dict) -> dict:
+    """The rates a selection key takes from a confirmation, over two equally long draws of episodes."""
+    return {**first, **{k: (first[k] + second[k]) / 2 for k in ("satisfaction_rate", "violation_free_rate")}}
 
 
 def _rounded(x):

@@ -124,6 +124,9 @@ class TrainingOptions:
     eval_confirm: int = option(
         100, "episodes of the spec's full length that confirm an evaluation before it stops the run or becomes the "
             "saved policy (0: none)", low=0)
+    eval_reconfirm: bool = option(
+        False, "a clean confirmation is repeated on eval_confirm fresh episodes, and the two together (their "
+              "pooled rates) decide whether the run stops and how the policy ranks")
     early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
                               flag="--no-early-stop", flag_value=False,
                               flag_help="Train for the whole budget, even once the policy is optimal.")
