@@ -19,10 +19,10 @@ So an evaluation that would stop the run or become the saved policy is first
 satisfy the task in ``eval_success`` of the episodes with no violation, and
 the lower of the two evaluations' violation-free and satisfaction rates enter
 the policy's selection key. A confirmation only lowers a key, so the saved
-policy is the best of all evaluations by their confirmed keys. A clean
-confirmation is repeated on as many fresh episodes (``eval_reconfirm``; a row
-of its own) and the two draws' pooled rates count: of the many candidates a
-run confirms, the luckiest draw would otherwise decide.
+policy is the best of all evaluations by their confirmed keys. With
+``eval_reconfirm`` a clean confirmation is repeated on as many fresh episodes
+(a row of its own) and the two draws' pooled rates count: of the many
+candidates a run confirms, the luckiest draw would otherwise decide.
 """
 
 from __future__ import annotations
@@ -224,7 +224,7 @@ class EvalCallback(PeriodicEvaluation):
         return self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net)
 
     def confirm(self, trainer, net, cycle, rows: list) -> dict:
-        """``eval_confirm`` greedy episodes of the spec's full length: their rates (their ``eval.csv`` row to ``rows``)."""
+        """``eval_confirm`` greedy episodes of the spec's full length: their rates (their row goes to ``rows``)."""
         c_seed, c_episodes = self.seed_of(trainer.evals), int(self.cfg.eval_confirm)
         c_assessment, _ = self.evaluate(trainer, seed=c_seed, net=net, episodes=c_episodes,
                                         steps=self.confirm_steps)
