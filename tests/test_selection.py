@@ -80,19 +80,24 @@ def scripted_pairs(script, calls: list):
     return evaluate
 
 
-def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_path: Path, monkeypatch) -> None:
-    calls: list[dict] = []
-    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(CONFIRMED_SCRIPT, calls))
+def confirmed_run(tmp_path: Path, monkeypatch, script, calls: list, *, reconfirm: bool):
+    """A corridor run whose evaluations and confirmations (7 episodes of 300 steps) play ``script``."""
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(script, calls))
     spec = corridor()
     # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
-    # eval_reconfirm false: one confirmation each (the next test has the second).
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
-                                        "eval_reconfirm": False, "steps": 300})
+                                        "eval_reconfirm": reconfirm, "steps": 300})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)
     folder.close()
+    return run
+
+
+def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_path: Path, monkeypatch) -> None:
+    calls: list[dict] = []
+    run = confirmed_run(tmp_path, monkeypatch, CONFIRMED_SCRIPT, calls, reconfirm=False)
 
     # Every evaluation met the criterion, so every one was confirmed, on 7 episodes of the spec's 300 steps.
     assert len(calls) == 6 and [c["episodes"] for c in calls] == [None, 7] * 3
@@ -125,15 +130,7 @@ RECONFIRMED_SCRIPT = [
 
 def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: Path, monkeypatch) -> None:
     calls: list[dict] = []
-    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(RECONFIRMED_SCRIPT, calls))
-    spec = corridor()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
-                                        "eval_reconfirm": True, "steps": 300})
-    folder = RunFolder(tmp_path / "run")
-    folder.create(spec.source, "{}\n")
-    run = train_spec(spec, cfg, folder=folder)
-    folder.close()
+    run = confirmed_run(tmp_path, monkeypatch, RECONFIRMED_SCRIPT, calls, reconfirm=True)
 
     assert [c["episodes"] for c in calls] == [None, 7, None, 7, None, 7, 7, None, 7, 7]
     assert len({c["seed"] for c in calls}) == len(calls)  # the second draw is fresh
