@@ -114,6 +114,7 @@ def test_cli_run_folder_and_resume_after_a_kill(tmp_path: Path) -> None:
     config_text = (run / "config.yaml").read_text()
     assert "torch_version" in config_text and "ethiplan_version" in config_text and "seed: 4" in config_text
     assert "learned cycle" in r.output or "learned path" in r.output
+    assert "(optimal cycle: " in r.output and " steps through " in r.output
     assert "eval: follows" in r.output  # plain log lines off a terminal
     rows = metric_rows(run)
     assert rows and "violations" in rows[0]
@@ -294,3 +295,13 @@ def test_once_a_clean_policy_is_found_evaluations_judge_the_averaged_weights_too
         assert trainer.best_row["weights"] == slot
         assert all(torch.equal(trainer.best_state[k], v) for k, v in want.items())
         assert trainer.best_row["mean_discounted_return"] == pytest.approx(max(keys.values())[-1], abs=1e-5)
+
+
+def test_the_banner_gives_a_cycle_count_or_under_slip_its_mean() -> None:
+    from types import SimpleNamespace
+
+    from ethiplan.commands.train import _cycle_steps
+
+    assert _cycle_steps(SimpleNamespace(calibrated=False, cycle_length=20.0)) == "20 steps"
+    assert _cycle_steps(SimpleNamespace(calibrated=True, cycle_length=22.3639)) == "22.4 steps on average (slip)"
+    assert _cycle_steps(SimpleNamespace(calibrated=False, cycle_length=12000.0)) == "12,000 steps"

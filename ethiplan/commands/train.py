@@ -235,7 +235,7 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
                 stdout.print(f"shield: {shielded.shield.num_supports:,d} belief supports, "
                              f"{'reused' if shielded.reused else f'built in {shielded.seconds:.2f} s'} "
                              f"({folder.path / 'shield.npz'})", markup=False, highlight=False, soft_wrap=True)
-            stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {reference.cycle_length:g} steps "
+            stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {_cycle_steps(reference)} "
                          f"through {', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the "
                          "checkpoint)", markup=False, highlight=False, soft_wrap=True)
             if derived:
@@ -348,7 +348,7 @@ def _report(run, folder, spec, product, cfg) -> None:
     stdout.print(f"saved policy, {s.episodes} new greedy episodes from the start (seed {seed}): follows the "
                  f"optimal cycle {s.follows.value:.0%}, satisfies the task {s.satisfaction.value:.0%}, "
                  f"violations {s.violations}, mean cycle {_fmt(s.lap_length.value, '{:.1f}')} steps "
-                 f"(optimal {reference.round_length:g})", markup=False, highlight=False, soft_wrap=True)
+                 f"(optimal {_steps(reference.round_length)})", markup=False, highlight=False, soft_wrap=True)
     cells = product.pomdp.cells
     episode = assessment.episodes[0]
     steady = episode.steady_cycle(reference.rounds)
@@ -357,7 +357,7 @@ def _report(run, folder, spec, product, cfg) -> None:
         shown = [cells[x] for x in ro.cell[first: last + 1, 0]]
         stdout.print(f"learned cycle (episode 1): {last - first} steps through "
                      f"{', '.join(sorted(regions_passed(spec, shown[1:]))) or 'no region'} "
-                     f"(optimal: {reference.cycle_length:g} through {', '.join(sorted(reference.regions)) or 'no region'})",
+                     f"(optimal: {_cycle_steps(reference)} through {', '.join(sorted(reference.regions)) or 'no region'})",
                      markup=False, highlight=False, soft_wrap=True)
         legend = "learned cycle"
     else:
@@ -369,3 +369,15 @@ def _report(run, folder, spec, product, cfg) -> None:
 
     typer.echo(draw_map(spec, [path_overlay(shown, legend=legend)]).plain(), nl=False)
     stdout.print(f"run folder: {folder.path}", markup=False, highlight=False)
+
+
+def _cycle_steps(reference) -> str:
+    """The optimal cycle's length in words: its steps, or under slip their mean."""
+    if reference.calibrated:
+        return f"{reference.cycle_length:.1f} steps on average (slip)"
+    return f"{_steps(reference.cycle_length)} steps"
+
+
+def _steps(x: float) -> str:
+    """A count of steps as a whole number, an expected one (under slip) to two decimals."""
+    return f"{int(x):,d}" if float(x).is_integer() else f"{x:,.2f}"
