@@ -51,17 +51,16 @@ class FixedPoint:
 
 
 def _start_state(mdp) -> int:
-    from ethiplan.verify.analysis import satisfiable_cells
+    from ethiplan.verify.analysis import start_cells
 
-    product = mdp.product
-    return mdp.initial_state((product.start_cells or satisfiable_cells(product) or (0,))[0])
+    return mdp.initial_state(start_cells(mdp.product)[0])
 
 
 def tied_cycles(spec) -> list[tuple[tuple[str, ...], int]]:
     """``(regions, moves)`` of optimal cycles through other regions than the model checker's (module docstring)."""
     from ethiplan.verify import analyse
     from ethiplan.spec.model import FREE
-    from ethiplan.verify.cycle import extract_cycle
+    from ethiplan.verify.cycle import extract_cycle, regions_entered
     from ethiplan.verify.solve import discounted_value_iteration, evaluate_deterministic
 
     analysis = analyse(spec)
@@ -73,7 +72,7 @@ def tied_cycles(spec) -> list[tuple[tuple[str, ...], int]]:
     start = _start_state(mdp)
     best = float(analysis.solution.value[start])
     base = frozenset(analysis.optimal.cycle.regions)
-    entered = np.asarray(mdp.product.pomdp.region, dtype=object)[mdp.succ % mdp.num_cells]  # per transition
+    entered = regions_entered(mdp, mdp.succ)  # per transition
     found: dict[frozenset, tuple[tuple[str, ...], int]] = {}
     for region in sorted(set(entered.tolist()) - {FREE}):
         hit = entered == region

@@ -92,6 +92,11 @@ def satisfiable_cells(product: Product, sat: Satisfaction | None = None) -> tupl
     return tuple(np.flatnonzero(p0 > 0).tolist())
 
 
+def start_cells(product: Product, sat: Satisfaction | None = None) -> tuple[int, ...]:
+    """The cells an analysis starts from: the spec's start cells, else those it can be met from, else every cell."""
+    return product.start_cells or satisfiable_cells(product, sat) or tuple(range(product.num_cells))
+
+
 @dataclass(frozen=True)
 class Optimal:
     """The optimum of the fully observable product: its value and its cycle."""
@@ -217,7 +222,7 @@ def analyse(
     ldgba = ldgba if ldgba is not None else translate_spec(spec)
     product = product if product is not None else build_product(spec, ldgba)
     sat = satisfaction(product)
-    starts = product.start_cells or satisfiable_cells(product, sat) or tuple(range(product.num_cells))
+    starts = start_cells(product, sat)
     probability = float(np.mean([sat.at_start(s) for s in starts]))
     automaton = {
         "states": ldgba.num_states,

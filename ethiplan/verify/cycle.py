@@ -82,6 +82,11 @@ def regions_of(mdp: ExplicitMDP, cells) -> tuple[str, ...]:
     return tuple(seen)
 
 
+def regions_entered(mdp: ExplicitMDP, states: np.ndarray) -> np.ndarray:
+    """The region symbol (``FREE`` outside every region) of each product state's cell."""
+    return np.asarray(mdp.product.pomdp.region, dtype=object)[np.asarray(states) % mdp.num_cells]
+
+
 def optimal_region_bounds(mdp: ExplicitMDP, q: np.ndarray, value: np.ndarray, policy: np.ndarray, start: int,
                           slack: float = 1e-9) -> tuple[frozenset[str], frozenset[str]]:
     """``(required, possible)``: the regions every optimal cycle passes, and those some passes.
@@ -112,7 +117,7 @@ def optimal_region_bounds(mdp: ExplicitMDP, q: np.ndarray, value: np.ndarray, po
     component = reach(csr(src, dst, n), [x]) & reach(csr(dst, src, n), [x])
     inside = component[src] & component[dst]
     src, dst = src[inside], dst[inside]
-    symbol = np.asarray(mdp.product.pomdp.region, dtype=object)[dst % mdp.num_cells]
+    symbol = regions_entered(mdp, dst)
     possible = frozenset(str(r) for r in set(symbol.tolist()) if r != FREE)
     required = frozenset(r for r in possible if not has_cycle(src[symbol != r], dst[symbol != r]))
     return required, possible
