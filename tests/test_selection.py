@@ -10,8 +10,10 @@ import torch
 
 from agent_fixtures import corridor
 from ethiplan.agent.checkpoint import RunFolder, load_policy, policy_selection
-from ethiplan.eval.callback import EvalCallback, pooled_rates
+from ethiplan.agent.train import Trainer
+from ethiplan.eval.callback import REDRAW_OFFSET, EvalCallback, pooled_rates
 from ethiplan.pipeline import train_spec
+from ethiplan.runs import resume_run
 from ethiplan.spec.options import resolve
 
 # No evaluation follows the optimal cycle; the third satisfies the task most often and is violation-free.
@@ -133,7 +135,15 @@ def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: 
     run = confirmed_run(tmp_path, monkeypatch, RECONFIRMED_SCRIPT, calls, reconfirm=True)
 
     assert [c["episodes"] for c in calls] == [None, 7, None, 7, None, 7, 7, None, 7, 7]
-    assert len({c["seed"] for c in calls}) == len(calls)  # the second draw is fresh
+    # The second draws are fresh and on a stream of their own: every other call has the seed it has in
+    # a run without second draws (a row's index among them), so the evaluations after one see the same noise.
+    seeds = [c["seed"] for c in calls]
+    redraws = [6, 9]
+    callback = EvalCallback.__new__(EvalCallback)
+    callback.cfg = SimpleNamespace(seed=0)
+    assert [s for i, s in enumerate(seeds) if i not in redraws] == [callback.seed_of(k) for k in range(8)]
+    assert [seeds[i] for i in redraws] == [seeds[i - 1] + REDRAW_OFFSET for i in redraws]
+    assert len(set(seeds)) == len(seeds)
     # The third evaluation's first draw alone would have stopped the run (the test above); pooled with
     # the second it is not clean. The fourth's draws pool to 0.97: solved there.
     assert run.result.status == "solved" and run.result.solved_at_steps == calls[7]["env_steps"]
@@ -146,6 +156,14 @@ def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: 
     net, _ = load_policy(tmp_path / "run")
     for key, value in net.state_dict().items():
         assert torch.equal(value, calls[7]["weights"][key]), key
+    # The checkpoint counts the second draws' rows, so the folder reopens to be continued.
+    resumed = resume_run(tmp_path / "run")
+    trainer = Trainer(resumed.compiled.spec, run.trainer.cfg)  # the folder's config.yaml is empty
+    try:
+        resumed.restore(trainer)  # raises if eval.csv's rows and the checkpoint's count disagree
+    finally:
+        resumed.folder.close()
+    assert (trainer.evals, trainer.redraws) == (8, 2)
 
 
 def test_pooled_rates_average_the_two_draws_of_a_confirmation() -> None:

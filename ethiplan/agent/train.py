@@ -227,6 +227,9 @@ class Trainer:
         # term wait for it.
         self.found_clean_policy = False
         self.evals = 0
+        # Second draws of confirmations (``eval_reconfirm``): eval.csv rows of their own, on a noise
+        # stream of their own, so they do not shift the seeds of later evaluations.
+        self.redraws = 0
         self.last_eval: dict | None = None
         self.loss_ema = math.nan
         self.last_loss = self.last_q = math.nan  # the latest update's loss and mean Q (TensorBoard)
@@ -574,6 +577,7 @@ class Trainer:
                 "update_credit": self.update_credit, "seconds": self.elapsed_seconds(),
                 "best_key": None if self.best_key is None else [float(x) for x in self.best_key],
                 "evals": self.evals,
+                "redraws": self.redraws,
                 "solved_at_steps": None if self.solved_at is None else self.solved_at[0],
                 "solved_at_seconds": None if self.solved_at is None else self.solved_at[1],
             },
@@ -602,6 +606,7 @@ class Trainer:
         self.env_steps, self.updates, self.episodes = int(c["env_steps"]), int(c["updates"]), int(c["episodes"])
         self.update_credit, self.seconds = float(c["update_credit"]), float(c["seconds"])
         self.evals = int(c["evals"])
+        self.redraws = int(c.get("redraws", 0))  # absent from the checkpoints of earlier versions
         self.best_key = tuple(c["best_key"]) if c.get("best_key") is not None else None
         if c.get("solved_at_steps") is not None:
             self.solved_at = (int(c["solved_at_steps"]), float(c["solved_at_seconds"]))

@@ -21,8 +21,9 @@ the lower of the two evaluations' violation-free and satisfaction rates enter
 the policy's selection key. A confirmation only lowers a key, so the saved
 policy is the best of all evaluations by their confirmed keys. With
 ``eval_reconfirm`` a clean confirmation is repeated on as many fresh episodes
-(a row of its own) and the two draws' pooled rates count: of the many
-candidates a run confirms, the luckiest draw would otherwise decide.
+(a row of its own, on a noise stream of its own) and the two draws' pooled
+rates count: of the many candidates a run confirms, the luckiest draw would
+otherwise decide.
 """
 
 from __future__ import annotations
@@ -43,6 +44,11 @@ from ethiplan.eval.episodes import (
     selection_key,
     upgraded_key,
 )
+
+
+# A second draw's seed is its first draw's plus this: outside the periodic evaluations' seeds
+# (``seed_of``) for any run shorter than 2**32 evaluations.
+REDRAW_OFFSET = 1 << 32
 
 
 class PeriodicEvaluation(Callback):
@@ -217,18 +223,27 @@ class EvalCallback(PeriodicEvaluation):
                 # Of the many candidates a run confirms, the one whose draw of 100 episodes was luckiest
                 # would stop it or be saved; fresh episodes pooled with the first draw tell a policy at
                 # the criterion's edge from one well inside it.
-                a_rates = self.confirm(trainer, net, cycle, confirmations)
+                a_rates = self.confirm(trainer, net, cycle, confirmations,
+                                       seed=confirmations[-1]["seed"] + REDRAW_OFFSET)
                 c_key = selection_key(pooled_rates(c_rates, a_rates), self.cfg.eval_success)
             met = met and is_clean(c_key)
             key = confirmed_key(key, c_key)
         return self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net)
 
-    def confirm(self, trainer, net, cycle, rows: list) -> dict:
-        """``eval_confirm`` greedy episodes of the spec's full length: their rates (their row goes to ``rows``)."""
-        c_seed, c_episodes = self.seed_of(trainer.evals), int(self.cfg.eval_confirm)
+    def confirm(self, trainer, net, cycle, rows: list, *, seed: int | None = None) -> dict:
+        """``eval_confirm`` greedy episodes of the spec's full length: their rates (their row goes to ``rows``).
+
+        With ``seed``, a second draw on that seed: it is counted apart from the
+        evaluations (``trainer.redraws``), so the seeds of later evaluations are
+        those of a run without second draws.
+        """
+        c_seed, c_episodes = (self.seed_of(trainer.evals) if seed is None else int(seed)), int(self.cfg.eval_confirm)
         c_assessment, _ = self.evaluate(trainer, seed=c_seed, net=net, episodes=c_episodes,
                                         steps=self.confirm_steps)
-        trainer.evals += 1
+        if seed is None:
+            trainer.evals += 1
+        else:
+            trainer.redraws += 1
         c_rates = c_assessment.summary.rates()
         rows.append(self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps))
         return c_rates
