@@ -125,7 +125,7 @@ class TrainingOptions:
         100, "episodes of the spec's full length that confirm an evaluation before it stops the run or becomes the "
             "saved policy (0: none)", low=0)
     eval_reconfirm: bool = option(
-        False, "a clean confirmation is repeated on eval_confirm fresh episodes, and the two together (their "
+        True, "a clean confirmation is repeated on eval_confirm fresh episodes, and the two together (their "
               "pooled rates) decide whether the run stops and how the policy ranks")
     early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
                               flag="--no-early-stop", flag_value=False,
@@ -214,7 +214,7 @@ SPEC_OPTIONS: dict[str, dataclasses.Field] = {k: f for k, f in FIELDS.items() if
 DEFAULTS = TrainingOptions()
 """Every option at its default (the one place a default is written)."""
 
-FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False}
+FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False, "eval_reconfirm": False}
 """Options whose default changed, with the value a run trained with when its ``config.yaml`` was
 written before the option existed (every ``config.yaml`` since lists every option)."""
 
