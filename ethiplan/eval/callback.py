@@ -234,8 +234,8 @@ class EvalCallback(PeriodicEvaluation):
         """``eval_confirm`` greedy episodes of the spec's full length: their rates (their row goes to ``rows``).
 
         With ``seed``, a second draw on that seed: it is counted apart from the
-        evaluations (``trainer.redraws``), so the seeds of later evaluations are
-        those of a run without second draws.
+        evaluations (``trainer.redraws``), so it does not move the seeds of later
+        ones (a rejected draw can still change which later evaluations are confirmed).
         """
         c_seed, c_episodes = (self.seed_of(trainer.evals) if seed is None else int(seed)), int(self.cfg.eval_confirm)
         c_assessment, _ = self.evaluate(trainer, seed=c_seed, net=net, episodes=c_episodes,
