@@ -139,9 +139,7 @@ def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: 
     # a run without second draws (a row's index among them), so the evaluations after one see the same noise.
     seeds = [c["seed"] for c in calls]
     redraws = [6, 9]
-    callback = EvalCallback.__new__(EvalCallback)
-    callback.cfg = SimpleNamespace(seed=0)
-    assert [s for i, s in enumerate(seeds) if i not in redraws] == [callback.seed_of(k) for k in range(8)]
+    assert [s for i, s in enumerate(seeds) if i not in redraws] == [run.evaluation.seed_of(k) for k in range(8)]
     assert [seeds[i] for i in redraws] == [seeds[i - 1] + REDRAW_OFFSET for i in redraws]
     assert len(set(seeds)) == len(seeds)
     # The third evaluation's first draw alone would have stopped the run (the test above); pooled with

@@ -223,27 +223,28 @@ class EvalCallback(PeriodicEvaluation):
                 # Of the many candidates a run confirms, the one whose draw of 100 episodes was luckiest
                 # would stop it or be saved; fresh episodes pooled with the first draw tell a policy at
                 # the criterion's edge from one well inside it.
-                a_rates = self.confirm(trainer, net, cycle, confirmations,
-                                       seed=confirmations[-1]["seed"] + REDRAW_OFFSET)
+                a_rates = self.confirm(trainer, net, cycle, confirmations, redraw=True)
                 c_key = selection_key(pooled_rates(c_rates, a_rates), self.cfg.eval_success)
             met = met and is_clean(c_key)
             key = confirmed_key(key, c_key)
         return self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net)
 
-    def confirm(self, trainer, net, cycle, rows: list, *, seed: int | None = None) -> dict:
+    def confirm(self, trainer, net, cycle, rows: list, *, redraw: bool = False) -> dict:
         """``eval_confirm`` greedy episodes of the spec's full length: their rates (their row goes to ``rows``).
 
-        With ``seed``, a second draw on that seed: it is counted apart from the
-        evaluations (``trainer.redraws``), so it does not move the seeds of later
-        ones (a rejected draw can still change which later evaluations are confirmed).
+        With ``redraw``, a second draw of the confirmation in ``rows[-1]``, on its
+        seed plus ``REDRAW_OFFSET``: it is counted apart from the evaluations
+        (``trainer.redraws``), so it does not move the seeds of later ones (a
+        rejected draw can still change which later evaluations are confirmed).
         """
-        c_seed, c_episodes = (self.seed_of(trainer.evals) if seed is None else int(seed)), int(self.cfg.eval_confirm)
+        c_seed = rows[-1]["seed"] + REDRAW_OFFSET if redraw else self.seed_of(trainer.evals)
+        c_episodes = int(self.cfg.eval_confirm)
         c_assessment, _ = self.evaluate(trainer, seed=c_seed, net=net, episodes=c_episodes,
                                         steps=self.confirm_steps)
-        if seed is None:
-            trainer.evals += 1
-        else:
+        if redraw:
             trainer.redraws += 1
+        else:
+            trainer.evals += 1
         c_rates = c_assessment.summary.rates()
         rows.append(self.row(trainer, c_seed, c_rates, cycle, episodes=c_episodes, steps=self.confirm_steps))
         return c_rates
