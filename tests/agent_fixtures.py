@@ -64,11 +64,12 @@ def guarded():
 
 
 def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_name: str = "spec.eth",
-              coordinates: int = 0, moves: bool | None = None):
+              coordinates: int = 0, moves: bool | None = None, dueling: bool = False):
     """A run folder as `ethiplan train` writes it (spec, config, an untrained policy); returns the product.
 
     ``coordinates``: the ``obs_coordinates`` octaves of the policy's network (0: none);
-    ``moves``: its observation window folds in the moves (``action_inputs``; ``None``: the default).
+    ``moves``: its observation window folds in the moves (``action_inputs``; ``None``: the default);
+    ``dueling``: its head has a value and an advantage stream.
     """
     import torch
 
@@ -78,7 +79,10 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
 
     s = parse_spec(text, str(folder / "spec.eth"))
     product = build_product(s, translate_spec(s))
-    cfg = options.resolve(s.training, None, None if moves is None else {"action_inputs": moves})
+    overrides = {"dueling": dueling} if dueling else {}
+    if moves is not None:
+        overrides["action_inputs"] = moves
+    cfg = options.resolve(s.training, None, overrides or None)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "spec.eth").write_text(text)
     (folder / "config.yaml").write_text(options.to_yaml(cfg, {"spec": spec_name}))
@@ -86,7 +90,7 @@ def write_run(folder, text: str, *, aware: bool = False, seed: int = 0, spec_nam
     shape = NetworkShape(num_cells=product.num_cells, num_label_bits=len(s.label_names),
                          num_actions=product.num_actions, obs_history=cfg.obs_history,
                          label_history=cfg.label_history, obs_hidden=cfg.obs_hidden, label_hidden=cfg.label_hidden,
-                         fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers,
+                         fc_hidden=cfg.fc_hidden, fc_layers=cfg.fc_layers, dueling=cfg.dueling,
                          automaton_states=product.ldgba.num_states if aware else 0,
                          acceptance_sets=product.num_sets if aware else 0,
                          coordinate_features=0 if table is None else table.shape[1],

@@ -55,6 +55,42 @@ def test_network_lstm_matches_torch_lstm_on_one_hot_inputs() -> None:
     assert torch.allclose(h, h_ref[0], atol=1e-6)
 
 
+@pytest.mark.parametrize("fc_layers", [0, 1, 2])
+def test_a_dueling_head_is_its_value_plus_its_advantages_less_their_mean(fc_layers: int) -> None:
+    s = shape(fc_layers=fc_layers, dueling=True)
+    net = build_network(s, seed=2)
+    hidden = [m for m in net.head if isinstance(m, torch.nn.Linear)]
+    assert len(hidden) == max(0, fc_layers - 1)  # the last hidden layer is each stream's own
+    assert len([m for m in net.value if isinstance(m, torch.nn.Linear)]) == (2 if fc_layers else 1)
+    obs = torch.tensor([[10, 10, 2, 3, 4], [0, 9, 9, 1, 5], [1, 1, 1, 1, 1]])
+    labels = torch.tensor([[0, 0, 1], [0, 1, 6], [2, 4, 1]])
+    q = net(obs, labels)
+    with torch.no_grad():
+        bits = ((labels.unsqueeze(-1) >> torch.arange(3)) & 1).float()
+        from ethiplan.agent.network import _lstm_last
+
+        z = torch.cat([_lstm_last(net.obs_gates(obs), net.obs_w_hh, s.obs_hidden),
+                       _lstm_last(net.label_gates(bits), net.label_w_hh, s.label_hidden)], dim=-1)
+        for layer in net.head:
+            z = layer(z)
+        value, advantage = net.value(z), net.advantage(z)
+    assert value.shape == (3, 1) and advantage.shape == (3, s.num_actions)
+    torch.testing.assert_close(q, value + advantage - advantage.mean(dim=1, keepdim=True))
+    torch.testing.assert_close(q.mean(dim=1, keepdim=True), value)  # the value is the mean Q
+    (q * torch.arange(1.0, 1.0 + s.num_actions)).sum().backward()  # both streams learn
+    assert net.value[-1].weight.grad.abs().sum() > 0 and net.advantage[-1].weight.grad.abs().sum() > 0
+
+
+def test_the_default_head_is_unchanged_by_the_dueling_field() -> None:
+    """Without the option the network's modules and weights are those of a shape before it existed."""
+    plain = build_network(shape(), seed=4)
+    assert not hasattr(plain, "value") and not hasattr(plain, "advantage")
+    assert [type(m).__name__ for m in plain.head] == ["Linear", "ReLU", "Linear", "ReLU", "Linear"]
+    other = build_network(shape(dueling=False), seed=4)
+    for (name, a), (_, b) in zip(plain.state_dict().items(), other.state_dict().items()):
+        assert torch.equal(a, b), name
+
+
 def test_same_seed_same_weights_and_global_rng_untouched() -> None:
     torch.manual_seed(123)
     before = torch.rand(1)

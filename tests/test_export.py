@@ -21,26 +21,30 @@ from tests.agent_fixtures import GUARDED, write_run  # noqa: E402
 JUMPY = GUARDED.replace("task G F (a & F b)", "task F G b | G F a")
 
 
-def make_run(folder: Path, text: str, aware: bool, coordinates: int = 0, moves: bool = False) -> tuple[Path, object]:
+def make_run(folder: Path, text: str, aware: bool, coordinates: int = 0, moves: bool = False,
+             dueling: bool = False) -> tuple[Path, object]:
     return folder, write_run(folder, text, aware=aware, seed=3, spec_name="x.eth", coordinates=coordinates,
-                             moves=moves)
+                             moves=moves, dueling=dueling)
 
 
-@pytest.mark.parametrize("aware, coordinates, moves", [(False, 0, False), (True, 0, False), (False, 3, False),
-                                                       (False, 3, True)],
-                         ids=["task-unaware", "automaton-aware", "cell-coordinates", "action-inputs"])
-def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coordinates: int, moves: bool) -> None:
+@pytest.mark.parametrize("aware, coordinates, moves, dueling",
+                         [(False, 0, False, False), (True, 0, False, False), (False, 3, False, False),
+                          (False, 3, True, False), (False, 0, True, True)],
+                         ids=["task-unaware", "automaton-aware", "cell-coordinates", "action-inputs", "dueling"])
+def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coordinates: int, moves: bool,
+                                                dueling: bool) -> None:
     import onnxruntime as ort
 
     from ethiplan.agent.checkpoint import load_policy
 
-    run, product = make_run(tmp_path / "run", JUMPY, aware, coordinates, moves)
+    run, product = make_run(tmp_path / "run", JUMPY, aware, coordinates, moves, dueling)
     assert product.num_actions > product.num_physical  # an epsilon-action to mask
     out = tmp_path / "policy.onnx"
     res = CliRunner().invoke(app, ["export", str(run), "--onnx", str(out)])
     assert res.exit_code == 0, res.output
     info = json.loads((tmp_path / "policy.json").read_text())
     net, shape = load_policy(run)
+    assert shape.dueling is dueling
     assert shape.coordinate_features == (10 if coordinates else 0)
     n = 1000
     rng = np.random.default_rng(0)

@@ -63,6 +63,9 @@ class NetworkShape:
     label_hidden: int = 16
     fc_hidden: int = 64
     fc_layers: int = 2
+    dueling: bool = False
+    """A value and an advantage stream after the shared layers (the last hidden layer split in two),
+    combined as ``V + A - mean(A)``; else one linear output of the Q-values."""
     automaton_states: int = 0
     """0 unless automaton-aware: the number of LDGBA states (one-hot q)."""
     acceptance_sets: int = 0
@@ -150,12 +153,18 @@ class QNetwork(nn.Module):
         self.label_gates = nn.Linear(self.label_bits, 4 * HL)
         self.label_w_hh = nn.Parameter(torch.empty(HL, 4 * HL))
         width = H + HL + shape.aware_features
+        shared = shape.fc_layers - 1 if shape.dueling and shape.fc_layers > 0 else shape.fc_layers
         layers: list[nn.Module] = []
-        for _ in range(shape.fc_layers):
+        for _ in range(shared):
             layers += [nn.Linear(width, shape.fc_hidden), nn.ReLU()]
             width = shape.fc_hidden
-        layers.append(nn.Linear(width, shape.num_actions))
-        self.head = nn.Sequential(*layers)
+        if shape.dueling:
+            self.head = nn.Sequential(*layers)
+            self.value = _stream(width, shape.fc_hidden, 1, hidden=shape.fc_layers > 0)
+            self.advantage = _stream(width, shape.fc_hidden, shape.num_actions, hidden=shape.fc_layers > 0)
+        else:
+            layers.append(nn.Linear(width, shape.num_actions))
+            self.head = nn.Sequential(*layers)
         self.register_buffer("bit_shifts", torch.arange(self.label_bits), persistent=False)
         self._init_lstm()
 
@@ -207,7 +216,19 @@ class QNetwork(nn.Module):
         if self.shape.aware:
             assert aware is not None, "an automaton-aware network needs the automaton features"
             parts.append(aware)
-        return self.head(torch.cat(parts, dim=-1))
+        z = self.head(torch.cat(parts, dim=-1))
+        if not self.shape.dueling:
+            return z
+        # Wang et al. 2016: the mean advantage subtracted, so V and A are identifiable.
+        advantage = self.advantage(z)
+        return self.value(z) + advantage - advantage.mean(dim=-1, keepdim=True)
+
+
+def _stream(width: int, hidden_units: int, outputs: int, hidden: bool) -> nn.Sequential:
+    """One stream of a dueling head: a hidden layer (when the head has any) and a linear output."""
+    if not hidden:
+        return nn.Sequential(nn.Linear(width, outputs))
+    return nn.Sequential(nn.Linear(width, hidden_units), nn.ReLU(), nn.Linear(hidden_units, outputs))
 
 
 def coordinate_table(cells, height: int, width: int, octaves: int) -> torch.Tensor:

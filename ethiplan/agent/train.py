@@ -160,6 +160,7 @@ class Trainer:
             label_hidden=config.label_hidden,
             fc_hidden=config.fc_hidden,
             fc_layers=config.fc_layers,
+            dueling=config.dueling,
             automaton_states=source.automaton_states if config.automaton_aware else 0,
             acceptance_sets=source.acceptance_sets if config.automaton_aware else 0,
             obs_features=source.obs_features + slots if source.obs_features else 0,

@@ -102,6 +102,9 @@ class TrainingOptions:
     label_hidden: int = option(16, "LSTM units of the label sequence", low=1)
     fc_hidden: int = option(64, "units of each fully connected hidden layer", low=1)
     fc_layers: int = option(2, "fully connected hidden layers after the concatenation", low=0)
+    dueling: bool = option(
+        False, "a dueling head (Wang et al. 2016): the last hidden layer split into a value and an advantage "
+               "stream, Q = V + A - mean(A)")
     obs_coordinates: int = option(
         0, "the observed cell's place on the map as more inputs of the observation LSTM: 0 none; n >= 1 its row "
            "and column scaled to [-1, 1], and their sines and cosines at n - 1 octaves (a spec's grid only)",
