@@ -39,6 +39,11 @@ gate pre-activations (``obs_features > 0``); the rest is the same network.
 With ``automaton_aware`` the head also gets the LDGBA state ``q`` (one-hot)
 and the accepting frontier (one bit per acceptance set): the ablation the
 paper's task-unaware agent is compared with.
+
+With ``dueling`` the head's last hidden layer is split into a value stream
+(one output) and an advantage stream (one per action), and the Q-values are
+``V + A - mean(A)`` (Wang et al. 2016): the mean Q of a view is its value, and
+the advantages fit how the actions differ apart from it.
 """
 
 from __future__ import annotations
