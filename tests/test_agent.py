@@ -64,16 +64,11 @@ def test_a_dueling_head_is_its_value_plus_its_advantages_less_their_mean(fc_laye
     assert len([m for m in net.value if isinstance(m, torch.nn.Linear)]) == (2 if fc_layers else 1)
     obs = torch.tensor([[10, 10, 2, 3, 4], [0, 9, 9, 1, 5], [1, 1, 1, 1, 1]])
     labels = torch.tensor([[0, 0, 1], [0, 1, 6], [2, 4, 1]])
+    shared = []  # the shared layers' output, as the forward computes it
+    net.head.register_forward_hook(lambda module, inputs, output: shared.append(output.detach()))
     q = net(obs, labels)
     with torch.no_grad():
-        bits = ((labels.unsqueeze(-1) >> torch.arange(3)) & 1).float()
-        from ethiplan.agent.network import _lstm_last
-
-        z = torch.cat([_lstm_last(net.obs_gates(obs), net.obs_w_hh, s.obs_hidden),
-                       _lstm_last(net.label_gates(bits), net.label_w_hh, s.label_hidden)], dim=-1)
-        for layer in net.head:
-            z = layer(z)
-        value, advantage = net.value(z), net.advantage(z)
+        value, advantage = net.value(shared[0]), net.advantage(shared[0])
     assert value.shape == (3, 1) and advantage.shape == (3, s.num_actions)
     torch.testing.assert_close(q, value + advantage - advantage.mean(dim=1, keepdim=True))
     torch.testing.assert_close(q.mean(dim=1, keepdim=True), value)  # the value is the mean Q
