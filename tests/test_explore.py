@@ -197,3 +197,57 @@ def test_the_trainer_repeats_moves_up_to_the_maps_longer_side() -> None:
         a = np.asarray(actions)
         runs[mu] = np.mean(a[1:][a[1:] >= 0] == a[:-1][a[1:] >= 0])  # share of steps repeating the last one
     assert runs[2.0] > runs[0.0] + 0.15, runs
+
+
+# -- Boltzmann exploration ----------------------------------------------------
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=6), st.floats(0.005, 0.5), st.integers(0, 2**31))
+def test_boltzmann_draws_follow_the_softmax_of_the_valid_actions(q, temperature, seed) -> None:
+    from ethiplan.agent.explore import boltzmann_actions
+
+    q = np.asarray(q)
+    mask = np.ones(len(q), dtype=bool)
+    mask[seed % len(q)] = False  # one invalid action, wherever it stands
+    rows = 20_000
+    actions = boltzmann_actions(np.tile(q, (rows, 1)), np.tile(mask, (rows, 1)), temperature,
+                                np.random.default_rng(seed))
+    assert mask[actions].all()
+    p = np.where(mask, np.exp((q - q[mask].max()) / temperature), 0.0)
+    p /= p.sum()
+    seen = np.bincount(actions, minlength=len(q)) / rows
+    # 5 standard errors of a frequency of 20,000 draws.
+    assert np.all(np.abs(seen - p) <= 5 * np.sqrt(p * (1 - p) / rows) + 1e-9), (seen, p)
+
+
+def test_boltzmann_needs_a_positive_temperature() -> None:
+    from ethiplan.agent.explore import boltzmann_actions
+
+    with pytest.raises(ValueError, match="temperature"):
+        boltzmann_actions(np.zeros((1, 2)), np.ones((1, 2), dtype=bool), 0.0, np.random.default_rng(0))
+
+
+def test_the_trainer_acts_by_the_softmax_of_q_only_with_a_temperature() -> None:
+    import torch
+    from agent_fixtures import corridor
+
+    from ethiplan.agent.train import Trainer
+    from ethiplan.spec.options import resolve
+
+    spec = corridor()
+    picks = {}
+    for temperature in (0.0, 0.05):
+        cfg = resolve(spec.training, None, {"num_envs": 64, "device": "cpu", "explore_temperature": temperature,
+                                            "epsilon_start": 0.0, "epsilon_end": 0.0, "seed": 1})
+        t = Trainer(spec, cfg)
+        t.elapsed[:] = cfg.obs_history  # past the random first steps
+        q = torch.tensor([[0.0, 0.02, 0.01, -1.0]]).repeat(cfg.num_envs, 1)
+        t.q_values = lambda net, obs, labels, z: q
+        t.mask = np.ones((cfg.num_envs, 4), dtype=bool)
+        picks[temperature] = np.concatenate([t.act() for _ in range(20)])
+    assert (picks[0.0] == 1).all()  # greedy
+    share = np.bincount(picks[0.05], minlength=4) / picks[0.05].size
+    expected = np.exp(np.array([0.0, 0.02, 0.01, -1.0]) / 0.05)
+    expected /= expected.sum()  # the corridor's acceptance reward is 1
+    assert np.abs(share - expected).max() < 0.05, (share, expected)

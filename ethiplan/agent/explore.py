@@ -15,6 +15,12 @@ and every evaluation are the task's rewards alone.
 Barreto 2021): an exploratory move is kept for a heavy-tailed number of steps,
 so a random excursion crosses a room or runs down a corridor instead of
 dithering around where the greedy policy left it.
+
+:func:`boltzmann_actions`, Boltzmann (softmax) exploration: the steps that are
+not random draw their action from ``softmax(Q / T)`` over the valid actions
+instead of taking the greedy one, so the learner tries the actions it values
+nearly alike (two routes a step apart) far more often than the ones it
+values much lower, where epsilon-greedy tries every action alike.
 """
 
 from __future__ import annotations
@@ -108,3 +114,15 @@ class RepeatedMoves:
     def end(self, rows: np.ndarray) -> None:
         """The copies in ``rows`` start new episodes: their excursions end."""
         self.left[rows] = 0
+
+
+def boltzmann_actions(q: np.ndarray, mask: np.ndarray, temperature: float, rng: np.random.Generator) -> np.ndarray:
+    """One valid action per row of ``q`` ``(N, A)``, drawn with probabilities ``softmax(q / temperature)``.
+
+    The Gumbel-max trick (the argmax of ``q / T`` plus standard Gumbel noise has the softmax's
+    law), so invalid actions (``mask`` false) are left out by an argmax, as in the greedy choice.
+    """
+    if temperature <= 0:
+        raise ValueError(f"boltzmann_actions: the temperature must be positive, got {temperature}")
+    score = np.asarray(q, dtype=np.float64) / float(temperature) + rng.gumbel(size=q.shape)
+    return np.where(mask, score, -np.inf).argmax(axis=1)

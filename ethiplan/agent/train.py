@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
-from ethiplan.agent.explore import RepeatedMoves, VisitCounts
+from ethiplan.agent.explore import RepeatedMoves, VisitCounts, boltzmann_actions
 from ethiplan.agent.history import Histories, move_slots
 from ethiplan.agent.memory import with_label_history
 from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_table,
@@ -194,6 +194,8 @@ class Trainer:
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
         beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.visits = VisitCounts(beta) if beta > 0 else None
+        # The temperature is a fraction of the acceptance reward too: the Q-values scale with it.
+        self.temperature = float(config.explore_temperature) * abs(source.accept_reward)
         self.repeats = None
         if config.explore_repeat > 0:
             self.repeats = RepeatedMoves(config.num_envs, config.explore_repeat,
@@ -347,7 +349,8 @@ class Trainer:
         """One action per copy: random for the first p steps, then epsilon-greedy (line 9).
 
         With ``explore_repeat`` an exploratory move is repeated for a random number of steps
-        (:class:`~ethiplan.agent.explore.RepeatedMoves`).
+        (:class:`~ethiplan.agent.explore.RepeatedMoves`); with ``explore_temperature`` the
+        steps that are not random draw from the softmax of Q instead of taking its argmax.
         """
         N = self.cfg.num_envs
         mask = self.mask
@@ -361,7 +364,10 @@ class Trainer:
             return rand
         with torch.inference_mode():
             q = self.q_values(self.net, self.hist.obs, self.hist.labels, self.z)
-            best = greedy(q, torch.from_numpy(mask).to(self.device)).cpu().numpy()
+            if self.temperature > 0:
+                best = boltzmann_actions(q.cpu().numpy(), mask, self.temperature, self.rng)
+            else:
+                best = greedy(q, torch.from_numpy(mask).to(self.device)).cpu().numpy()
         return np.where(explore, rand, best)
 
     def step(self) -> list[dict]:

@@ -145,6 +145,10 @@ class TrainingOptions:
              "n drawn from a zeta distribution of this exponent mu (P(n) ~ n^-mu), at most the map's longer side "
              "(the episode length on a wrapped env), while it stays valid; 0: one step (plain epsilon-greedy)",
         low=0.0, high=10.0)
+    explore_temperature: float = option(
+        0.0, "Boltzmann exploration: the steps that are not random take an action drawn from softmax(Q / T) over "
+             "the valid actions, T this fraction of the acceptance reward, instead of the greedy one; 0: greedy",
+        low=0.0)
     prioritized_replay: float = option(
         0.0, "alpha of proportional prioritized replay (Schaul et al. 2016): a step is replayed with probability "
              "proportional to (|TD error| + 0.01)^alpha, its update weighted by (N P)^-beta, beta from 0.4 to 1 over "
