@@ -205,14 +205,17 @@ def test_the_trainer_repeats_moves_up_to_the_maps_longer_side() -> None:
 @settings(max_examples=20, deadline=None)
 @given(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=6), st.floats(0.005, 0.5), st.integers(0, 2**31))
 def test_boltzmann_draws_follow_the_softmax_of_the_valid_actions(q, temperature, seed) -> None:
-    from ethiplan.agent.explore import boltzmann_actions
+    import torch
+
+    from ethiplan.agent.explore import boltzmann_scores
+    from ethiplan.agent.network import greedy
 
     q = np.asarray(q)
     mask = np.ones(len(q), dtype=bool)
     mask[seed % len(q)] = False  # one invalid action, wherever it stands
     rows = 20_000
-    actions = boltzmann_actions(np.tile(q, (rows, 1)), np.tile(mask, (rows, 1)), temperature,
-                                np.random.default_rng(seed))
+    scores = boltzmann_scores(torch.from_numpy(np.tile(q, (rows, 1))), temperature, np.random.default_rng(seed))
+    actions = greedy(scores, torch.from_numpy(np.tile(mask, (rows, 1)))).numpy()
     assert mask[actions].all()
     p = np.where(mask, np.exp((q - q[mask].max()) / temperature), 0.0)
     p /= p.sum()
@@ -222,10 +225,12 @@ def test_boltzmann_draws_follow_the_softmax_of_the_valid_actions(q, temperature,
 
 
 def test_boltzmann_needs_a_positive_temperature() -> None:
-    from ethiplan.agent.explore import boltzmann_actions
+    import torch
+
+    from ethiplan.agent.explore import boltzmann_scores
 
     with pytest.raises(ValueError, match="temperature"):
-        boltzmann_actions(np.zeros((1, 2)), np.ones((1, 2), dtype=bool), 0.0, np.random.default_rng(0))
+        boltzmann_scores(torch.zeros((1, 2)), 0.0, np.random.default_rng(0))
 
 
 def test_the_trainer_acts_by_the_softmax_of_q_only_with_a_temperature() -> None:

@@ -16,7 +16,7 @@ Barreto 2021): an exploratory move is kept for a heavy-tailed number of steps,
 so a random excursion crosses a room or runs down a corridor instead of
 dithering around where the greedy policy left it.
 
-:func:`boltzmann_actions`, Boltzmann (softmax) exploration: the steps that are
+:func:`boltzmann_scores`, Boltzmann (softmax) exploration: the steps that are
 not random draw their action from ``softmax(Q / T)`` over the valid actions
 instead of taking the greedy one, so the learner tries the actions it values
 nearly alike (two routes a step apart) far more often than the ones it
@@ -28,6 +28,7 @@ from __future__ import annotations
 import zlib
 
 import numpy as np
+import torch
 
 
 class VisitCounts:
@@ -116,13 +117,13 @@ class RepeatedMoves:
         self.left[rows] = 0
 
 
-def boltzmann_actions(q: np.ndarray, mask: np.ndarray, temperature: float, rng: np.random.Generator) -> np.ndarray:
-    """One valid action per row of ``q`` ``(N, A)``, drawn with probabilities ``softmax(q / temperature)``.
+def boltzmann_scores(q: torch.Tensor, temperature: float, rng: np.random.Generator) -> torch.Tensor:
+    """``q / temperature`` plus standard Gumbel noise, in float64: its greedy action is a softmax draw.
 
-    The Gumbel-max trick (the argmax of ``q / T`` plus standard Gumbel noise has the softmax's
-    law), so invalid actions (``mask`` false) are left out by an argmax, as in the greedy choice.
+    The Gumbel-max trick: the argmax over the valid actions of these scores (:func:`~ethiplan.agent.
+    network.greedy`, as for the greedy choice) has the law ``softmax(q / temperature)`` over them.
     """
     if temperature <= 0:
-        raise ValueError(f"boltzmann_actions: the temperature must be positive, got {temperature}")
-    score = np.asarray(q, dtype=np.float64) / float(temperature) + rng.gumbel(size=q.shape)
-    return np.where(mask, score, -np.inf).argmax(axis=1)
+        raise ValueError(f"boltzmann_scores: the temperature must be positive, got {temperature}")
+    noise = torch.from_numpy(rng.gumbel(size=tuple(q.shape))).to(q.device)
+    return q.double() / float(temperature) + noise

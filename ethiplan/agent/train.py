@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
-from ethiplan.agent.explore import RepeatedMoves, VisitCounts, boltzmann_actions
+from ethiplan.agent.explore import RepeatedMoves, VisitCounts, boltzmann_scores
 from ethiplan.agent.history import Histories, move_slots
 from ethiplan.agent.memory import with_label_history
 from ethiplan.agent.network import (NetworkShape, QNetwork, aware_features, build_network, coordinate_table,
@@ -365,9 +365,8 @@ class Trainer:
         with torch.inference_mode():
             q = self.q_values(self.net, self.hist.obs, self.hist.labels, self.z)
             if self.temperature > 0:
-                best = boltzmann_actions(q.cpu().numpy(), mask, self.temperature, self.rng)
-            else:
-                best = greedy(q, torch.from_numpy(mask).to(self.device)).cpu().numpy()
+                q = boltzmann_scores(q, self.temperature, self.rng)
+            best = greedy(q, torch.from_numpy(mask).to(self.device)).cpu().numpy()
         return np.where(explore, rand, best)
 
     def step(self) -> list[dict]:
