@@ -260,7 +260,7 @@ def test_once_a_clean_policy_is_found_evaluations_judge_the_averaged_weights_too
     from ethiplan.eval.episodes import selection_key
 
     spec = corridor()
-    cfg = resolve(spec.training, None, {**SHORT, "seed": 5, "eval_average": 0.9, "eval_every": 0})
+    cfg = resolve(spec.training, None, {**SHORT, "seed": 2, "eval_average": 0.9, "eval_every": 0})
     run = train_spec(spec, cfg)
     trainer, evaluation = run.trainer, run.evaluation
     assert trainer.best_state is None  # no evaluation ran during training

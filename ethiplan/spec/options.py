@@ -146,7 +146,7 @@ class TrainingOptions:
              "(the episode length on a wrapped env), while it stays valid; 0: one step (plain epsilon-greedy)",
         low=0.0, high=10.0)
     explore_temperature: float = option(
-        0.0, "Boltzmann exploration: the steps that are not random take an action drawn from softmax(Q / T) over "
+        0.003, "Boltzmann exploration: the steps that are not random take an action drawn from softmax(Q / T) over "
              "the valid actions, T this fraction of the acceptance reward, instead of the greedy one; 0: greedy",
         low=0.0)
     prioritized_replay: float = option(
@@ -221,7 +221,7 @@ SPEC_OPTIONS: dict[str, dataclasses.Field] = {k: f for k, f in FIELDS.items() if
 DEFAULTS = TrainingOptions()
 """Every option at its default (the one place a default is written)."""
 
-FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False, "eval_reconfirm": False}
+FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False, "eval_reconfirm": False, "explore_temperature": 0.0}
 """Options whose default changed, with the value a run trained with when its ``config.yaml`` was
 written before the option existed (every ``config.yaml`` since lists every option)."""
 
