@@ -387,6 +387,24 @@ def test_eval_names_the_moving_average_when_the_run_saved_it(shuttle_run, weight
     assert data["selected_by"]["weights"] == weights
 
 
+def test_eval_reports_the_run_ends_audit_of_the_saved_policy(shuttle_run) -> None:
+    import torch
+
+    path, run = shuttle_run
+    state = torch.load(run / "policy.pt", weights_only=True)
+    audit = {"seed": 8589942593, "episodes": 300, "steps": 40, "satisfaction_rate": 0.97,
+             "violation_free_rate": 0.99, "violations": 3}
+    state["evaluation"] = {"env_steps": 5008, "seed": 13, "success_rate": 1.0, "satisfaction_rate": 1.0,
+                           "violations": 0, "audit": audit}
+    torch.save(state, run / "policy.pt")
+    result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 40)
+    assert result.exit_code == 0, result.output
+    assert ("audited on 300 fresh full-length episodes (seed 8589942593): satisfies the task 97%, violations 3"
+            in " ".join(result.stdout.split())), result.stdout
+    data = json.loads(invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 40, "--json").stdout)
+    assert data["selected_by"]["audit"] == audit
+
+
 def test_the_report_names_the_regions_tied_optima_may_pass_or_skip(tmp_path) -> None:
     from agent_fixtures import TWO_WAYS
 

@@ -400,7 +400,7 @@ def test_the_evaluations_open_the_self_imitation_term_at_the_first_clean_one_and
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 800, "device": "cpu", "seed": 0, "eval_confirm": 0,
-                                        "self_imitation": 1.0, "checkpoint_every": 200})
+                                        "self_imitation": 1.0, "checkpoint_every": 200, "eval_audit": 0})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)

@@ -11,7 +11,7 @@ import torch
 from agent_fixtures import corridor
 from ethiplan.agent.checkpoint import RunFolder, load_policy, policy_selection
 from ethiplan.agent.train import Trainer
-from ethiplan.eval.callback import REDRAW_OFFSET, EvalCallback, pooled_rates
+from ethiplan.eval.callback import AUDIT_CANDIDATES, AUDIT_OFFSET, REDRAW_OFFSET, EvalCallback, pooled_rates
 from ethiplan.pipeline import train_spec
 from ethiplan.runs import resume_run
 from ethiplan.spec.options import resolve
@@ -39,7 +39,8 @@ def test_the_saved_policy_is_the_best_evaluation_not_the_first(tmp_path: Path, m
     spec = corridor()
     # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 1000, "device": "cpu", "seed": 0, "eval_confirm": 0})
+                                        "max_env_steps": 1000, "device": "cpu", "seed": 0, "eval_confirm": 0,
+                                        "eval_audit": 0})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)
@@ -73,8 +74,9 @@ def scripted_pairs(script, calls: list):
 
     def evaluate(self, trainer, *, seed, weights=None, net=None, episodes=None, steps=None):
         net = trainer.net if net is None else net
+        judged = net.state_dict() if weights is None else weights  # the real one loads weights into net
         calls.append({"seed": seed, "episodes": episodes, "steps": steps, "env_steps": trainer.env_steps,
-                      "weights": {k: v.detach().clone() for k, v in net.state_dict().items()}})
+                      "weights": {k: v.detach().clone() for k, v in judged.items()}})
         rates = {**flat[len(calls) - 1], "violations": 0, "mean_return": 0.0, "mean_cycle_length": 8.0,
                  "mean_discounted_return": 0.1 * len(calls)}
         return SimpleNamespace(summary=SimpleNamespace(rates=lambda: rates)), None
@@ -89,7 +91,7 @@ def confirmed_run(tmp_path: Path, monkeypatch, script, calls: list, *, reconfirm
     # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
-                                        "eval_reconfirm": reconfirm, "steps": 300})
+                                        "eval_reconfirm": reconfirm, "steps": 300, "eval_audit": 0})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)
@@ -164,6 +166,81 @@ def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: 
     assert (trainer.evals, trainer.redraws) == (8, 2)
 
 
+# Five clean evaluations, each better than the last; the fifth stops the run. At the run's end the
+# audit judges the last four, best first: the fifth breaks a hard norm on the audit's episodes, the
+# fourth does not, and the third (whose key is below the fourth's audited one) is not judged.
+AUDIT_SCRIPT = [
+    ({"success_rate": s, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},)
+    for s in (0.1, 0.2, 0.4, 0.6, 1.0)
+] + [
+    ({"success_rate": 0.0, "satisfaction_rate": 0.99, "violation_free_rate": 0.99},),
+    ({"success_rate": 0.0, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},),
+]
+
+
+def test_the_run_end_audits_the_last_clean_candidates_and_saves_the_best_audited(tmp_path: Path,
+                                                                                 monkeypatch) -> None:
+    calls: list[dict] = []
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(AUDIT_SCRIPT, calls))
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
+                                        "max_env_steps": 3000, "device": "cpu", "seed": 0, "eval_confirm": 0,
+                                        "eval_audit": 30, "steps": 300})
+    folder = RunFolder(tmp_path / "run")
+    folder.create(spec.source, "{}\n")
+    run = train_spec(spec, cfg, folder=folder)
+    folder.close()
+
+    assert AUDIT_CANDIDATES == 4 and run.result.status == "solved"
+    assert [c["episodes"] for c in calls] == [None] * 5 + [30, 30]
+    # The audits run full-length episodes, the same ones for every policy judged, on a seed of their own.
+    audits = calls[5:]
+    assert [c["steps"] for c in audits] == [300, 300]
+    assert audits[0]["seed"] == audits[1]["seed"] == run.evaluation.seed_of(0) + AUDIT_OFFSET
+    assert audits[0]["seed"] not in {c["seed"] for c in calls[:5]}
+    assert all(torch.equal(audits[0]["weights"][k], calls[4]["weights"][k]) for k in audits[0]["weights"])
+    assert all(torch.equal(audits[1]["weights"][k], calls[3]["weights"][k]) for k in audits[1]["weights"])
+    # The fourth evaluation's policy is saved, with its audit, and the run stays solved where it was.
+    assert run.result.solved_at_steps == calls[4]["env_steps"]
+    best = policy_selection(tmp_path / "run")
+    assert best["env_steps"] == calls[3]["env_steps"] and best["success_rate"] == 0.6
+    assert best["audit"] == {"seed": audits[0]["seed"], "episodes": 30, "steps": 300, "satisfaction_rate": 1.0,
+                             "violation_free_rate": 1.0, "violations": 0}
+    assert run.result.best_evaluation == best
+    net, _ = load_policy(tmp_path / "run")
+    for key, value in net.state_dict().items():
+        assert torch.equal(value, calls[3]["weights"][key]), key
+    with open(tmp_path / "run" / "eval.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    # The audit rows come last, the saved policy's last of all (eval.csv's last best row).
+    assert [r["episodes"] for r in rows] == ["20"] * 5 + ["30", "30"]
+    assert [r["best"] for r in rows] == ["1"] * 5 + ["0", "1"]
+    assert [r["violation_free_rate"] for r in rows[5:]] == ["0.99", "1.0"]
+    # The checkpoint counts the audit rows and keeps the candidates with their audited keys.
+    resumed = resume_run(tmp_path / "run")
+    trainer = Trainer(resumed.compiled.spec, run.trainer.cfg)
+    try:
+        resumed.restore(trainer)  # raises if eval.csv's rows and the checkpoint's count disagree
+    finally:
+        resumed.folder.close()
+    assert trainer.audits == 2 and len(trainer.candidates) == AUDIT_CANDIDATES
+    assert [k[0] for k in (c["key"] for c in trainer.candidates)] == [1.0, 1.0, 1.0, 0.99]
+    assert tuple(trainer.best_key) == tuple(trainer.candidates[2]["key"])
+
+
+def test_without_a_clean_candidate_nothing_is_audited(tmp_path: Path, monkeypatch) -> None:
+    calls: list[dict] = []
+    unclean = [({"success_rate": 0.5, "satisfaction_rate": 0.9, "violation_free_rate": 1.0},)] * 3
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(unclean, calls))
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
+                                        "max_env_steps": 600, "device": "cpu", "seed": 0, "eval_confirm": 0,
+                                        "eval_audit": 30, "steps": 300})
+    run = train_spec(spec, cfg)
+    assert run.result.status == "budget" and [c["episodes"] for c in calls] == [None] * 3
+    assert run.trainer.candidates == [] and "audit" not in run.result.best_evaluation
+
+
 def test_pooled_rates_average_the_two_draws_of_a_confirmation() -> None:
     first = {"success_rate": 0.3, "satisfaction_rate": 1.0, "violation_free_rate": 1.0, "mean_discounted_return": 2.0}
     second = {"success_rate": 0.9, "satisfaction_rate": 0.9, "violation_free_rate": 0.96, "mean_discounted_return": 9.0}
@@ -190,7 +267,7 @@ def test_every_candidate_for_the_saved_policy_is_confirmed_and_ranked_by_its_con
     # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
                                         "max_env_steps": 600, "device": "cpu", "seed": 0, "eval_confirm": 5,
-                                        "steps": 300})
+                                        "steps": 300, "eval_audit": 0})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)

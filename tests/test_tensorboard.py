@@ -104,7 +104,7 @@ def test_resume_purges_the_events_after_the_checkpoint(tmp_path: Path) -> None:
     assert len(list((run / "tb").iterdir())) == 3
 
 
-def test_confirmations_have_their_own_series(tmp_path: Path) -> None:
+def test_confirmations_and_audits_have_their_own_series(tmp_path: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from ethiplan.agent.checkpoint import RunFolder
@@ -117,9 +117,11 @@ def test_confirmations_have_their_own_series(tmp_path: Path) -> None:
     row = {"env_steps": 500, "success_rate": 1.0, "satisfaction_rate": 1.0, "violations": 0}
     logged.append_eval(row)
     logged.append_eval({**row, "success_rate": 0.5, "satisfaction_rate": 0.9, "confirmation": True})
+    logged.append_eval({**row, "success_rate": 0.0, "satisfaction_rate": 0.8, "audit": True})
     logged.close()
     acc = EventAccumulator(str(tmp_path / "run" / "tb"), size_guidance={"scalars": 0})
     acc.Reload()
     assert [e.value for e in acc.Scalars("eval/satisfaction_rate")] == [1.0]
     assert [e.value for e in acc.Scalars("confirm/satisfaction_rate")] == pytest.approx([0.9])
-    assert [r["satisfaction_rate"] for r in _rows(tmp_path / "run" / "eval.csv")] == ["1.0", "0.9"]
+    assert [e.value for e in acc.Scalars("audit/satisfaction_rate")] == pytest.approx([0.8])
+    assert [r["satisfaction_rate"] for r in _rows(tmp_path / "run" / "eval.csv")] == ["1.0", "0.9", "0.8"]

@@ -72,8 +72,8 @@ METRIC_FIELDS = ("episode", "env", "env_steps", "updates", "seconds", "return", 
 EVAL_FIELDS = ("env_steps", "updates", "seconds", "seed", "episodes", "steps", "success_rate",
                "satisfaction_rate", "violation_free_rate", "violations", "mean_return", "mean_discounted_return",
                "mean_cycle_length", "optimal_cycle_length", "best")
-"""The columns of ``eval.csv`` (one row per greedy evaluation; ``best`` marks the rows whose policy
-became the saved ``policy.pt``, the last such row is the one saved)."""
+"""The columns of ``eval.csv`` (one row per greedy evaluation, confirmation or audit; ``best`` marks
+the rows whose policy became the saved ``policy.pt``, the last such row is the one saved)."""
 
 # Temporary files of the atomic writes: ours (.NAME.tmp-PID) and tempfile.mkstemp's (.NAME.XXXXXXXX.tmp,
 # the shield cache's).

@@ -225,6 +225,9 @@ class Trainer:
         self.best_row: dict | None = None
         self.best_state: dict | None = None
         self.solved_at: tuple[int, float] | None = None
+        # The last few clean candidates for the saved policy ({"key", "row", "net"}: their selection
+        # keys, eval.csv rows and weights), which the run's end judges again (``eval_audit``).
+        self.candidates: list[dict] = []
         # Whether an evaluation so far was clean (no violation, the task satisfied): the evaluation
         # callback says so from best_key; the moving average's evaluations and the self-imitation
         # term wait for it.
@@ -233,6 +236,8 @@ class Trainer:
         # Second draws of confirmations (``eval_reconfirm``): eval.csv rows of their own, on a noise
         # stream of their own, so they do not shift the seeds of later evaluations.
         self.redraws = 0
+        # The rows of the run end's audits (``eval_audit``), counted apart for the same reason.
+        self.audits = 0
         self.last_eval: dict | None = None
         self.loss_ema = math.nan
         self.last_loss = self.last_q = math.nan  # the latest update's loss and mean Q (TensorBoard)
@@ -584,6 +589,7 @@ class Trainer:
                 "best_key": None if self.best_key is None else [float(x) for x in self.best_key],
                 "evals": self.evals,
                 "redraws": self.redraws,
+                "audits": self.audits,
                 "solved_at_steps": None if self.solved_at is None else self.solved_at[0],
                 "solved_at_seconds": None if self.solved_at is None else self.solved_at[1],
             },
@@ -591,6 +597,7 @@ class Trainer:
             "returns": list(self.returns),
             "best": self.best_state,
             "best_row": self.best_row,
+            "candidates": self.candidates,
             "last_eval": self.last_eval,
         }
         if self.average is not None:
@@ -613,6 +620,7 @@ class Trainer:
         self.update_credit, self.seconds = float(c["update_credit"]), float(c["seconds"])
         self.evals = int(c["evals"])
         self.redraws = int(c.get("redraws", 0))  # absent from the checkpoints of earlier versions
+        self.audits = int(c.get("audits", 0))
         self.best_key = tuple(c["best_key"]) if c.get("best_key") is not None else None
         if c.get("solved_at_steps") is not None:
             self.solved_at = (int(c["solved_at_steps"]), float(c["solved_at_seconds"]))
@@ -620,6 +628,7 @@ class Trainer:
         self.returns = deque((float(x) for x in state["returns"]), maxlen=50)
         self.best_state = state.get("best")
         self.best_row = state.get("best_row")
+        self.candidates = list(state.get("candidates") or [])  # absent from earlier versions' checkpoints
         self.last_eval = state.get("last_eval")
         if self.visits is not None and "visits" in state:
             self.visits.load_state_dict({k: v.numpy() for k, v in state["visits"].items()})

@@ -33,3 +33,11 @@ def fail(err: EthiplanError | str, code: int = EXIT_BAD_INPUT) -> NoReturn:
     """Print a user-facing error to stderr (no traceback) and exit with ``code``."""
     stderr.print(str(err), markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(code=code)
+
+
+def audit_words(audit: dict | None) -> str:
+    """The run end's audit of the saved policy, in words (nothing without one)."""
+    if not audit:
+        return ""
+    return (f"; audited on {int(audit['episodes'])} fresh full-length episodes (seed {audit['seed']}): satisfies "
+            f"the task {float(audit['satisfaction_rate']):.0%}, violations {audit['violations']}")

@@ -18,7 +18,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ethiplan.commands.common import fail, stderr, stdout
+from ethiplan.commands.common import audit_words, fail, stderr, stdout
 from ethiplan.errors import EthiplanError
 
 
@@ -162,7 +162,7 @@ def rows(report) -> list[tuple[str, str]]:
                                           f"{sel['seed']}: follows {float(sel['success_rate']):.0%}, satisfies "
                                           f"{float(sel['satisfaction_rate']):.0%}, violations {sel['violations']})"
                                           + ("; the moving average of the weights" if sel.get("weights") == "average"
-                                             else "")))
+                                             else "") + audit_words(sel.get("audit"))))
     return out
 
 

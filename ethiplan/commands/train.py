@@ -23,7 +23,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from ethiplan.commands.common import fail, stderr, stdout
+from ethiplan.commands.common import audit_words, fail, stderr, stdout
 from ethiplan.errors import EthiplanError
 from ethiplan.spec.options import FIELDS, type_name
 
@@ -340,7 +340,8 @@ def _report(run, folder, spec, product, cfg) -> None:
         stdout.print(f"saved policy (policy.pt): the evaluation at {int(best['env_steps']):,d} steps "
                      f"(seed {best['seed']}): follows the optimal cycle {best['success_rate']:.0%}, satisfies the "
                      f"task {best['satisfaction_rate']:.0%}, violations {best['violations']}"
-                     + (" (the moving average of the weights)" if best.get("weights") == "average" else ""),
+                     + (" (the moving average of the weights)" if best.get("weights") == "average" else "")
+                     + audit_words(best.get("audit")),
                      markup=False, highlight=False, soft_wrap=True)
     seed = int(cfg.seed) + 12345
     assessment, ro = evaluation.evaluate(trainer, seed=seed, weights=trainer.best_state)

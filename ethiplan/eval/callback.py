@@ -24,6 +24,16 @@ policy is the best of all evaluations by their confirmed keys. With
 (a row of its own, on a noise stream of its own) and the two draws' pooled
 rates count: of the many candidates a run confirms, the luckiest draw would
 otherwise decide.
+
+Once the run ends, an *audit* (``eval_audit`` episodes of the spec's full
+length, the same fresh episodes for every policy judged) takes the last
+``AUDIT_CANDIDATES`` clean candidates, best first, and lowers each one's key
+to its audit's (:func:`~ethiplan.eval.episodes.confirmed_key`) until no key
+left unaudited can beat an audited one; the best by the audited keys becomes
+``policy.pt``. A policy that breaks a hard norm in one episode of a hundred
+passes 200 confirmation episodes about one time in seven; of the candidates
+a run confirms, such a one is saved ahead of a clean one whose evaluations
+followed the optimal cycle a little less often.
 """
 
 from __future__ import annotations
@@ -49,6 +59,11 @@ from ethiplan.eval.episodes import (
 # A second draw's seed is its first draw's plus this: outside the periodic evaluations' seeds
 # (``seed_of``) for any run shorter than 2**32 evaluations.
 REDRAW_OFFSET = 1 << 32
+# The audit's seed is the run's first evaluation's plus this: outside the evaluations' seeds and
+# their second draws'.
+AUDIT_OFFSET = 2 << 32
+# How many of the latest clean candidates the audit may judge.
+AUDIT_CANDIDATES = 4
 
 
 class PeriodicEvaluation(Callback):
@@ -153,6 +168,7 @@ class EvalCallback(PeriodicEvaluation):
         # Confirmations run the spec's full episodes; none where the evaluation already does.
         full = int(options.steps)
         self.confirm_steps = full if options.eval_confirm > 0 and full > self.steps else 0
+        self.audit_steps = max(full, self.steps)
 
     def on_training_start(self, trainer) -> None:
         super().on_training_start(trainer)
@@ -227,7 +243,44 @@ class EvalCallback(PeriodicEvaluation):
                 c_key = selection_key(pooled_rates(c_rates, a_rates), self.cfg.eval_success)
             met = met and is_clean(c_key)
             key = confirmed_key(key, c_key)
-        return self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net)
+        row = self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net)
+        if row["best"] and is_clean(key) and self.cfg.eval_audit > 0:
+            trainer.candidates = [*trainer.candidates, {"key": [float(x) for x in key], "row": trainer.best_row,
+                                                        "net": trainer.best_state}][-AUDIT_CANDIDATES:]
+        return row
+
+    def on_training_end(self, trainer) -> None:
+        """The audit of the last clean candidates (module docstring): the best by their audited keys is saved."""
+        episodes = int(self.cfg.eval_audit)
+        if episodes <= 0 or not trainer.candidates:
+            return
+        steps = self.audit_steps
+        seed = self.seed_of(0) + AUDIT_OFFSET
+        cycle = _rounded(self.reference.round_length)
+        chosen, chosen_key, audited = None, None, []
+        for candidate in sorted(trainer.candidates, key=lambda c: tuple(c["key"]), reverse=True):
+            if chosen_key is not None and tuple(candidate["key"]) <= chosen_key:
+                break  # an audit only lowers a key: this one and those after it cannot win
+            assessment, _ = self.evaluate(trainer, seed=seed, weights=candidate["net"], episodes=episodes,
+                                          steps=steps)
+            rates = assessment.summary.rates()
+            # Audited again at a resumed run's end: the same episodes, so the same key.
+            candidate["key"] = [float(x) for x in confirmed_key(tuple(candidate["key"]),
+                                                                selection_key(rates, self.cfg.eval_success))]
+            audited.append((candidate, self.row(trainer, seed, rates, cycle, episodes=episodes, steps=steps)))
+            if chosen_key is None or tuple(candidate["key"]) > chosen_key:
+                chosen, chosen_key = candidate, tuple(candidate["key"])
+        # The chosen one's row last: eval.csv's last best row is the saved policy's.
+        audited.sort(key=lambda pair: pair[0] is chosen)
+        trainer.audits += len(audited)
+        audit = {k: audited[-1][1][k] for k in ("seed", "episodes", "steps", "satisfaction_rate",
+                                                "violation_free_rate", "violations")}
+        trainer.best_key, trainer.best_state = chosen_key, chosen["net"]
+        trainer.best_row = {**chosen["row"], "audit": audit}
+        self.note_clean(trainer)
+        if self.folder is not None:
+            for candidate, row in audited:
+                self.folder.append_eval({**row, "best": int(candidate is chosen), "audit": True})
 
     def confirm(self, trainer, net, cycle, rows: list, *, redraw: bool = False) -> dict:
         """``eval_confirm`` greedy episodes of the spec's full length: their rates (their row goes to ``rows``).

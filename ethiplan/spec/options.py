@@ -130,6 +130,10 @@ class TrainingOptions:
     eval_reconfirm: bool = option(
         True, "a clean confirmation is repeated on eval_confirm fresh episodes, and the two together (their "
               "pooled rates) decide whether the run stops and how the policy ranks")
+    eval_audit: int = option(
+        300, "fresh episodes of the spec's full length on which, once the run ends, the last few clean candidates "
+             "for the saved policy are judged again, all on the same episodes; the best by their audited keys is "
+             "saved (0: none)", low=0)
     early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
                               flag="--no-early-stop", flag_value=False,
                               flag_help="Train for the whole budget, even once the policy is optimal.")
@@ -221,7 +225,8 @@ SPEC_OPTIONS: dict[str, dataclasses.Field] = {k: f for k, f in FIELDS.items() if
 DEFAULTS = TrainingOptions()
 """Every option at its default (the one place a default is written)."""
 
-FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False, "eval_reconfirm": False, "explore_temperature": 0.0}
+FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False, "eval_audit": 0, "eval_reconfirm": False,
+                                   "explore_temperature": 0.0}
 """Options whose default changed, with the value a run trained with when its ``config.yaml`` was
 written before the option existed (every ``config.yaml`` since lists every option)."""
 
