@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -239,6 +240,29 @@ def test_without_a_clean_candidate_nothing_is_audited(tmp_path: Path, monkeypatc
     run = train_spec(spec, cfg)
     assert run.result.status == "budget" and [c["episodes"] for c in calls] == [None] * 3
     assert run.trainer.candidates == [] and "audit" not in run.result.best_evaluation
+
+
+def test_a_later_best_that_outranks_every_audited_candidate_stays_saved(tmp_path: Path, monkeypatch) -> None:
+    # As a resumed run whose candidates all failed an earlier audit, and whose later best, violation-free
+    # but below the clean tier, is no candidate: the audit must not hand policy.pt back to a candidate.
+    calls: list[dict] = []
+    run = confirmed_run(tmp_path, monkeypatch, [(SHORT, SHORT)] * 2, calls, reconfirm=False)
+    failing = {"success_rate": 0.0, "satisfaction_rate": 0.99, "violation_free_rate": 0.99}
+    audits: list[dict] = []
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs([(failing,)], audits))
+    later = {"env_steps": 900, "seed": 77, "success_rate": 0.5, "satisfaction_rate": 0.9, "violations": 0}
+    weights = {"w": torch.zeros(1)}
+    trainer = SimpleNamespace(
+        candidates=[{"key": [1.0, 1.0, 1.0, 1.0, 0.1], "row": {"seed": 5, "env_steps": 400, "updates": 1,
+                                                                "seconds": 1.0}, "net": {"w": torch.ones(1)}}],
+        best_key=(1.0, 0.0, 0.5, 0.9, 0.0), best_row=later, best_state=weights, audits=0, env_steps=1000,
+        updates=10, elapsed_seconds=lambda: 2.0, net=run.trainer.net)
+    callback = EvalCallback(run.evaluation.spec, run.evaluation.product, run.evaluation.reference,
+                            dataclasses.replace(run.trainer.cfg, eval_audit=30))
+    callback.on_training_end(trainer)
+    assert [c["episodes"] for c in audits] == [30] and trainer.audits == 1
+    assert trainer.candidates[0]["key"][:2] == [0.99, 0.0]  # lowered by its audit
+    assert trainer.best_row is later and trainer.best_state is weights and trainer.best_key == (1.0, 0.0, 0.5, 0.9, 0.0)
 
 
 def test_pooled_rates_average_the_two_draws_of_a_confirmation() -> None:

@@ -270,17 +270,22 @@ class EvalCallback(PeriodicEvaluation):
             audited.append((candidate, self.row(trainer, seed, rates, cycle, episodes=episodes, steps=steps)))
             if chosen_key is None or tuple(candidate["key"]) > chosen_key:
                 chosen, chosen_key = candidate, tuple(candidate["key"])
+        if (not any(c["row"]["seed"] == trainer.best_row["seed"] for c in trainer.candidates)
+                and tuple(trainer.best_key) > chosen_key):
+            chosen = None  # a resumed run's later best, though not clean, outranks every audited one
         # The chosen one's row last: eval.csv's last best row is the saved policy's.
         audited.sort(key=lambda pair: pair[0] is chosen)
         trainer.audits += len(audited)
+        if self.folder is not None:
+            for candidate, row in audited:
+                self.folder.append_eval({**row, "best": int(candidate is chosen), "audit": True})
+        if chosen is None:
+            return
         audit = {k: audited[-1][1][k] for k in ("seed", "episodes", "steps", "satisfaction_rate",
                                                 "violation_free_rate", "violations")}
         trainer.best_key, trainer.best_state = chosen_key, chosen["net"]
         trainer.best_row = {**chosen["row"], "audit": audit}
         self.note_clean(trainer)
-        if self.folder is not None:
-            for candidate, row in audited:
-                self.folder.append_eval({**row, "best": int(candidate is chosen), "audit": True})
 
     def confirm(self, trainer, net, cycle, rows: list, *, redraw: bool = False) -> dict:
         """``eval_confirm`` greedy episodes of the spec's full length: their rates (their row goes to ``rows``).
