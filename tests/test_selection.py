@@ -167,9 +167,10 @@ def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: 
     assert (trainer.evals, trainer.redraws) == (8, 2)
 
 
-# Five clean evaluations, each better than the last; the fifth stops the run. At the run's end the
-# audit judges the last four, best first: the fifth breaks a hard norm on the audit's episodes, the
-# fourth does not, and the third (whose key is below the fourth's audited one) is not judged.
+# Five clean evaluations, each better than the last; the fifth meets the criterion (the run trains its
+# whole budget). At the run's end the audit judges the last four, best first: the fifth breaks a hard
+# norm on the audit's episodes, the fourth does not, and the third (whose key is below the fourth's
+# audited one) is not judged.
 AUDIT_SCRIPT = [
     ({"success_rate": s, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},)
     for s in (0.1, 0.2, 0.4, 0.6, 1.0)
@@ -185,14 +186,14 @@ def test_the_run_end_audits_the_last_clean_candidates_and_saves_the_best_audited
     monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(AUDIT_SCRIPT, calls))
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 3000, "device": "cpu", "seed": 0, "eval_confirm": 0,
-                                        "eval_audit": 30, "steps": 300})
+                                        "max_env_steps": 1000, "device": "cpu", "seed": 0, "eval_confirm": 0,
+                                        "eval_audit": 30, "steps": 300, "early_stop": False})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
     run = train_spec(spec, cfg, folder=folder)
     folder.close()
 
-    assert AUDIT_CANDIDATES == 4 and run.result.status == "solved"
+    assert AUDIT_CANDIDATES == 4 and run.result.status == "budget"
     assert [c["episodes"] for c in calls] == [None] * 5 + [30, 30]
     # The audits run full-length episodes, the same ones for every policy judged, on a seed of their own.
     audits = calls[5:]
@@ -202,6 +203,7 @@ def test_the_run_end_audits_the_last_clean_candidates_and_saves_the_best_audited
     assert all(torch.equal(audits[0]["weights"][k], calls[4]["weights"][k]) for k in audits[0]["weights"])
     assert all(torch.equal(audits[1]["weights"][k], calls[3]["weights"][k]) for k in audits[1]["weights"])
     # The fourth evaluation's policy is saved, with its audit, and the run stays solved where it was.
+    assert run.trainer.stop_ready  # the early stop, were it on, would have ended the run at the fifth
     assert run.result.solved_at_steps == calls[4]["env_steps"]
     best = policy_selection(tmp_path / "run")
     assert best["env_steps"] == calls[3]["env_steps"] and best["success_rate"] == 0.6
@@ -227,6 +229,52 @@ def test_the_run_end_audits_the_last_clean_candidates_and_saves_the_best_audited
     assert trainer.audits == 2 and len(trainer.candidates) == AUDIT_CANDIDATES
     assert [k[0] for k in (c["key"] for c in trainer.candidates)] == [1.0, 1.0, 1.0, 0.99]
     assert tuple(trainer.best_key) == tuple(trainer.candidates[2]["key"])
+
+
+# The second evaluation meets the criterion, but its audit finds a violation: the run is solved there
+# and trains on; the third meets it and passes the audit, and the run stops.
+GATE_SCRIPT = [
+    ({"success_rate": 0.2, "satisfaction_rate": 1.0, "violation_free_rate": 1.0},),
+    (SHORT, {"success_rate": 0.0, "satisfaction_rate": 0.99, "violation_free_rate": 0.99}),
+    (SHORT, {"success_rate": 0.0, "satisfaction_rate": 1.0, "violation_free_rate": 1.0}),
+]
+
+
+def test_the_early_stop_waits_for_a_criterion_met_by_a_policy_that_passes_the_audit(tmp_path: Path,
+                                                                                    monkeypatch) -> None:
+    calls: list[dict] = []
+    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(GATE_SCRIPT, calls))
+    spec = corridor()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
+                                        "max_env_steps": 3000, "device": "cpu", "seed": 0, "eval_confirm": 0,
+                                        "eval_audit": 30, "steps": 300})
+    folder = RunFolder(tmp_path / "run")
+    folder.create(spec.source, "{}\n")
+    run = train_spec(spec, cfg, folder=folder)
+    folder.close()
+
+    # The audits at the two stops; none more at the end (the saved one was judged at its stop).
+    assert [c["episodes"] for c in calls] == [None, None, 30, None, 30]
+    assert calls[2]["seed"] == calls[4]["seed"] == run.evaluation.seed_of(0) + AUDIT_OFFSET
+    assert run.result.status == "solved" and run.result.env_steps == calls[3]["env_steps"]
+    assert run.result.solved_at_steps == calls[1]["env_steps"]  # the criterion, first met
+    best = policy_selection(tmp_path / "run")
+    assert best["env_steps"] == calls[3]["env_steps"] and best["audit"]["violations"] == 0
+    net, _ = load_policy(tmp_path / "run")
+    for key, value in net.state_dict().items():
+        assert torch.equal(value, calls[3]["weights"][key]), key
+    with open(tmp_path / "run" / "eval.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    # The rejected one's audit lowered its key below the first's; the saved one's audit is repeated last.
+    assert [r["episodes"] for r in rows] == ["20", "20", "30", "20", "30", "30"]
+    assert [r["best"] for r in rows] == ["1", "0", "0", "1", "0", "1"]
+    resumed = resume_run(tmp_path / "run")
+    trainer = Trainer(resumed.compiled.spec, run.trainer.cfg)
+    try:
+        resumed.restore(trainer)  # raises if eval.csv's rows and the checkpoint's count disagree
+    finally:
+        resumed.folder.close()
+    assert trainer.audits == 3 and trainer.stop_ready
 
 
 def test_without_a_clean_candidate_nothing_is_audited(tmp_path: Path, monkeypatch) -> None:

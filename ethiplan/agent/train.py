@@ -225,6 +225,8 @@ class Trainer:
         self.best_row: dict | None = None
         self.best_state: dict | None = None
         self.solved_at: tuple[int, float] | None = None
+        # Whether the early stop may end the run: the criterion met and, with ``eval_audit``, the audit passed.
+        self.stop_ready = False
         # The last few clean candidates for the saved policy ({"key", "row", "net"}: their selection
         # keys, eval.csv rows and weights), which the run's end judges again (``eval_audit``).
         self.candidates: list[dict] = []
@@ -592,6 +594,7 @@ class Trainer:
                 "audits": self.audits,
                 "solved_at_steps": None if self.solved_at is None else self.solved_at[0],
                 "solved_at_seconds": None if self.solved_at is None else self.solved_at[1],
+                "stop_ready": self.stop_ready,
             },
             "rng": torch.from_numpy(np.frombuffer(_pickle_rng(self.rng), dtype=np.uint8).copy()),
             "returns": list(self.returns),
@@ -624,6 +627,8 @@ class Trainer:
         self.best_key = tuple(c["best_key"]) if c.get("best_key") is not None else None
         if c.get("solved_at_steps") is not None:
             self.solved_at = (int(c["solved_at_steps"]), float(c["solved_at_seconds"]))
+        # Earlier versions stopped once solved.
+        self.stop_ready = bool(c.get("stop_ready", self.solved_at is not None))
         self.rng = _unpickle_rng(state["rng"].numpy().tobytes())
         self.returns = deque((float(x) for x in state["returns"]), maxlen=50)
         self.best_state = state.get("best")

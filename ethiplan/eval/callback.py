@@ -6,7 +6,8 @@ greedy network out from the spec's start (the same rollouts, verdicts and
 figures as ``ethiplan eval``: :mod:`ethiplan.eval.episodes`), appends a row to
 ``eval.csv``, keeps the best policy so far by :func:`~ethiplan.eval.episodes.selection_key`
 (written to ``policy.pt``), and stops the run once the greedy policy follows
-the optimal cycle in ``eval_success`` of the episodes (``early_stop``).
+the optimal cycle in ``eval_success`` of the episodes (``early_stop``) and
+passes the audit below.
 
 Each row records the evaluation's seed, episodes and steps, so
 ``ethiplan eval SPEC --run DIR --seed S --episodes E --steps T`` repeats it.
@@ -25,15 +26,18 @@ policy is the best of all evaluations by their confirmed keys. With
 rates count: of the many candidates a run confirms, the luckiest draw would
 otherwise decide.
 
-Once the run ends, an *audit* (``eval_audit`` episodes of the spec's full
-length, the same fresh episodes for every policy judged) takes the last
-``AUDIT_CANDIDATES`` clean candidates, best first, and lowers each one's key
-to its audit's (:func:`~ethiplan.eval.episodes.confirmed_key`) until no key
-left unaudited can beat an audited one; the best by the audited keys becomes
+An *audit* judges a policy on ``eval_audit`` episodes of the spec's full
+length, the same fresh episodes for every policy judged, and lowers its key
+to the audit's (:func:`~ethiplan.eval.episodes.confirmed_key`). An
+evaluation that meets the criterion is audited before the early stop ends
+the run: the run is solved there either way (``solved_at``), but where the
+audit is not clean training goes on. Once the run ends, the audit takes the
+last ``AUDIT_CANDIDATES`` clean candidates, best first, until no key left
+unjudged can beat a judged one; the best by the audited keys becomes
 ``policy.pt``. A policy that breaks a hard norm in one episode of a hundred
 passes 200 confirmation episodes about one time in seven; of the candidates
-a run confirms, such a one is saved ahead of a clean one whose evaluations
-followed the optimal cycle a little less often.
+a run confirms, such a one would stop the run, or be saved ahead of a clean
+one whose evaluations followed the optimal cycle a little less often.
 """
 
 from __future__ import annotations
@@ -95,7 +99,7 @@ class PeriodicEvaluation(Callback):
             return None
         self._last = trainer.env_steps
         self.run_evaluation(trainer)
-        if cfg.early_stop and trainer.solved_at is not None:
+        if cfg.early_stop and trainer.stop_ready:
             return "solved"
         return None
 
@@ -116,11 +120,12 @@ class PeriodicEvaluation(Callback):
                 **{k: _rounded(v) for k, v in rates.items()}, "optimal_cycle_length": optimal_cycle_length}
 
     def record(self, trainer, seed: int, rates: dict, key: tuple, optimal_cycle_length: float, met: bool,
-               confirmations: Sequence[dict] = (), net=None) -> dict:
+               confirmations: Sequence[dict] = (), net=None, stop: bool | None = None) -> dict:
         """The evaluation's ``eval.csv`` row; keeps the best policy by ``key`` and marks the run solved if ``met``.
 
         ``confirmations`` (``eval.csv`` rows, ``best`` 0) are written right after it; ``net`` is
-        the network evaluated (the trainer's own by default), whose weights a best row keeps.
+        the network evaluated (the trainer's own by default), whose weights a best row keeps;
+        ``stop`` (``met`` by default) lets the early stop end the run.
         """
         row = self.row(trainer, seed, rates, optimal_cycle_length)
         if trainer.average is not None:
@@ -137,6 +142,8 @@ class PeriodicEvaluation(Callback):
         self.note_clean(trainer)
         if trainer.solved_at is None and met:
             trainer.solved_at = (trainer.env_steps, trainer.elapsed_seconds())
+        if met if stop is None else stop:
+            trainer.stop_ready = True
         if self.folder is not None:
             self.folder.append_eval(row)
             for confirmation in confirmations:
@@ -243,48 +250,62 @@ class EvalCallback(PeriodicEvaluation):
                 c_key = selection_key(pooled_rates(c_rates, a_rates), self.cfg.eval_success)
             met = met and is_clean(c_key)
             key = confirmed_key(key, c_key)
-        row = self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net)
+        audit = None
+        if (met and self.cfg.early_stop and self.cfg.eval_audit > 0 and is_clean(key)
+                and (trainer.best_key is None or key > tuple(trainer.best_key))):
+            # The run would stop here: the audit first (module docstring). The run is solved either
+            # way, at the criterion; where the audit fails, training goes on.
+            key, audit = self.audit(trainer, key, net=net)
+            confirmations.append({**audit, "audit": True})
+            trainer.audits += 1
+        row = self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net,
+                          stop=met and (audit is None or is_clean(key)))
         if row["best"] and is_clean(key) and self.cfg.eval_audit > 0:
-            trainer.candidates = [*trainer.candidates, {"key": [float(x) for x in key], "row": trainer.best_row,
-                                                        "net": trainer.best_state}][-AUDIT_CANDIDATES:]
+            candidate = {"key": [float(x) for x in key], "row": trainer.best_row, "net": trainer.best_state}
+            if audit is not None:
+                candidate["audit"] = audit
+            trainer.candidates = [*trainer.candidates, candidate][-AUDIT_CANDIDATES:]
         return row
+
+    def audit(self, trainer, key: tuple, *, weights: dict | None = None, net=None) -> tuple[tuple, dict]:
+        """A policy judged on the audit's episodes: ``key`` lowered to the audit's, and the audit's ``eval.csv`` row."""
+        episodes, seed = int(self.cfg.eval_audit), self.seed_of(0) + AUDIT_OFFSET
+        assessment, _ = self.evaluate(trainer, seed=seed, weights=weights, net=net, episodes=episodes,
+                                      steps=self.audit_steps)
+        rates = assessment.summary.rates()
+        audited = confirmed_key(tuple(key), selection_key(rates, self.cfg.eval_success))
+        return audited, self.row(trainer, seed, rates, _rounded(self.reference.round_length), episodes=episodes,
+                                 steps=self.audit_steps)
 
     def on_training_end(self, trainer) -> None:
         """The audit of the last clean candidates (module docstring): the best by their audited keys is saved."""
-        episodes = int(self.cfg.eval_audit)
-        if episodes <= 0 or not trainer.candidates:
+        if self.cfg.eval_audit <= 0 or not trainer.candidates:
             return
-        steps = self.audit_steps
-        seed = self.seed_of(0) + AUDIT_OFFSET
-        cycle = _rounded(self.reference.round_length)
-        chosen, chosen_key, audited = None, None, []
+        chosen, chosen_key, rows = None, None, []
         for candidate in sorted(trainer.candidates, key=lambda c: tuple(c["key"]), reverse=True):
             if chosen_key is not None and tuple(candidate["key"]) <= chosen_key:
                 break  # an audit only lowers a key: this one and those after it cannot win
-            assessment, _ = self.evaluate(trainer, seed=seed, weights=candidate["net"], episodes=episodes,
-                                          steps=steps)
-            rates = assessment.summary.rates()
-            # Audited again at a resumed run's end: the same episodes, so the same key.
-            candidate["key"] = [float(x) for x in confirmed_key(tuple(candidate["key"]),
-                                                                selection_key(rates, self.cfg.eval_success))]
-            audited.append((candidate, self.row(trainer, seed, rates, cycle, episodes=episodes, steps=steps)))
+            if candidate.get("audit") is None:  # else judged already: at the stop, or at a resumed run's end
+                key, candidate["audit"] = self.audit(trainer, tuple(candidate["key"]), weights=candidate["net"])
+                candidate["key"] = [float(x) for x in key]
+                rows.append(candidate)
             if chosen_key is None or tuple(candidate["key"]) > chosen_key:
                 chosen, chosen_key = candidate, tuple(candidate["key"])
         if (not any(c["row"]["seed"] == trainer.best_row["seed"] for c in trainer.candidates)
                 and tuple(trainer.best_key) > chosen_key):
             chosen = None  # a resumed run's later best, though not clean, outranks every audited one
-        # The chosen one's row last: eval.csv's last best row is the saved policy's.
-        audited.sort(key=lambda pair: pair[0] is chosen)
-        trainer.audits += len(audited)
+        if chosen is not None and chosen not in rows:
+            rows.append(chosen)  # its audit's row again, so that eval.csv's last best row is the saved policy's
+        rows.sort(key=lambda c: c is chosen)
+        trainer.audits += len(rows)
         if self.folder is not None:
-            for candidate, row in audited:
-                self.folder.append_eval({**row, "best": int(candidate is chosen), "audit": True})
+            for candidate in rows:
+                self.folder.append_eval({**candidate["audit"], "best": int(candidate is chosen), "audit": True})
         if chosen is None:
             return
-        audit = {k: audited[-1][1][k] for k in ("seed", "episodes", "steps", "satisfaction_rate",
-                                                "violation_free_rate", "violations")}
         trainer.best_key, trainer.best_state = chosen_key, chosen["net"]
-        trainer.best_row = {**chosen["row"], "audit": audit}
+        trainer.best_row = {**chosen["row"], "audit": {k: chosen["audit"][k] for k in (
+            "seed", "episodes", "steps", "satisfaction_rate", "violation_free_rate", "violations")}}
         self.note_clean(trainer)
 
     def confirm(self, trainer, net, cycle, rows: list, *, redraw: bool = False) -> dict:

@@ -131,9 +131,10 @@ class TrainingOptions:
         True, "a clean confirmation is repeated on eval_confirm fresh episodes, and the two together (their "
               "pooled rates) decide whether the run stops and how the policy ranks")
     eval_audit: int = option(
-        300, "fresh episodes of the spec's full length on which, once the run ends, the last few clean candidates "
-             "for the saved policy are judged again, all on the same episodes; the best by their audited keys is "
-             "saved (0: none)", low=0)
+        300, "fresh episodes of the spec's full length, the same for every policy judged, on which an evaluation "
+             "that meets the criterion is judged before the early stop ends the run (training goes on where it "
+             "fails), and the last few clean candidates at the run's end; the best by the audited keys is saved "
+             "(0: none)", low=0)
     early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
                               flag="--no-early-stop", flag_value=False,
                               flag_help="Train for the whole budget, even once the policy is optimal.")
