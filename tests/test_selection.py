@@ -85,19 +85,36 @@ def scripted_pairs(script, calls: list):
     return evaluate
 
 
-def confirmed_run(tmp_path: Path, monkeypatch, script, calls: list, *, reconfirm: bool):
-    """A corridor run whose evaluations and confirmations (7 episodes of 300 steps) play ``script``."""
+def scripted_run(tmp_path: Path, monkeypatch, script, calls: list, **options):
+    """A corridor run into ``tmp_path / "run"`` whose evaluations play ``script`` (:func:`scripted_pairs`)."""
     monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(script, calls))
     spec = corridor()
     # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
     cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 2000, "device": "cpu", "seed": 0, "eval_confirm": 7,
-                                        "eval_reconfirm": reconfirm, "steps": 300, "eval_audit": 0})
+                                        "device": "cpu", "seed": 0, **options})
     folder = RunFolder(tmp_path / "run")
     folder.create(spec.source, "{}\n")
-    run = train_spec(spec, cfg, folder=folder)
-    folder.close()
-    return run
+    try:
+        return train_spec(spec, cfg, folder=folder)
+    finally:
+        folder.close()
+
+
+def restored(folder: Path, run) -> Trainer:
+    """A trainer restored from ``folder``'s checkpoint (with ``run``'s options: the folder's config.yaml is empty)."""
+    resumed = resume_run(folder)
+    trainer = Trainer(resumed.compiled.spec, run.trainer.cfg)
+    try:
+        resumed.restore(trainer)
+    finally:
+        resumed.folder.close()
+    return trainer
+
+
+def confirmed_run(tmp_path: Path, monkeypatch, script, calls: list, *, reconfirm: bool):
+    """A corridor run whose evaluations and confirmations (7 episodes of 300 steps) play ``script``."""
+    return scripted_run(tmp_path, monkeypatch, script, calls, max_env_steps=2000, eval_confirm=7,
+                        eval_reconfirm=reconfirm, steps=300, eval_audit=0)
 
 
 def test_a_run_stops_only_once_full_length_episodes_confirm_the_evaluation(tmp_path: Path, monkeypatch) -> None:
@@ -158,12 +175,7 @@ def test_a_clean_confirmation_is_repeated_and_the_pooled_draws_decide(tmp_path: 
     for key, value in net.state_dict().items():
         assert torch.equal(value, calls[7]["weights"][key]), key
     # The checkpoint counts the second draws' rows, so the folder reopens to be continued.
-    resumed = resume_run(tmp_path / "run")
-    trainer = Trainer(resumed.compiled.spec, run.trainer.cfg)  # the folder's config.yaml is empty
-    try:
-        resumed.restore(trainer)  # raises if eval.csv's rows and the checkpoint's count disagree
-    finally:
-        resumed.folder.close()
+    trainer = restored(tmp_path / "run", run)  # raises if eval.csv's rows and the checkpoint's count disagree
     assert (trainer.evals, trainer.redraws) == (8, 2)
 
 
@@ -183,15 +195,8 @@ AUDIT_SCRIPT = [
 def test_the_run_end_audits_the_last_clean_candidates_and_saves_the_best_audited(tmp_path: Path,
                                                                                  monkeypatch) -> None:
     calls: list[dict] = []
-    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(AUDIT_SCRIPT, calls))
-    spec = corridor()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 1000, "device": "cpu", "seed": 0, "eval_confirm": 0,
-                                        "eval_audit": 30, "steps": 300, "early_stop": False})
-    folder = RunFolder(tmp_path / "run")
-    folder.create(spec.source, "{}\n")
-    run = train_spec(spec, cfg, folder=folder)
-    folder.close()
+    run = scripted_run(tmp_path, monkeypatch, AUDIT_SCRIPT, calls, max_env_steps=1000, eval_confirm=0, eval_audit=30,
+                       steps=300, early_stop=False)
 
     assert AUDIT_CANDIDATES == 4 and run.result.status == "budget"
     assert [c["episodes"] for c in calls] == [None] * 5 + [30, 30]
@@ -220,12 +225,7 @@ def test_the_run_end_audits_the_last_clean_candidates_and_saves_the_best_audited
     assert [r["best"] for r in rows] == ["1"] * 5 + ["0", "1"]
     assert [r["violation_free_rate"] for r in rows[5:]] == ["0.99", "1.0"]
     # The checkpoint counts the audit rows and keeps the candidates with their audited keys.
-    resumed = resume_run(tmp_path / "run")
-    trainer = Trainer(resumed.compiled.spec, run.trainer.cfg)
-    try:
-        resumed.restore(trainer)  # raises if eval.csv's rows and the checkpoint's count disagree
-    finally:
-        resumed.folder.close()
+    trainer = restored(tmp_path / "run", run)  # raises if eval.csv's rows and the checkpoint's count disagree
     assert trainer.audits == 2 and len(trainer.candidates) == AUDIT_CANDIDATES
     assert [k[0] for k in (c["key"] for c in trainer.candidates)] == [1.0, 1.0, 1.0, 0.99]
     assert tuple(trainer.best_key) == tuple(trainer.candidates[2]["key"])
@@ -243,15 +243,8 @@ GATE_SCRIPT = [
 def test_the_early_stop_waits_for_a_criterion_met_by_a_policy_that_passes_the_audit(tmp_path: Path,
                                                                                     monkeypatch) -> None:
     calls: list[dict] = []
-    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(GATE_SCRIPT, calls))
-    spec = corridor()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 3000, "device": "cpu", "seed": 0, "eval_confirm": 0,
-                                        "eval_audit": 30, "steps": 300})
-    folder = RunFolder(tmp_path / "run")
-    folder.create(spec.source, "{}\n")
-    run = train_spec(spec, cfg, folder=folder)
-    folder.close()
+    run = scripted_run(tmp_path, monkeypatch, GATE_SCRIPT, calls, max_env_steps=3000, eval_confirm=0, eval_audit=30,
+                       steps=300)
 
     # The audits at the two stops; none more at the end (the saved one was judged at its stop).
     assert [c["episodes"] for c in calls] == [None, None, 30, None, 30]
@@ -268,24 +261,15 @@ def test_the_early_stop_waits_for_a_criterion_met_by_a_policy_that_passes_the_au
     # The rejected one's audit lowered its key below the first's; the saved one's audit is repeated last.
     assert [r["episodes"] for r in rows] == ["20", "20", "30", "20", "30", "30"]
     assert [r["best"] for r in rows] == ["1", "0", "0", "1", "0", "1"]
-    resumed = resume_run(tmp_path / "run")
-    trainer = Trainer(resumed.compiled.spec, run.trainer.cfg)
-    try:
-        resumed.restore(trainer)  # raises if eval.csv's rows and the checkpoint's count disagree
-    finally:
-        resumed.folder.close()
+    trainer = restored(tmp_path / "run", run)  # raises if eval.csv's rows and the checkpoint's count disagree
     assert trainer.audits == 3 and trainer.stop_ready
 
 
 def test_without_a_clean_candidate_nothing_is_audited(tmp_path: Path, monkeypatch) -> None:
     calls: list[dict] = []
     unclean = [({"success_rate": 0.5, "satisfaction_rate": 0.9, "violation_free_rate": 1.0},)] * 3
-    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs(unclean, calls))
-    spec = corridor()
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 600, "device": "cpu", "seed": 0, "eval_confirm": 0,
-                                        "eval_audit": 30, "steps": 300})
-    run = train_spec(spec, cfg)
+    run = scripted_run(tmp_path, monkeypatch, unclean, calls, max_env_steps=600, eval_confirm=0, eval_audit=30,
+                       steps=300)
     assert run.result.status == "budget" and [c["episodes"] for c in calls] == [None] * 3
     assert run.trainer.candidates == [] and "audit" not in run.result.best_evaluation
 
@@ -334,16 +318,8 @@ def test_every_candidate_for_the_saved_policy_is_confirmed_and_ranked_by_its_con
     ]
     calls: list[dict] = []
     flat = [rates for pair in script for rates in pair if rates is not None]
-    monkeypatch.setattr(EvalCallback, "evaluate", scripted_pairs([(r,) for r in flat], calls))
-    spec = corridor()
-    # eval_average 0: the script plays one evaluation of the latest weights per evaluation.
-    cfg = resolve(spec.training, None, {"num_envs": 4, "learning_starts": 100, "eval_every": 200, "eval_average": 0,
-                                        "max_env_steps": 600, "device": "cpu", "seed": 0, "eval_confirm": 5,
-                                        "steps": 300, "eval_audit": 0})
-    folder = RunFolder(tmp_path / "run")
-    folder.create(spec.source, "{}\n")
-    run = train_spec(spec, cfg, folder=folder)
-    folder.close()
+    run = scripted_run(tmp_path, monkeypatch, [(r,) for r in flat], calls, max_env_steps=600, eval_confirm=5,
+                       steps=300, eval_audit=0)
     assert run.result.status == "budget"
     assert [c["episodes"] for c in calls] == [None, 5, None, 5, None]
     with open(tmp_path / "run" / "eval.csv", newline="") as fh:
