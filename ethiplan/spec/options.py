@@ -135,7 +135,8 @@ class TrainingOptions:
              "that meets the criterion is judged before the early stop ends the run (training goes on where it "
              "fails), and the last few clean candidates at the run's end; the best by the audited keys is saved "
              "(0: none)", low=0)
-    early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion",
+    early_stop: bool = option(True, "stop when a greedy evaluation meets the optimal-cycle criterion and its policy "
+                                    "passes the audit (eval_audit)",
                               flag="--no-early-stop", flag_value=False,
                               flag_help="Train for the whole budget, even once the policy is optimal.")
     explore_bonus: float = option(
