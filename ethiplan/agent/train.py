@@ -238,7 +238,7 @@ class Trainer:
         # Second draws of confirmations (``eval_reconfirm``): eval.csv rows of their own, on a noise
         # stream of their own, so they do not shift the seeds of later evaluations.
         self.redraws = 0
-        # The rows of the run end's audits (``eval_audit``), counted apart for the same reason.
+        # The rows of the audits (``eval_audit``: at stops and at the run's end), counted apart likewise.
         self.audits = 0
         self.last_eval: dict | None = None
         self.loss_ema = math.nan

@@ -36,7 +36,7 @@ def fail(err: EthiplanError | str, code: int = EXIT_BAD_INPUT) -> NoReturn:
 
 
 def audit_words(audit: dict | None) -> str:
-    """The run end's audit of the saved policy, in words (nothing without one)."""
+    """The audit of the saved policy, in words (nothing without one)."""
     if not audit:
         return ""
     return (f"; audited on {int(audit['episodes'])} fresh full-length episodes (seed {audit['seed']}): satisfies "
