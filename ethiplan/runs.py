@@ -333,7 +333,8 @@ class ResumedRun:
             lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()] or ["no detail"]
             raise RunFolderError(f"{self.folder.path / CHECKPOINT}: does not match this run ({type(exc).__name__}: "
                                  f"{lines[0][:200]})") from None
-        self.folder.truncate_metrics(trainer.episodes, trainer.env_steps, trainer.evals + trainer.redraws + trainer.audits)
+        self.folder.truncate_metrics(trainer.episodes, trainer.env_steps,
+                                     trainer.evals + trainer.redraws + trainer.audits)
         if trainer.best_state is not None or (self.folder.path / POLICY).exists():
             self.folder.save_policy(trainer)
 

@@ -13,7 +13,8 @@ tag                            value                                           s
 ``eval/violations``            greedy evaluation: hard-norm violations         env steps
 ``confirm/...``                the same three, of a confirmation on            env steps
                                full-length episodes
-``audit/...``                  the same three, of the run end's audit          env steps
+``audit/...``                  the same three, of an audit (at a stop or at    env steps
+                               the run's end)
 ``perf/env_steps_per_s``       environment steps per second since the last    env steps
                                logged episodes
 ``perf/updates_per_s``         gradient updates per second, likewise           env steps
@@ -98,8 +99,8 @@ class LoggingFolder:
     def append_eval(self, row: dict) -> None:
         self._folder.append_eval(row)
         step = int(row["env_steps"])
-        # A confirmation on full-length episodes and the run end's audit (ethiplan.eval.callback) have
-        # series of their own.
+        # A confirmation on full-length episodes and an audit (ethiplan.eval.callback) have series of
+        # their own.
         prefix = "audit" if row.get("audit") else "confirm" if row.get("confirmation") else "eval"
         for key in ("success_rate", "satisfaction_rate", "violations"):
             self._writer.add_scalar(f"{prefix}/{key}", float(row[key]), step)
