@@ -181,3 +181,24 @@ def test_flags_reach_the_options(tmp_path: Path, monkeypatch) -> None:
     assert seen["early_stop"] is None and seen["shield"] is None  # a switch not given leaves the option alone
     cfg = resolve(corridor().training, None, {"num_envs": 3, "early_stop": False})
     assert (cfg.num_envs, cfg.early_stop) == (3, False)
+
+
+def test_algorithm1_undoes_every_departure_of_the_training_table():
+    """The peers benchmark's "Algorithm 1 as written" sets what the last column of ``docs/training.md``'s
+    departures table gives for each learner option (the harness sets the budget, the judge and the starts)."""
+    import re
+
+    import yaml
+
+    from ethiplan.bench.peers import ALGORITHM1, HARNESS_OPTIONS
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "training.md").read_text()
+    rows = text.split("| departure | why | option (default) | Algorithm 1 / the paper |", 1)[1].split("\n\n", 1)[0]
+    undo = {}
+    for line in rows.splitlines()[2:]:
+        paper = line.strip().strip("|").split("|")[-1]
+        for key, value in re.findall(r"`(\w+): ([^`]+)`", paper):
+            if key in SPEC_OPTIONS and key not in HARNESS_OPTIONS and not key.startswith("eval_"):
+                undo[key] = yaml.safe_load(value)
+    assert len(undo) >= 10, "the departures table was not found or not read"
+    assert {k: undo[k] for k in sorted(undo)} == {k: ALGORITHM1[k] for k in sorted(ALGORITHM1)}

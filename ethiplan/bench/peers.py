@@ -8,9 +8,11 @@ observations, its motion, its training episodes) and judged by one judge:
 
 * ``ethiplan``: the default learner (:func:`ethiplan.pipeline.train_spec`);
 * ``algorithm1``: the same learner with every departure of ``docs/training.md``'s
-  table undone (:data:`ALGORITHM1`): one env, a gradient step per env step,
-  1-step targets, no Double DQN, MSE loss, no clipping, no warm-up, epsilon over
-  half the budget, a violation's target 0;
+  table undone (:data:`ALGORITHM1`): one env, a gradient step per env step on
+  batches of 32, 1-step targets, no Double DQN, MSE loss, no clipping, no
+  warm-up, epsilon over half the budget, a violation's target 0, no exploration
+  bonus, no self-imitation, observations without the moves, greedy steps
+  between the random ones;
 * ``dqn``: Stable-Baselines3 ``DQN`` (``MlpPolicy``) on stacked inputs
   (:class:`WindowObservation`: the last p observed cells one-hot, the last k
   label sets multi-hot, and the action mask);
@@ -76,11 +78,15 @@ NAMED = CONTENDERS + tuple(WITH_MOVES)
 SPECS = Path(__file__).resolve().parents[2] / "specs"
 
 ALGORITHM1 = {
-    "num_envs": 1, "updates_per_step": 1.0, "n_step": 1, "double_dqn": False, "huber": False,
+    "num_envs": 1, "updates_per_step": 1.0, "batch": 32, "n_step": 1, "double_dqn": False, "huber": False,
     "grad_clip": 0.0, "learning_starts": 0, "epsilon_decay_steps": 0, "absorbing_trap": False,
-    "explore_bonus": 0.0, "self_imitation": 0.0, "explore_temperature": 0.0,
+    "explore_bonus": 0.0, "self_imitation": 0.0, "action_inputs": False, "explore_temperature": 0.0,
 }
 """The options that undo each departure of ``docs/training.md``'s table (the budget and judge stay the harness')."""
+
+HARNESS_OPTIONS = ("max_env_steps", "early_stop", "random_start")
+"""Options of that table's last column that the harness sets for every contender (with the ``eval_*``
+options): the budget, the judge and the starts are the same for all, so :data:`ALGORITHM1` leaves them."""
 
 FALLBACK_ACTION = 0
 """What an invalid action becomes for the peers (the first physical move, valid in every state)."""
@@ -353,10 +359,12 @@ def load(spec_id: str):
 def _options(spec, contender: str, seed: int, budget: Budget):
     from ethiplan.spec.options import resolve
 
-    # eval_confirm 0: every contender is judged by the one short criterion of the Judge; eval_average 0:
-    # one policy per evaluation, as the peers get (two on the same episodes would be two tries).
+    # eval_confirm and eval_audit 0: every contender is judged by the one short criterion of the Judge
+    # and stops at it; eval_average 0: one policy per evaluation, as the peers get (two on the same
+    # episodes would be two tries).
     overrides = {"seed": seed, "device": "cpu", "max_env_steps": budget.steps, "time_limit": 0.0,
-                 "eval_every": budget.eval_every, "checkpoint_every": 0, "eval_confirm": 0, "eval_average": 0.0}
+                 "eval_every": budget.eval_every, "checkpoint_every": 0, "eval_confirm": 0, "eval_audit": 0,
+                 "eval_average": 0.0}
     if contender == "algorithm1":
         overrides.update(ALGORITHM1)
     return resolve(spec.training, None, overrides)
@@ -629,9 +637,11 @@ def render(records: list[dict], budget: Budget, *, note: str = "") -> str:
     lines += ["## Settings", "",
               "* `ethiplan`: the default options of `docs/training.md` (16 env copies, 5-step Double DQN, "
               "Huber loss, ...), with the budget above and no confirmation on full-length episodes "
-              "(`eval_confirm: 0`: every contender meets the one criterion of the judge).",
+              "(`eval_confirm: 0`, `eval_audit: 0`: every contender meets the one criterion of the judge and "
+              "stops there).",
               "* `algorithm1`: the same learner with " + ", ".join(f"`{k}: {v}`" for k, v in ALGORITHM1.items())
-              + " (every departure of `docs/training.md`'s table undone, except the budget and the early stop).",
+              + " (every departure of `docs/training.md`'s table undone, except the budget, the judge and the "
+              "starts).",
               ]
     seen = {}
     for r in records:
