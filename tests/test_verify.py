@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -358,3 +359,20 @@ def test_mec_decomposition_matches_brute_force(data):
     mdp = _random_mdp(data)
     found = {mec.states for mec in maximal_end_components(mdp)}
     assert found == _brute_force_mecs(mdp)
+
+
+def test_a_cycle_of_several_rounds_is_also_given_per_round():
+    """A patrol's optimal cycle can need two rounds of the task; ``ethiplan eval`` measures per round,
+    so the summary gives both units, and the per-round figures are the cycle's divided by its rounds."""
+    from ethiplan.spec import load_spec
+
+    analysis = analyse(load_spec(Path(__file__).resolve().parents[1] / "specs" / "persistence.eth"))
+    c = analysis.optimal.cycle
+    assert c.rounds > 1 and c.deterministic
+    assert c.expected_length == c.length / c.rounds and c.expected_reward == pytest.approx(c.reward / c.rounds)
+    line = next(x for x in analysis.summary() if x.startswith("optimal cycle:"))
+    assert f"; {c.rounds} rounds of the task, {c.expected_length:.4g} step" in line
+    assert f"{c.expected_reward:.4g} reward per round" in line
+    single = analyse(paper_scenario("scenario1"), hand_ldgba("scenario1"))
+    assert single.optimal.cycle.rounds == 1
+    assert "per round" not in next(x for x in single.summary() if x.startswith("optimal cycle:"))

@@ -158,6 +158,11 @@ class Analysis:
                 if not c.deterministic and c.expected_length is not None:
                     text += (f"; with slip {c.expected_length:.4g} steps and "
                              f"{c.expected_reward:.4g} reward per round on average")
+                elif c.rounds > 1:
+                    # ``ethiplan eval`` measures per round: say how the two units meet.
+                    steps = f"{c.expected_length:.4g} step" + ("" if c.expected_length == 1 else "s")
+                    text += (f"; {c.rounds} rounds of the task, {steps} and "
+                             f"{c.expected_reward:.4g} reward per round")
                 lines.append(text)
             elif c is not None:
                 lines.append("the optimal run ends in the automaton's trap")
