@@ -415,3 +415,19 @@ def test_the_report_names_the_regions_tied_optima_may_pass_or_skip(tmp_path) -> 
     assert "(regions a, b, c; tied optima may skip c)" in " ".join(text.split()), text
     as_json = json.loads(invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 20, "--json").stdout)
     assert as_json["optimal"]["regions_of_tied_optima"] == {"required": ["a", "b"], "possible": ["a", "b", "c"]}
+
+
+def test_eval_gives_the_optimum_per_round_of_a_cycle_of_several_rounds(tmp_path) -> None:
+    """persistence.eth's optimal cycle is two rounds of one step: the table's cycle length is per round."""
+    text = (Path(__file__).resolve().parents[1] / "specs" / "persistence.eth").read_text()
+    path = tmp_path / "persistence.eth"
+    path.write_text(text)
+    run = make_run(tmp_path / "run", text)
+    result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 10)
+    assert result.exit_code in (0, 1), result.output
+    assert "(optimum 1 per round: 2 in 2, the checker's cycle" in " ".join(result.stdout.split())
+    shuttle = tmp_path / "shuttle.eth"
+    shuttle.write_text(SHUTTLE_SPEC)
+    single = invoke("eval", shuttle, "--run", make_run(tmp_path / "shuttle-run"), "--episodes", 2, "--steps", 10)
+    words = " ".join(single.stdout.split())
+    assert "steps (optimum" in words and "per round" not in words

@@ -144,8 +144,9 @@ def rows(report) -> list[tuple[str, str]]:
         ("return", _pm(s.ret, "{:.3f}") + "  per episode (undiscounted)"),
         ("discounted return", _pm(s.discounted, "{:.4f}") + f"  (optimal policy {report.horizon_return:.4f}, "
                                                               f"ratio {_ratio(report.discounted_ratio)})"),
-        ("cycle length", _pm(s.lap_length, "{:.2f}") + f"  steps (optimum {opt.round_length:g}, ratio "
-                                                        f"{_ratio(report.cycle_length_ratio)})"),
+        ("cycle length", _pm(s.lap_length, "{:.2f}") + f"  steps (optimum {opt.round_length:g}"
+         + (f" per round: {opt.cycle_length:g} in {opt.rounds}, the checker's cycle" if opt.rounds > 1 else "")
+         + f", ratio {_ratio(report.cycle_length_ratio)})"),
         ("reward / cycle", _pm(s.lap_reward, "{:.3f}") + f"  (optimum {opt.round_reward:.3f}, ratio "
                                                           f"{_ratio(report.cycle_reward_ratio)})"),
         ("follows the optimal cycle", f"{s.follows_count}/{report.episodes} = " + _pm(s.follows)
