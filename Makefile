@@ -49,7 +49,7 @@ clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
 
 # The paper's section 4: train and evaluate the four scenarios (at most 600 s of
-# training each: the 300,000-step budget and the early stop end them sooner; a
+# training each: the early stop ends them far sooner than the step budget; a
 # machine half as fast needs about 170 s for scenario2-strong), write
 # docs/reproduce.md, docs/img/reproduce-*.png and the README's "Reproducing the
 # paper" table.

@@ -282,6 +282,20 @@ def test_slip_makes_a_prohibition_infeasible_and_the_reason_says_so():
     analysis = analyse(spec, ldgba_gf_a_then_b(), translate=_translator(table))
     assert not analysis.feasible
     assert "motion slip 0.1" in analysis.reason and "probability 1" in analysis.reason
+    # The way out it names: the prohibition as a soft norm, which the same map can meet.
+    assert analysis.reason.endswith("make it a soft norm: soft c -1")
+    softened = make_spec(slip=0.1, soft=(("c", -1.0),))
+    assert analyse(softened, ldgba_gf_a_then_b(avoid_c=False)).feasible
+
+
+def test_the_slip_reason_suggests_a_soft_norm_only_for_a_prohibition():
+    from ethiplan.verify.diagnose import diagnose
+
+    spec = make_spec(slip=0.1, hard=("G (c -> F a)",))
+    product = build_product(spec, ldgba_gf_a_then_b())
+    answers = iter([1.0, 0.0, 1.0])  # the task alone, the task with the norm, the norm without slip
+    reason = diagnose(spec, product, [0], lambda _: next(answers), translate=lambda _: ldgba_gf_a_then_b())
+    assert "motion slip 0.1" in reason and "soft norm" not in reason
 
 
 def test_summary_lines():

@@ -121,9 +121,15 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
     if product.pomdp.slip > 0:
         still = replace(spec, motion=Motion(0.0))
         if satisfiable(build_product(still, product.ldgba)) > 0:
-            return (f"no run satisfies the task while obeying {culprit} with motion slip "
+            text = (f"no run satisfies the task while obeying {culprit} with motion slip "
                     f"{product.pomdp.slip:g}: the agent keeps slipping and, over an endless run, "
                     f"breaks it with probability 1 (with deterministic motion the spec is feasible)")
+            prohibited = re.fullmatch(r"\s*G\s*\(?\s*!\s*([A-Za-z_]\w*)\s*\)?\s*", culprit)
+            if prohibited:
+                # A hard norm must hold almost surely; a soft one is avoided as far as the task allows.
+                text += (f"; to stay away from {prohibited.group(1)} as far as slipping allows, make it a "
+                         f"soft norm: soft {prohibited.group(1)} -1")
+            return text
     norm = translate(culprit)
     safe, breaking = _safe_region(spec, norm, starts)
     needed = task_props
