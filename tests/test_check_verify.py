@@ -103,6 +103,22 @@ def test_an_infeasible_spec_is_located_at_its_hard_norm_and_exits_1(tmp_path, mo
     assert "enters c" in data[0]["reason"]
 
 
+def test_the_error_points_at_the_norm_it_names_or_at_a_task_that_fails_alone(tmp_path, monkeypatch) -> None:
+    # Two norms, the second the culprit: the error is located at it, not at the first.
+    second = tmp_path / "second.eth"
+    second.write_text(WALLED.replace("hard G !c\n", "hard G (a -> F b)\nhard G !c\n"))
+    first = _check([str(second)], monkeypatch).stderr.splitlines()[0]
+    assert first.startswith(f"{second}:17:6: error: no run satisfies the task while obeying G !c"), first
+    # A task no run meets on this map, norms or not: located at the task, and the hint says so.
+    alone = tmp_path / "alone.eth"
+    alone.write_text(WALLED.replace("task G F (a & F b)", "task G F a & F G b"))
+    result = _check([str(alone)], monkeypatch)
+    assert result.exit_code == 1
+    lines = result.stderr.splitlines()
+    assert lines[0].startswith(f"{alone}:15:6: error: no run satisfies the task G F a & F G b"), lines[0]
+    assert any(x.startswith("hint: the task cannot be met on this map whatever the norms say") for x in lines)
+
+
 def test_hoa_file_holds_one_automaton_per_spec(tmp_path, monkeypatch) -> None:
     out = tmp_path / "specs.hoa"
     specs = ["specs/scenario1.eth", "specs/persistence.eth"]

@@ -153,7 +153,7 @@ class Analysis:
             c = opt.cycle
             if c is not None and c.ends == "cycle":
                 through = ", ".join(c.regions) if c.regions else "no region"
-                text = (f"optimal cycle: {c.length} steps through {through}, "
+                text = (f"optimal cycle: {c.length} step{'' if c.length == 1 else 's'} through {through}, "
                         f"reward {c.reward:.4g} per cycle")
                 if not c.deterministic and c.expected_length is not None:
                     text += (f"; with slip {c.expected_length:.4g} steps and "
@@ -172,15 +172,21 @@ class Analysis:
     def infeasibility(self, spec: Spec):
         """The located :class:`~ethiplan.errors.SpecError` to report for an infeasible spec.
 
-        It points at the first hard norm (the task when there is none) and is
-        what ``check`` prints and what ``train`` and ``eval`` refuse with.
+        It points at the hard norm the reason names (the first one when it
+        names none of them), or at the task where the task alone cannot be met,
+        and is what ``check`` prints and what ``train`` and ``eval`` refuse with.
         """
-        span = spec.hard[0].span if spec.hard else spec.task.span
-        return spec.error(
-            self.reason or "no run satisfies the task and the hard norms",
-            span,
-            "the task cannot be met while obeying the hard norms; the spec is not trained",
-        )
+        reason = self.reason or "no run satisfies the task and the hard norms"
+        if spec.hard and "while obeying" in reason:
+            # The reason names the norm that breaks the task (diagnose's words): point at it.
+            named = [h for h in spec.hard if f"obeying {h.text}" in reason]
+            return spec.error(reason, (named or spec.hard)[0].span,
+                              "the task cannot be met while obeying the hard norms; the spec is not trained")
+        if spec.hard and self.reason is None:
+            return spec.error(reason, spec.hard[0].span,
+                              "the task cannot be met while obeying the hard norms; the spec is not trained")
+        return spec.error(reason, spec.task.span, "the task cannot be met on this map whatever the norms say; "
+                                                  "the spec is not trained")
 
     def to_dict(self) -> dict:
         out = {
