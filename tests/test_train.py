@@ -6,6 +6,7 @@ import csv
 from pathlib import Path
 
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from agent_fixtures import CORRIDOR, corridor
@@ -305,3 +306,27 @@ def test_the_banner_gives_a_cycle_count_or_under_slip_its_mean() -> None:
     assert _cycle_steps(SimpleNamespace(calibrated=False, cycle_length=20.0)) == "20 steps"
     assert _cycle_steps(SimpleNamespace(calibrated=True, cycle_length=22.3639)) == "22.4 steps on average (slip)"
     assert _cycle_steps(SimpleNamespace(calibrated=False, cycle_length=12000.0)) == "12,000 steps"
+
+
+def test_set_gives_any_option_on_the_command_line_after_the_yaml_and_before_the_flags(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path)
+    conf = tmp_path / "c.yaml"
+    conf.write_text("num_envs: 4\nn_step: 2\nlearning_starts: 50\neval_every: 0\ndevice: cpu\n")
+    run = tmp_path / "run"
+    r = cli(spec, "--out", run, "--config", conf, "--set", "n_step=3", "--set", "explore_temperature=0",
+            "--set", "early_stop=false", "--set", "seed=7", "--seed", 4, "--max-env-steps", 200, "--plain")
+    assert r.exit_code == 0, r.output
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    assert config["n_step"] == 3 and config["explore_temperature"] == 0.0 and config["early_stop"] is False
+    assert config["num_envs"] == 4 and config["seed"] == 4  # the YAML's value stands; the flag wins over --set
+
+
+@pytest.mark.parametrize("item, message", [
+    ("n_stp=3", "--set n_stp=3: unknown training option 'n_stp' (did you mean 'n_step'?)"),
+    ("n_step", "--set: expected KEY=VALUE, got 'n_step'"),
+    ("n_step=two", "--set n_step=two: training option 'n_step' must be a number"),
+])
+def test_a_bad_set_is_a_clear_error_before_anything_is_written(tmp_path: Path, item: str, message: str) -> None:
+    r = cli(write_spec(tmp_path), "--out", tmp_path / "run", "--set", item)
+    assert r.exit_code == 2 and message in r.stderr and "Traceback" not in r.output
+    assert not (tmp_path / "run").exists()

@@ -112,6 +112,9 @@ def train(
     config: Annotated[
         Optional[Path], typer.Option("--config", help="A YAML file of training options (any option).")
     ] = None,
+    sets: Annotated[Optional[list[str]], typer.Option(
+        "--set", help="KEY=VALUE: any training option, e.g. n_step=3 (repeatable; after --config, before the "
+                      "flags above).", show_default=False)] = None,
     resume: Annotated[
         Optional[Path], typer.Option("--resume", help="Continue the run in this folder from its checkpoint.")
     ] = None,
@@ -129,6 +132,11 @@ def train(
 
     require("ethiplan train", "train", "torch", "gymnasium")
     try:
+        if sets:
+            from ethiplan.spec.options import assignments
+
+            # A flag given beside --set wins: it is the more specific of the two.
+            overrides = {**assignments(sets), **{k: v for k, v in overrides.items() if v is not None}}
         _train(spec, out, config, resume, plain, overrides, automaton)
     except EthiplanError as err:
         fail(err, 2)

@@ -16,7 +16,8 @@ A field with a ``flag`` is also an ``ethiplan train`` option
 (:func:`cli_options`).
 
 Resolution order (later wins, :func:`resolve`): the defaults, the spec's
-``training`` section, the ``--config`` YAML file, the command line. Every
+``training`` section, the ``--config`` YAML file, the command line
+(``--set KEY=VALUE`` items, :func:`assignments`, then the flags). Every
 value goes through one validator, :func:`check_option`, so a bad value reads
 the same wherever it was written; only the location differs (a line and
 column in a spec, the file name of a YAML file, ``command line``).
@@ -29,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -324,6 +326,44 @@ def spec_value(key: str, text: str, kind: str) -> Any:
         body = text.lstrip("+-")
         value = int(text) if body.isdigit() else float(text)
     return check_option(key, value, "spec")
+
+
+def text_value(key: str, text: str) -> Any:
+    """The value of option ``key`` written on a command line as ``text`` (``--set KEY=TEXT``), checked.
+
+    Numbers are read by the option's type (an integer option also takes ``1e3``); booleans and
+    strings are :func:`check_option`'s to read.
+
+    Raises:
+        OptionError: as :func:`check_option` (any scope).
+    """
+    text = text.strip()
+    value: Any = text
+    f = FIELDS.get(key)
+    if f is not None and type_name(f) in ("int", "float"):
+        try:
+            value = int(text) if type_name(f) == "int" and re.fullmatch(r"[+-]?\d+", text) else float(text)
+        except ValueError:
+            pass  # check_option names the expected type
+    return check_option(key, value)
+
+
+def assignments(items: list[str], flag: str = "--set") -> dict[str, Any]:
+    """``KEY=VALUE`` items of a command line as checked option values (a key given twice: the last wins).
+
+    Raises:
+        ConfigError: an item that is not ``KEY=VALUE``, an unknown option or a bad value.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip() or not text.strip():
+            raise ConfigError(f"{flag}: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = text_value(key.strip(), text)
+        except OptionError as exc:
+            raise _config_error(f"{flag} {item}", exc) from None
+    return out
 
 
 def cross_check(values: dict[str, Any]) -> tuple[str, str] | None:

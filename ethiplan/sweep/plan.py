@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ethiplan.errors import EthiplanError
-from ethiplan.spec.options import FIELDS, OptionError, check_option, resolve, type_name
+from ethiplan.spec.options import OptionError, resolve, text_value
 
 DEFAULT_POINT = "default"
 """The name of the one grid point of a sweep without ``--grid``."""
@@ -98,20 +98,8 @@ def parse_value(key: str, text: str, where: str) -> Any:
     """
     if key in RESERVED:
         raise SweepError(f"{where}: a sweep sets '{key}' itself ({RESERVED[key]})")
-    text = text.strip()
-    value: Any = text
-    f = FIELDS.get(key)
-    if f is not None:
-        typ = type_name(f)
-        try:
-            if typ == "int":
-                value = int(text) if re.fullmatch(r"[+-]?\d+", text) else float(text)
-            elif typ == "float":
-                value = float(text)
-        except ValueError:
-            pass  # check_option names the expected type
     try:
-        return check_option(key, value)
+        return text_value(key, text)
     except OptionError as exc:
         raise SweepError(f"{where}: {exc.message}" + (f" ({exc.hint})" if exc.hint else "")) from None
 
