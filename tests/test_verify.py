@@ -390,3 +390,18 @@ def test_a_cycle_of_several_rounds_is_also_given_per_round():
     single = analyse(paper_scenario("scenario1"), hand_ldgba("scenario1"))
     assert single.optimal.cycle.rounds == 1
     assert "per round" not in next(x for x in single.summary() if x.startswith("optimal cycle:"))
+
+
+def test_an_optimum_that_completes_no_round_names_the_soft_reward_it_collects_instead():
+    # A bonus on c worth more per step than the task's rounds: the optimum stays on c.
+    farming = analyse(make_spec(soft=(("c", 0.5),)), ldgba_gf_a_then_b(avoid_c=False))
+    assert farming.optimal.cycle.rounds == 0
+    (warning,) = [w for w in farming.warnings if "never completes a round" in w]
+    assert "it collects the soft reward of c (+0.5 a step into it) forever instead" in warning
+    # A penalty on b larger than the acceptance reward, no bonus: the generic reason.
+    costly = analyse(make_spec(soft=(("b", -5.0),)), ldgba_gf_a_then_b(avoid_c=False))
+    assert costly.optimal.cycle.rounds == 0
+    (warning,) = [w for w in costly.warnings if "never completes a round" in w]
+    assert warning.endswith("the acceptance reward does not outweigh the costs of reaching it")
+    assert not [w for w in analyse(make_spec(), ldgba_gf_a_then_b(avoid_c=False)).warnings
+                if "never completes a round" in w]

@@ -275,9 +275,19 @@ def analyse(
             f"{value:.6g}): with these rewards the reward-optimal policy enters the automaton's "
             "trap; the optimum reported keeps the satisfaction probability maximal")
     if cycle.rounds == 0 and ldgba.num_sets > 0:
-        warnings.append("the optimal policy never completes a round of the accepting frontier: "
-                        "the acceptance reward does not outweigh the costs of reaching it")
+        warnings.append(_no_round_warning(spec, cycle))
     optimal = Optimal(value=value, cycle=cycle, gamma=gamma, iterations=solution.iterations,
                       unconstrained_value=free_value)
     return Analysis(True, probability, product_states, cells, automaton, optimal, None,
                     tuple(warnings), solution, lawful, sat)
+
+
+def _no_round_warning(spec: Spec, cycle) -> str:
+    """Why the optimal cycle completes no round: the soft rewards it collects instead, where it does."""
+    text = "the optimal policy never completes a round of the accepting frontier: "
+    farmed = [n for n in spec.soft if n.reward > 0 and any(n.label in spec.labels_of(c) for c in cycle.cells)]
+    if not farmed:
+        return text + "the acceptance reward does not outweigh the costs of reaching it"
+    names = ", ".join(f"{n.label} ({n.reward:+g} a step into it)" for n in farmed)
+    return (text + f"it collects the soft reward of {names} forever instead; a smaller soft reward or a "
+            "larger acceptance reward (rewards { accept R }) makes completing rounds pay")
