@@ -33,10 +33,10 @@ def sweep(
                                       show_default=False)],
     seeds: Annotated[str, typer.Option("--seeds", help="Seeds of each spec and grid point: 0-9, 3 or 0,2,5-7.")] = "0",
     sets: Annotated[Optional[list[str]], typer.Option(
-        "--set", help="KEY=VALUE: a training option for every run, e.g. n_step=3 (repeatable; the "
+        "--set", metavar="KEY=VALUE", help="A training option for every run, e.g. n_step=3 (repeatable; the "
                       "options of the README's training table and the run options).", show_default=False)] = None,
     grid: Annotated[Optional[list[str]], typer.Option(
-        "--grid", help="KEY=V1,V2,...: one run per value (repeatable: the cross product).",
+        "--grid", metavar="KEY=V1,V2", help="One run per value (KEY=V1,V2,...) (repeatable: the cross product).",
         show_default=False)] = None,
     address: Annotated[Optional[str], typer.Option(
         "--address", help="The Ray cluster to join: auto (the local `ray start` cluster) or HOST:PORT "

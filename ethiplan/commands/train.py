@@ -113,8 +113,8 @@ def train(
         Optional[Path], typer.Option("--config", help="A YAML file of training options (any option).")
     ] = None,
     sets: Annotated[Optional[list[str]], typer.Option(
-        "--set", help="KEY=VALUE: any training option, e.g. n_step=3 (repeatable; after --config, before the "
-                      "flags above).", show_default=False)] = None,
+        "--set", metavar="KEY=VALUE", help="Any training option, e.g. n_step=3 (repeatable; wins over --config, "
+                                           "the flags below win over it).", show_default=False)] = None,
     resume: Annotated[
         Optional[Path], typer.Option("--resume", help="Continue the run in this folder from its checkpoint.")
     ] = None,
