@@ -339,6 +339,25 @@ class ResumedRun:
             self.folder.save_policy(trainer)
 
 
+def record_resume(folder: RunFolder, before: TrainingOptions, after: TrainingOptions) -> dict[str, tuple]:
+    """Append the options a resumed session changes to ``run.json``'s ``resumes``; ``{option: (old, new)}``.
+
+    ``config.yaml`` stays as the run started (its hash is the manifest's); each
+    ``resumes`` entry gives the env steps it continued from, when, and the
+    options it changed against the session before (``before``: ``config.yaml``
+    with the earlier entries applied, what a resume continues with), so a run
+    trained over several sessions can be repeated.
+    """
+    old, new = before.as_dict(), after.as_dict()
+    changed = {k: (old[k], new[k]) for k in new if new[k] != old[k]}
+    if changed and folder.manifest is not None:
+        entry = {"from_env_steps": (folder.manifest.get("checkpoint") or {}).get("env_steps", 0),
+                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                 "options": {k: v for k, (_, v) in changed.items()}}
+        folder.write_manifest({**folder.manifest, "resumes": [*folder.manifest.get("resumes", []), entry]})
+    return changed
+
+
 def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | None = None,
                overrides: dict | None = None) -> ResumedRun:
     """Reopen the run folder ``path`` to continue training it; the folder stays locked (``folder.close()``).
@@ -375,6 +394,8 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
                                                                          "train this spec into another folder (--out)"))
         trained, note = model_as_trained(trained, manifest, path / MANIFEST)
         saved = run_config(folder, manifest)
+        for entry in (manifest or {}).get("resumes", []):  # a resume continues with the last session's options
+            saved |= check_values(entry.get("options") or {}, f"{path / MANIFEST} (resumes)")
         options = resolve(None, saved | dict(yaml_options or {}), overrides)
         has_checkpoint = (path / CHECKPOINT).exists()
         if manifest is None:
@@ -389,7 +410,12 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
             raise RunFolderError(f"{path / CHECKPOINT}: no such file, although {MANIFEST} records one "
                                  f"(at {manifest['checkpoint'].get('env_steps', '?')} steps): it was removed; "
                                  "the run cannot be continued")
-        return ResumedRun(folder, compile_spec(trained), options, fresh, note)
+        compiled = compile_spec(trained)
+        changed = record_resume(folder, resolve(None, saved), options)  # saved: the last session's options
+        if changed:
+            words = ", ".join(f"{k} {new!r} (was {old!r})" for k, (old, new) in changed.items())
+            note = (f"{note}; " if note else "") + f"this session sets {words}; {MANIFEST} records it"
+        return ResumedRun(folder, compiled, options, fresh, note)
     except BaseException:
         folder.close()
         raise

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -330,3 +331,39 @@ def test_a_bad_set_is_a_clear_error_before_anything_is_written(tmp_path: Path, i
     r = cli(write_spec(tmp_path), "--out", tmp_path / "run", "--set", item)
     assert r.exit_code == 2 and message in r.stderr and "Traceback" not in r.output
     assert not (tmp_path / "run").exists()
+
+
+def test_a_resume_records_the_options_it_changes_and_the_next_one_continues_with_them(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path)
+    conf = tmp_path / "c.yaml"
+    conf.write_text("num_envs: 4\nlearning_starts: 50\neval_every: 0\ndevice: cpu\n")
+    run = tmp_path / "run"
+    assert cli(spec, "--out", run, "--config", conf, "--max-env-steps", 200, "--plain").exit_code == 0
+    config_text = (run / "config.yaml").read_text()
+    r = cli("--resume", run, "--max-env-steps", 400, "--set", "n_step=2", "--plain")
+    assert r.exit_code == 0, r.output
+    assert "this session sets max_env_steps 400 (was 200), n_step 2 (was 5); run.json records it" in \
+        " ".join(r.stderr.split())
+    r = cli("--resume", run, "--max-env-steps", 600, "--plain")  # n_step 2 carries on, unrecorded
+    assert r.exit_code == 0, r.output
+    resumes = json.loads((run / "run.json").read_text())["resumes"]
+    assert [e["options"] for e in resumes] == [{"max_env_steps": 400, "n_step": 2}, {"max_env_steps": 600}]
+    assert [e["from_env_steps"] for e in resumes] == [200, 400]
+    assert RunFolder(run).load_checkpoint()["counters"]["env_steps"] == 600
+    assert (run / "config.yaml").read_text() == config_text  # as the run started: its hash is run.json's
+    r = cli("--resume", run, "--plain")  # nothing changes: nothing recorded, the budget is the last session's
+    assert r.exit_code == 0 and "this session sets" not in r.output
+    assert len(json.loads((run / "run.json").read_text())["resumes"]) == 2
+
+
+def test_a_manifest_whose_resumes_are_not_a_list_of_objects_is_refused(tmp_path: Path) -> None:
+    from ethiplan.agent.checkpoint import check_manifest
+    from ethiplan.errors import RunFolderError
+
+    spec = write_spec(tmp_path)
+    run = tmp_path / "run"
+    assert cli(spec, "--out", run, "--max-env-steps", 50, "--set", "num_envs=2", "--set", "eval_every=0",
+               "--plain").exit_code == 0
+    manifest = json.loads((run / "run.json").read_text())
+    with pytest.raises(RunFolderError, match="its 'resumes' is not a list of objects"):
+        check_manifest({**manifest, "resumes": {"n_step": 2}}, run / "run.json")

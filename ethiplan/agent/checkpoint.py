@@ -276,6 +276,9 @@ def check_manifest(data, where: Path) -> dict:
         raise RunFolderError(f"{where}: corrupt (its 'env' is not an object)")
     if "spec_model" in data and not isinstance(data["spec_model"], str):
         raise RunFolderError(f"{where}: corrupt (its 'spec_model' is not a str)")
+    if "resumes" in data and not (isinstance(data["resumes"], list)
+                                  and all(isinstance(x, dict) for x in data["resumes"])):
+        raise RunFolderError(f"{where}: corrupt (its 'resumes' is not a list of objects)")
     return data
 
 
