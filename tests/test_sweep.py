@@ -204,6 +204,16 @@ def test_bad_arguments_exit_2_with_the_reason(tmp_path: Path, args: list[str], f
     assert "Traceback" not in result.output
 
 
+def test_a_sweep_with_a_failed_run_names_its_error_and_what_to_do(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path, "never", INFEASIBLE)
+    result = CliRunner().invoke(app, ["sweep", str(spec), "--out", str(tmp_path / "out"), "--sequential", *SETS])
+    assert result.exit_code == 1, result.output
+    words = " ".join(result.stderr.split())
+    assert "never/default/seed-0: failed: " in words and "no run satisfies the task while obeying G !b" in words
+    assert "1 run(s) did not finish; mend what an error above names" in words
+    assert "Traceback" not in result.output
+
+
 def test_a_sequential_sweep_records_resumes_and_refuses_to_overwrite(tmp_path: Path) -> None:
     spec = write_spec(tmp_path)
     out = tmp_path / "out"

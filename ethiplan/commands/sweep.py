@@ -119,7 +119,8 @@ def sweep(
     if bad:
         for r in bad:
             stderr.print(f"{r['id']}: {r['status']}: {r['error']}", markup=False, highlight=False, soft_wrap=True)
-        stderr.print(f"{len(bad)} run(s) did not finish; rerun them with the same command and --resume",
+        stderr.print(f"{len(bad)} run(s) did not finish; mend what an error above names (a lost run needs "
+                     "nothing), then rerun the same command with --resume: the finished runs are not repeated",
                      markup=False, highlight=False, soft_wrap=True)
         raise typer.Exit(code=1)
 
