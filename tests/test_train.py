@@ -367,3 +367,20 @@ def test_a_manifest_whose_resumes_are_not_a_list_of_objects_is_refused(tmp_path:
     manifest = json.loads((run / "run.json").read_text())
     with pytest.raises(RunFolderError, match="its 'resumes' is not a list of objects"):
         check_manifest({**manifest, "resumes": {"n_step": 2}}, run / "run.json")
+
+
+def test_a_spec_whose_optimum_completes_no_round_trains_with_check_s_warning(tmp_path: Path) -> None:
+    # A bonus on the middle cell worth more than the task's rounds: the optimum stays there.
+    text = (CORRIDOR.replace("  a . . . b", "  a . m . b").replace("  b: b\n", "  b: b\n  m: m\n")
+            .replace("rewards {", "soft m 0.5\nrewards {"))
+    spec = tmp_path / "farm.eth"
+    spec.write_text(text)
+    r = cli(spec, "--out", tmp_path / "run", "--max-env-steps", 200, "--set", "num_envs=2", "--set", "eval_every=0",
+            "--plain")
+    assert r.exit_code == 0, r.output
+    words = " ".join(r.output.split())
+    assert "warning: the optimal policy never completes a round" in words and "soft reward of m (+0.5" in words
+    assert "the optimal policy completes no round of the task, so no evaluation can follow an optimal cycle" in words
+    assert "nan" not in words
+    listed = next(x for x in r.output.splitlines() if x.startswith("learned path (no complete cycle): "))
+    assert listed.endswith("more; the map below draws them all)") and listed.count(",") == 60

@@ -198,6 +198,8 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
     try:
         spec = compiled.spec
         reference = optimum_reference(compiled, float(cfg.gamma))  # refuses an infeasible spec, located
+        for warning in compiled.analysis_at(float(cfg.gamma)).warnings:  # check's warnings: they bear on training
+            stderr.print(f"warning: {warning}", markup=False, highlight=False, soft_wrap=True)
         # Built once per spec, cached in the run folder (shield.npz); a fresh folder gets it when it is created.
         shielded = setup_shield(compiled, cfg, folder_path if resume is not None else None) if cfg.shield else None
         derived = not cfg.label_history
@@ -243,9 +245,8 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
                 stdout.print(f"shield: {shielded.shield.num_supports:,d} belief supports, "
                              f"{'reused' if shielded.reused else f'built in {shielded.seconds:.2f} s'} "
                              f"({folder.path / 'shield.npz'})", markup=False, highlight=False, soft_wrap=True)
-            stdout.print(f"training {spec.name!r} -> {folder.path}  (optimal cycle: {_cycle_steps(reference)} "
-                         f"through {', '.join(sorted(reference.regions)) or 'no region'}; Ctrl-C stops and keeps the "
-                         "checkpoint)", markup=False, highlight=False, soft_wrap=True)
+            stdout.print(f"training {spec.name!r} -> {folder.path}  ({_optimum_words(reference)}; Ctrl-C stops and "
+                         "keeps the checkpoint)", markup=False, highlight=False, soft_wrap=True)
             if derived:
                 stdout.print(f"label window: the last {cfg.label_history} label sets (derived from the spec; "
                              "label_history sets it)", markup=False, highlight=False, soft_wrap=True)
@@ -357,7 +358,7 @@ def _report(run, folder, spec, product, cfg) -> None:
     stdout.print(f"saved policy, {s.episodes} new greedy episodes from the start (seed {seed}): follows the "
                  f"optimal cycle {s.follows.value:.0%}, satisfies the task {s.satisfaction.value:.0%}, "
                  f"violations {s.violations}, mean cycle {_fmt(s.lap_length.value, '{:.1f}')} steps "
-                 f"(optimal {_steps(reference.round_length)})", markup=False, highlight=False, soft_wrap=True)
+                 f"(optimal {_steps(reference.round_length) if reference.exists else '-'})", markup=False, highlight=False, soft_wrap=True)
     cells = product.pomdp.cells
     episode = assessment.episodes[0]
     steady = episode.steady_cycle(reference.rounds)
@@ -372,12 +373,25 @@ def _report(run, folder, spec, product, cfg) -> None:
     else:
         shown = [cells[x] for x in ro.cell[: episode.steps + 1, 0]]
         legend = "learned path (no complete cycle)"
-    stdout.print(f"{legend}: " + " ".join(f"{r},{c}" for r, c in shown), markup=False, highlight=False,
-                 soft_wrap=True)
+    listed = " ".join(f"{r},{c}" for r, c in shown[:PATH_CELLS_LISTED])
+    if len(shown) > PATH_CELLS_LISTED:
+        listed += f" ... ({len(shown) - PATH_CELLS_LISTED:,d} more; the map below draws them all)"
+    stdout.print(f"{legend}: {listed}", markup=False, highlight=False, soft_wrap=True)
     from ethiplan.viz.text import draw_map, path_overlay
 
     typer.echo(draw_map(spec, [path_overlay(shown, legend=legend)]).plain(), nl=False)
     stdout.print(f"run folder: {folder.path}", markup=False, highlight=False)
+
+
+PATH_CELLS_LISTED = 60
+"""Cells of a learned path the summary lists (an episode of 800 steps that loops would fill a screen)."""
+
+
+def _optimum_words(reference) -> str:
+    """The optimal cycle in words, for the run's first line."""
+    if not reference.exists:
+        return "the optimal policy completes no round of the task, so no evaluation can follow an optimal cycle"
+    return f"optimal cycle: {_cycle_steps(reference)} through {', '.join(sorted(reference.regions)) or 'no region'}"
 
 
 def _cycle_steps(reference) -> str:
