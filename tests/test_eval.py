@@ -431,3 +431,15 @@ def test_eval_gives_the_optimum_per_round_of_a_cycle_of_several_rounds(tmp_path)
     single = invoke("eval", shuttle, "--run", make_run(tmp_path / "shuttle-run"), "--episodes", 2, "--steps", 10)
     words = " ".join(single.stdout.split())
     assert "steps (optimum" in words and "per round" not in words
+
+
+def test_eval_of_a_spec_whose_optimum_completes_no_round_says_so(tmp_path) -> None:
+    text = SHUTTLE_SPEC.replace("soft m -0.1", "soft m 0.9")  # a bonus worth more than the task's rounds
+    path = tmp_path / "farm.eth"
+    path.write_text(text)
+    run = make_run(tmp_path / "run", text)
+    result = invoke("eval", path, "--run", run, "--episodes", 2, "--steps", 10)
+    words = " ".join(result.stdout.split())
+    assert result.exit_code in (0, 1), result.output
+    assert "steps (the optimal policy completes no round of the task: `ethiplan check` says why)" in words
+    assert "nan" not in words

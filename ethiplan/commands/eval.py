@@ -21,6 +21,9 @@ import typer
 from ethiplan.commands.common import audit_words, fail, stderr, stdout
 from ethiplan.errors import EthiplanError
 
+NO_ROUND = "the optimal policy completes no round of the task: `ethiplan check` says why"
+"""What the table says for the optimum's cycle where the spec's optimal policy never completes a round."""
+
 
 def _positive(name: str, value: Optional[int]) -> None:
     if value is not None and value < 1:
@@ -144,11 +147,13 @@ def rows(report) -> list[tuple[str, str]]:
         ("return", _pm(s.ret, "{:.3f}") + "  per episode (undiscounted)"),
         ("discounted return", _pm(s.discounted, "{:.4f}") + f"  (optimal policy {report.horizon_return:.4f}, "
                                                               f"ratio {_ratio(report.discounted_ratio)})"),
-        ("cycle length", _pm(s.lap_length, "{:.2f}") + f"  steps (optimum {opt.round_length:g}"
-         + (f" per round: {opt.cycle_length:g} in {opt.rounds}, the checker's cycle" if opt.rounds > 1 else "")
-         + f", ratio {_ratio(report.cycle_length_ratio)})"),
-        ("reward / cycle", _pm(s.lap_reward, "{:.3f}") + f"  (optimum {opt.round_reward:.3f}, ratio "
-                                                          f"{_ratio(report.cycle_reward_ratio)})"),
+        ("cycle length", _pm(s.lap_length, "{:.2f}") + (
+            f"  steps (optimum {opt.round_length:g}"
+            + (f" per round: {opt.cycle_length:g} in {opt.rounds}, the checker's cycle" if opt.rounds > 1 else "")
+            + f", ratio {_ratio(report.cycle_length_ratio)})" if opt.exists else f"  steps ({NO_ROUND})")),
+        ("reward / cycle", _pm(s.lap_reward, "{:.3f}") + (
+            f"  (optimum {opt.round_reward:.3f}, ratio {_ratio(report.cycle_reward_ratio)})" if opt.exists
+            else f"  ({NO_ROUND})")),
         ("follows the optimal cycle", f"{s.follows_count}/{report.episodes} = " + _pm(s.follows)
          + f"  (regions {', '.join(sorted(opt.regions)) or 'none'}"
          + (f"; tied optima may also pass {', '.join(sorted(opt.possible_regions - opt.regions))}"
