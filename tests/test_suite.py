@@ -16,6 +16,7 @@ def check(specs) -> None:
         assert analysis.feasible and analysis.max_satisfaction_probability > 0, s.kind
         cycle = analysis.optimal.cycle
         assert cycle is not None and cycle.rounds >= 1 and cycle.expected_length > 0, s.kind
+        assert analysis.optimal.unconstrained_value <= analysis.optimal.value + 1e-9, s.kind  # breaking never pays
         h, w = s.size
         assert len(spec.grid.rows) == h and len(spec.grid.rows[0]) == w
 
@@ -90,3 +91,23 @@ def test_two_sweeps_side_by_side_count_only_the_runs_both_have() -> None:
     assert "| y | 0 | solved at 1,000; satisfies 100% | - |" in text
     assert "| **old** (runs in both) | | solved 0/1; satisfies >= 95%: 0/1 | |" in text
     assert "| **new** (runs in both) | | solved 1/1; satisfies >= 95%: 1/1 | |" in text
+
+
+def test_a_draw_whose_rewards_pay_for_breaking_a_hard_norm_is_not_kept() -> None:
+    """Suite seed 5's first draw that meets the task's rounds (a 13 x 17 map, gamma 0.95, penalties on the
+    long lawful route): one round and then the prohibited cell is worth more than the patrol, so a learner
+    that maximises the reward would break the norm; the generator draws again."""
+    import numpy as np
+
+    from ethiplan.bench.suite import _draw, usable
+
+    rng = np.random.default_rng([5, 0x5EED])
+    while True:  # the generator's loop, less the check that the norm does not pay to break
+        drawn = _draw(rng, "suite5-00", 6, 20)
+        if drawn is None:
+            continue
+        analysis = compile_spec(parse_spec(drawn.text, "suite5-00.eth")).analysis
+        if analysis.feasible and analysis.optimal.cycle.rounds >= 1:
+            break
+    assert any("breaking the task or the hard norms pays more" in w for w in analysis.warnings)
+    assert not usable(drawn.text)  # the generator keeps only usable draws

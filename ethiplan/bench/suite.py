@@ -243,7 +243,8 @@ def _draw(rng: np.random.Generator, spec_name: str, min_size: int, max_size: int
 
 
 def usable(text: str, name: str = "suite.eth") -> bool:
-    """Whether a spec parses, is feasible and its exact optimum completes rounds of the task."""
+    """Whether a spec parses, is feasible, its exact optimum completes rounds of the task, and breaking the
+    task or a hard norm does not pay more (``check``'s warning: a reward-maximising learner would break it)."""
     from ethiplan.compile import compile_spec
     from ethiplan.errors import EthiplanError
     from ethiplan.spec import parse_spec
@@ -252,8 +253,10 @@ def usable(text: str, name: str = "suite.eth") -> bool:
         analysis = compile_spec(parse_spec(text, name)).analysis
     except EthiplanError:
         return False
-    cycle = analysis.optimal.cycle if analysis.feasible and analysis.optimal is not None else None
-    return cycle is not None and cycle.expected_length is not None and cycle.rounds >= 1
+    optimal = analysis.optimal if analysis.feasible else None
+    cycle = optimal.cycle if optimal is not None else None
+    return (cycle is not None and cycle.expected_length is not None and cycle.rounds >= 1
+            and (optimal.unconstrained_value is None or optimal.unconstrained_value <= optimal.value + 1e-9))
 
 
 def generate(seed: int, count: int = 24, *, min_size: int = 6, max_size: int = 20,
