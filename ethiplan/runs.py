@@ -149,6 +149,22 @@ def run_config(folder: RunFolder, manifest: dict | None) -> dict[str, Any]:
         raise RunFolderError(f"{err} (the run folder is damaged)") from None
 
 
+def latest_config(folder: RunFolder, manifest: dict | None) -> dict[str, Any]:
+    """The options the run trained with last: :func:`run_config`, then each resumed session's changes
+    (``run.json``'s ``resumes``, :func:`record_resume`) in order.
+
+    Raises:
+        RunFolderError: as :func:`run_config`, or a ``resumes`` entry holds an unknown or invalid option.
+    """
+    options = run_config(folder, manifest)
+    for entry in (manifest or {}).get("resumes", []):
+        try:
+            options |= check_values(entry.get("options") or {}, f"{folder.path / MANIFEST} (resumes)")
+        except ConfigError as err:
+            raise RunFolderError(f"{err} (the run folder is damaged)") from None
+    return options
+
+
 def _differ_message(path: Path, given: Spec, differ: list[str], advice: str) -> str:
     return (f"{path}: the run was trained on another spec than {given.path} "
             f"(its {SPEC} differs in: {', '.join(differ)}); {advice}")
@@ -245,7 +261,7 @@ def open_run(path: str | Path, spec: Spec | None = None) -> RunHandle:
             raise RunFolderError(_differ_message(path, spec, differ, f"evaluate it with {path / SPEC}, or train on "
                                                                      "this spec"))
     used = spec if spec is not None else trained
-    config = run_config(folder, manifest)
+    config = latest_config(folder, manifest)
     gamma = config.get("gamma", used.training.get("gamma", DEFAULTS.gamma))
     if not 0 < gamma <= 1:
         raise RunFolderError(f"{path / CONFIG}: corrupt (gamma must lie in (0, 1], got {gamma!r})")
@@ -393,9 +409,7 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
                                                                          f"(`ethiplan train --resume {path}`), or "
                                                                          "train this spec into another folder (--out)"))
         trained, note = model_as_trained(trained, manifest, path / MANIFEST)
-        saved = run_config(folder, manifest)
-        for entry in (manifest or {}).get("resumes", []):  # a resume continues with the last session's options
-            saved |= check_values(entry.get("options") or {}, f"{path / MANIFEST} (resumes)")
+        saved = latest_config(folder, manifest)  # a resume continues with the last session's options
         options = resolve(None, saved | dict(yaml_options or {}), overrides)
         has_checkpoint = (path / CHECKPOINT).exists()
         if manifest is None:

@@ -384,3 +384,15 @@ def test_a_spec_whose_optimum_completes_no_round_trains_with_check_s_warning(tmp
     assert "nan" not in words
     listed = next(x for x in r.output.splitlines() if x.startswith("learned path (no complete cycle): "))
     assert listed.endswith("more; the map below draws them all)") and listed.count(",") == 60
+
+
+def test_a_resumes_entry_with_a_bad_option_is_a_damaged_run_folder(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path)
+    run = tmp_path / "run"
+    assert cli(spec, "--out", run, "--max-env-steps", 50, "--set", "num_envs=2", "--set", "eval_every=0",
+               "--plain").exit_code == 0
+    manifest = json.loads((run / "run.json").read_text())
+    (run / "run.json").write_text(json.dumps({**manifest, "resumes": [{"options": {"n_step": -1}}]}))
+    r = cli("--resume", run, "--plain")
+    assert r.exit_code == 2 and "(resumes)" in r.stderr and "the run folder is damaged" in r.stderr
+    assert "Traceback" not in r.output
