@@ -9,9 +9,11 @@ street grids; always connected), two or three goal labels (``G F a & G F b``,
 on the shortest route, so that a longer route can pay off; bonuses off it),
 4 or 8 actions, deterministic motion or slip, gamma 0.95 or 0.99.
 
-A drawn spec is kept only if ``ethiplan check`` finds it feasible and its
+A drawn spec is kept only if ``ethiplan check`` finds it feasible, its
 exact optimum completes rounds of the task (the learner is judged against
-that optimum), so ``generate(seed, n)`` always returns ``n`` specs. The suite
+that optimum) and breaking the task or a hard norm does not pay more (a
+reward-maximising learner would be right to break it), so ``generate(seed,
+n)`` always returns ``n`` specs. The suite
 seed is a parameter: tune on one seed, confirm on another. The optimum follows
 the product's reward, so a change of it can change which drawn specs are kept
 (``rewards { frontier task }`` dropped two of suite seed 0's 24 and renamed
