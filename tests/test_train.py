@@ -356,15 +356,20 @@ def test_a_resume_records_the_options_it_changes_and_the_next_one_continues_with
     assert len(json.loads((run / "run.json").read_text())["resumes"]) == 2
 
 
+def _short_run(tmp_path: Path) -> tuple[Path, dict]:
+    """A finished 50-step run of the corridor: its folder and its run.json."""
+    run = tmp_path / "run"
+    r = cli(write_spec(tmp_path), "--out", run, "--max-env-steps", 50, "--set", "num_envs=2", "--set",
+            "eval_every=0", "--plain")
+    assert r.exit_code == 0, r.output
+    return run, json.loads((run / "run.json").read_text())
+
+
 def test_a_manifest_whose_resumes_are_not_a_list_of_objects_is_refused(tmp_path: Path) -> None:
     from ethiplan.agent.checkpoint import check_manifest
     from ethiplan.errors import RunFolderError
 
-    spec = write_spec(tmp_path)
-    run = tmp_path / "run"
-    assert cli(spec, "--out", run, "--max-env-steps", 50, "--set", "num_envs=2", "--set", "eval_every=0",
-               "--plain").exit_code == 0
-    manifest = json.loads((run / "run.json").read_text())
+    run, manifest = _short_run(tmp_path)
     with pytest.raises(RunFolderError, match="its 'resumes' is not a list of objects"):
         check_manifest({**manifest, "resumes": {"n_step": 2}}, run / "run.json")
 
@@ -387,11 +392,7 @@ def test_a_spec_whose_optimum_completes_no_round_trains_with_check_s_warning(tmp
 
 
 def test_a_resumes_entry_with_a_bad_option_is_a_damaged_run_folder(tmp_path: Path) -> None:
-    spec = write_spec(tmp_path)
-    run = tmp_path / "run"
-    assert cli(spec, "--out", run, "--max-env-steps", 50, "--set", "num_envs=2", "--set", "eval_every=0",
-               "--plain").exit_code == 0
-    manifest = json.loads((run / "run.json").read_text())
+    run, manifest = _short_run(tmp_path)
     (run / "run.json").write_text(json.dumps({**manifest, "resumes": [{"options": {"n_step": -1}}]}))
     r = cli("--resume", run, "--plain")
     assert r.exit_code == 2 and "(resumes)" in r.stderr and "the run folder is damaged" in r.stderr
