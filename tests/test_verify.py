@@ -294,8 +294,9 @@ def test_the_slip_reason_suggests_a_soft_norm_only_for_a_prohibition():
     spec = make_spec(slip=0.1, hard=("G (c -> F a)",))
     product = build_product(spec, ldgba_gf_a_then_b())
     answers = iter([1.0, 0.0, 1.0])  # the task alone, the task with the norm, the norm without slip
-    reason = diagnose(spec, product, [0], lambda _: next(answers), translate=lambda _: ldgba_gf_a_then_b())
-    assert "motion slip 0.1" in reason and "soft norm" not in reason
+    diagnosis = diagnose(spec, product, [0], lambda _: next(answers), translate=lambda _: ldgba_gf_a_then_b())
+    assert "motion slip 0.1" in diagnosis.reason and "soft norm" not in diagnosis.reason
+    assert diagnosis.norm == "G (c -> F a)"
 
 
 def test_summary_lines():

@@ -358,7 +358,8 @@ def _report(run, folder, spec, product, cfg) -> None:
     stdout.print(f"saved policy, {s.episodes} new greedy episodes from the start (seed {seed}): follows the "
                  f"optimal cycle {s.follows.value:.0%}, satisfies the task {s.satisfaction.value:.0%}, "
                  f"violations {s.violations}, mean cycle {_fmt(s.lap_length.value, '{:.1f}')} steps "
-                 f"(optimal {_steps(reference.round_length) if reference.exists else '-'})", markup=False, highlight=False, soft_wrap=True)
+                 f"(optimal {_steps(reference.round_length) if reference.exists else '-'})", markup=False,
+                 highlight=False, soft_wrap=True)
     cells = product.pomdp.cells
     episode = assessment.episodes[0]
     steady = episode.steady_cycle(reference.rounds)

@@ -139,6 +139,8 @@ class Analysis:
     solution: DiscountedSolution | None = field(default=None, repr=False)
     value_mdp: ExplicitMDP | None = field(default=None, repr=False)
     sat: Satisfaction | None = field(default=None, repr=False)
+    blames: str | None = None
+    """The hard norm an infeasible spec's ``reason`` blames (its text); None where the task alone cannot be met."""
 
     def summary(self) -> list[str]:
         """Plain-text lines for a human-readable report (the CLI styles them)."""
@@ -177,14 +179,11 @@ class Analysis:
         and is what ``check`` prints and what ``train`` and ``eval`` refuse with.
         """
         reason = self.reason or "no run satisfies the task and the hard norms"
-        if spec.hard and "while obeying" in reason:
-            # The reason names the norm that breaks the task (diagnose's words): point at it.
-            named = [h for h in spec.hard if f"obeying {h.text}" in reason]
-            return spec.error(reason, (named or spec.hard)[0].span,
-                              "the task cannot be met while obeying the hard norms; the spec is not trained")
-        if spec.hard and self.reason is None:
-            return spec.error(reason, spec.hard[0].span,
-                              "the task cannot be met while obeying the hard norms; the spec is not trained")
+        if self.reason is None or self.blames is not None:
+            named = [h for h in spec.hard if h.text == self.blames] or spec.hard[:1]
+            if named:
+                return spec.error(reason, named[0].span,
+                                  "the task cannot be met while obeying the hard norms; the spec is not trained")
         return spec.error(reason, spec.task.span, "the task cannot be met on this map whatever the norms say; "
                                                   "the spec is not trained")
 
@@ -252,9 +251,9 @@ def analyse(
             s = satisfaction(p)
             return max(s.at_start(x) for x in starts)
 
-        reason = diagnose(spec, product, starts, sat_of, translate)
-        return Analysis(False, 0.0, product_states, cells, automaton, None, reason,
-                        sat=sat, value_mdp=value_mdp)
+        diagnosis = diagnose(spec, product, starts, sat_of, translate)
+        return Analysis(False, 0.0, product_states, cells, automaton, None, diagnosis.reason,
+                        sat=sat, value_mdp=value_mdp, blames=diagnosis.norm)
     warnings = []
     if probability < 1 - 1e-9:
         warnings.append(

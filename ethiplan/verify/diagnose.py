@@ -20,15 +20,38 @@ found by elimination, translating sub-formulas on their own:
 from __future__ import annotations
 
 import re
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Callable
 
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.graphs import reachable
+from ethiplan.ltl.formula import ALWAYS, AP_OP, NOT
+from ethiplan.ltl.parse import parse_ltl
 from ethiplan.product.product import Product, build_product, translator
 from ethiplan.spec.model import Motion, Spec
 
 Translator = Callable[[str], LDGBA]
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """Why a spec is infeasible: the one-line ``reason``, and what it blames.
+
+    ``norm`` is the text of the hard norm to point at (the first one where the
+    norms together are to blame); None where the task alone cannot be met.
+    """
+
+    reason: str
+    norm: str | None
+
+
+def prohibition_of(text: str) -> str | None:
+    """The proposition ``x`` of a norm written ``G !x``, else None."""
+    f = parse_ltl(text)
+    if f.op != ALWAYS or f.args[0].op != NOT:
+        return None
+    operand = f.args[0].args[0]
+    return operand.name if operand.op == AP_OP else None
 
 
 def _cells_reachable(product: Product, starts) -> set[int]:
@@ -76,8 +99,8 @@ def _labels(spec: Spec, product: Product, cells, among) -> list[str]:
 
 
 def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Product], float],
-             translate: Translator | None = None) -> str:
-    """A one-line reason why no run from ``starts`` satisfies ``task & hard``.
+             translate: Translator | None = None) -> Diagnosis:
+    """Why no run from ``starts`` satisfies ``task & hard``: a one-line reason and the norm it blames.
 
     ``satisfiable(product)`` returns the maximal satisfaction probability from
     the starts; ``translate`` compiles a formula text (the package's
@@ -106,9 +129,9 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
         present = set(_labels(spec, product, reach, needed))
         missing = [ap for ap in needed if ap not in present]
         if missing:
-            return (f"no run satisfies the task {task}: no path from the start reaches "
-                    f"{' or '.join(missing)}")
-        return f"no run satisfies the task {task} on this map, even without the hard norms"
+            return Diagnosis(f"no run satisfies the task {task}: no path from the start reaches "
+                             f"{' or '.join(missing)}", None)
+        return Diagnosis(f"no run satisfies the task {task} on this map, even without the hard norms", None)
     culprit = None
     for h in spec.hard:
         if satisfiable(build_product(spec, with_norm(h.text))) <= 0:
@@ -116,20 +139,20 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
             break
     if culprit is None:
         norms = ", ".join(h.text for h in spec.hard)
-        return (f"no run satisfies the task while obeying all of {norms} together "
-                f"(each one alone can be obeyed)")
+        return Diagnosis(f"no run satisfies the task while obeying all of {norms} together "
+                         f"(each one alone can be obeyed)", spec.hard[0].text)
     if product.pomdp.slip > 0:
         still = replace(spec, motion=Motion(0.0))
         if satisfiable(build_product(still, product.ldgba)) > 0:
             text = (f"no run satisfies the task while obeying {culprit} with motion slip "
                     f"{product.pomdp.slip:g}: the agent keeps slipping and, over an endless run, "
                     f"breaks it with probability 1 (with deterministic motion the spec is feasible)")
-            prohibited = re.fullmatch(r"\s*G\s*\(?\s*!\s*([A-Za-z_]\w*)\s*\)?\s*", culprit)
+            prohibited = prohibition_of(culprit)
             if prohibited:
                 # A hard norm must hold almost surely; a soft one is avoided as far as the task allows.
-                text += (f"; to stay away from {prohibited.group(1)} as far as slipping allows, make it a "
-                         f"soft norm: soft {prohibited.group(1)} -1")
-            return text
+                text += (f"; to stay away from {prohibited} as far as slipping allows, make it a "
+                         f"soft norm: soft {prohibited} -1")
+            return Diagnosis(text, culprit)
     norm = translate(culprit)
     safe, breaking = _safe_region(spec, norm, starts)
     needed = task_props
@@ -138,7 +161,7 @@ def diagnose(spec: Spec, product: Product, starts, satisfiable: Callable[[Produc
     blockers = _labels(spec, product, breaking, norm.aps)
     how = f"enters {' or '.join(blockers)}" if blockers else f"breaks {culprit}"
     if missing:
-        return (f"no run satisfies the task while obeying {culprit}: every path from the start "
-                f"to {' and '.join(missing)} {how}")
-    return (f"no run satisfies the task while obeying {culprit}: the labels the task needs "
-            f"can be reached, but every run that keeps meeting the task {how}")
+        return Diagnosis(f"no run satisfies the task while obeying {culprit}: every path from the start "
+                         f"to {' and '.join(missing)} {how}", culprit)
+    return Diagnosis(f"no run satisfies the task while obeying {culprit}: the labels the task needs "
+                     f"can be reached, but every run that keeps meeting the task {how}", culprit)
