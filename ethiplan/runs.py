@@ -20,7 +20,7 @@ torch is imported only when a policy is loaded.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -318,6 +318,8 @@ class ResumedRun:
             :meth:`restore` then starts it from the beginning.
         note: set when the run trains on another model than its spec read with today's
             defaults (:func:`model_as_trained`): what differs.
+        changed: ``{option: (old, new)}``, the options this session changes; :meth:`restore`
+            records them, so a session that fails before it trains leaves no entry.
     """
 
     folder: RunFolder
@@ -325,6 +327,7 @@ class ResumedRun:
     options: TrainingOptions
     fresh: bool = False
     note: str | None = None
+    changed: dict = field(default_factory=dict)
 
     def restore(self, trainer) -> None:
         """Load the checkpoint into ``trainer`` and drop the log rows written after it.
@@ -332,7 +335,8 @@ class ResumedRun:
         ``policy.pt`` is rewritten from the checkpoint's best policy, so the
         folder's files agree again (a kill may have left a policy selected
         after the checkpoint). A :attr:`fresh` run keeps ``trainer`` as it is
-        and empties its logs.
+        and empties its logs. Then the session's option changes are recorded
+        (:func:`record_resume`): from here on it trains with them.
 
         Raises:
             RunFolderError: the checkpoint is missing, corrupt or does not fit ``trainer``;
@@ -341,7 +345,11 @@ class ResumedRun:
         if self.fresh:
             self.folder.truncate_metrics(0, 0, 0)
             (self.folder.path / POLICY).unlink(missing_ok=True)
-            return
+        else:
+            self._load(trainer)
+        record_resume(self.folder, self.changed)
+
+    def _load(self, trainer) -> None:
         state = self.folder.load_checkpoint()
         try:
             trainer.load_state_dict(state)
@@ -355,23 +363,26 @@ class ResumedRun:
             self.folder.save_policy(trainer)
 
 
-def record_resume(folder: RunFolder, before: TrainingOptions, after: TrainingOptions) -> dict[str, tuple]:
-    """Append the options a resumed session changes to ``run.json``'s ``resumes``; ``{option: (old, new)}``.
+def option_changes(before: TrainingOptions, after: TrainingOptions) -> dict[str, tuple]:
+    """``{option: (old, new)}`` for each option ``after`` sets otherwise than ``before``."""
+    old, new = before.as_dict(), after.as_dict()
+    return {k: (old[k], new[k]) for k in new if new[k] != old[k]}
+
+
+def record_resume(folder: RunFolder, changed: dict[str, tuple]) -> None:
+    """Append the options a resumed session changes (``{option: (old, new)}``) to ``run.json``'s ``resumes``.
 
     ``config.yaml`` stays as the run started (its hash is the manifest's); each
     ``resumes`` entry gives the env steps it continued from, when, and the
-    options it changed against the session before (``before``: ``config.yaml``
-    with the earlier entries applied, what a resume continues with), so a run
-    trained over several sessions can be repeated.
+    options it changed against the session before (``config.yaml`` with the
+    earlier entries applied, what a resume continues with), so a run trained
+    over several sessions can be repeated.
     """
-    old, new = before.as_dict(), after.as_dict()
-    changed = {k: (old[k], new[k]) for k in new if new[k] != old[k]}
     if changed and folder.manifest is not None:
         entry = {"from_env_steps": (folder.manifest.get("checkpoint") or {}).get("env_steps", 0),
                  "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                  "options": {k: v for k, (_, v) in changed.items()}}
         folder.write_manifest({**folder.manifest, "resumes": [*folder.manifest.get("resumes", []), entry]})
-    return changed
 
 
 def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | None = None,
@@ -425,11 +436,11 @@ def resume_run(path: str | Path, spec: Spec | None = None, yaml_options: dict | 
                                  f"(at {manifest['checkpoint'].get('env_steps', '?')} steps): it was removed; "
                                  "the run cannot be continued")
         compiled = compile_spec(trained)
-        changed = record_resume(folder, resolve(None, saved), options)  # saved: the last session's options
+        changed = option_changes(resolve(None, saved), options)  # saved: the last session's options
         if changed:
             words = ", ".join(f"{k} {new!r} (was {old!r})" for k, (old, new) in changed.items())
             note = (f"{note}; " if note else "") + f"this session sets {words}; {MANIFEST} records it"
-        return ResumedRun(folder, compiled, options, fresh, note)
+        return ResumedRun(folder, compiled, options, fresh, note, changed)
     except BaseException:
         folder.close()
         raise

@@ -365,6 +365,19 @@ def _short_run(tmp_path: Path) -> tuple[Path, dict]:
     return run, json.loads((run / "run.json").read_text())
 
 
+def test_a_resumed_session_that_fails_before_it_trains_records_no_options(tmp_path: Path, monkeypatch) -> None:
+    import torch
+
+    run, manifest = _short_run(tmp_path)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    r = cli("--resume", run, "--set", "device=cuda", "--max-env-steps", 100, "--plain")  # the trainer refuses it
+    assert r.exit_code == 2 and "torch sees no CUDA device" in r.stderr and "Traceback" not in r.output
+    assert "resumes" not in json.loads((run / "run.json").read_text())
+    r = cli("--resume", run, "--max-env-steps", 100, "--plain")
+    assert r.exit_code == 0, r.output
+    assert [e["options"] for e in json.loads((run / "run.json").read_text())["resumes"]] == [{"max_env_steps": 100}]
+
+
 def test_a_manifest_whose_resumes_are_not_a_list_of_objects_is_refused(tmp_path: Path) -> None:
     from ethiplan.agent.checkpoint import check_manifest
     from ethiplan.errors import RunFolderError
