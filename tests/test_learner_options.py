@@ -491,6 +491,29 @@ def test_the_updates_replay_the_bonus_until_a_policy_is_clean_and_then_the_rewar
         assert (t.replay.reward[:written] > t.replay.without_bonus[:written]).all()
 
 
+def test_explore_clean_after_keeps_the_bonus_until_its_share_of_the_budget_has_passed(monkeypatch) -> None:
+    from ethiplan.agent.replay import Replay
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 4, "learning_starts": 40,
+                                        "explore_bonus": 0.1, "explore_until_clean": True,
+                                        "explore_clean_after": 0.5, "max_env_steps": 400})
+    t = Trainer(spec, cfg)
+    t.found_clean_policy = True
+    asked: list[tuple[int, bool]] = []
+    sample = Replay.sample
+
+    def spy(self, *args, without_bonus=False, **kwargs):
+        asked.append((t.env_steps, without_bonus))
+        return sample(self, *args, without_bonus=without_bonus, **kwargs)
+
+    monkeypatch.setattr(Replay, "sample", spy)
+    while t.env_steps < 300:
+        t.step()
+    assert {w for s, w in asked if s < 200} == {False} and {w for s, w in asked if s >= 200} == {True}
+
+
 def test_without_the_bonus_the_teachers_shaping_stays_in_the_replayed_reward() -> None:
     from ethiplan.agent.train import Trainer
 

@@ -515,7 +515,8 @@ class Trainer:
         # Once a policy does the task, the bonus has done its work: what it still pays for (views seen
         # less often, such as a label window made by stepping off a goal and back) would bias the
         # values of routes that are equal for the task.
-        drop_bonus = cfg.explore_until_clean and self.found_clean_policy
+        drop_bonus = (cfg.explore_until_clean and self.found_clean_policy
+                      and self.env_steps >= cfg.explore_clean_after * cfg.budget_steps)
         alpha = float(cfg.prioritized_replay)
         # Importance weights from beta 0.4 to 1 over the budget (Schaul et al. 2016): full correction
         # by the end, where the values must be unbiased.

@@ -148,6 +148,9 @@ class TrainingOptions:
         False, "the exploration bonus only until the first clean evaluation; from then on the targets replay the "
                "rewards without it (it pays for rarely seen views, such as a label window made by stepping off a "
                "goal and back, on routes the task values alike)")
+    explore_clean_after: float = option(
+        0.0, "with explore_until_clean, the bonus is dropped only once this fraction of the budget has passed too, "
+             "so a run that meets the criterion before then trains exactly as without it", low=0.0, high=1.0)
     explore_repeat: float = option(
         0.0, "temporally extended epsilon-greedy (Dabney et al. 2021): an exploratory move is repeated for n steps, "
              "n drawn from a zeta distribution of this exponent mu (P(n) ~ n^-mu), at most the map's longer side "
