@@ -466,7 +466,8 @@ def test_the_updates_replay_the_bonus_until_a_policy_is_clean_and_then_the_rewar
 
     spec = guarded()
     cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 4, "learning_starts": 40,
-                                        "explore_bonus": 0.1, "explore_until_clean": until_clean})
+                                        "explore_bonus": 0.1, "explore_until_clean": until_clean,
+                                        "explore_clean_after": 0.0})
     t = Trainer(spec, cfg)
     assert (t.replay.without_bonus is not None) == until_clean  # kept only where a sample needs it
     asked: list[bool] = []

@@ -80,7 +80,8 @@ SPECS = Path(__file__).resolve().parents[2] / "specs"
 ALGORITHM1 = {
     "num_envs": 1, "updates_per_step": 1.0, "batch": 32, "n_step": 1, "double_dqn": False, "huber": False,
     "grad_clip": 0.0, "learning_starts": 0, "epsilon_decay_steps": 0, "absorbing_trap": False,
-    "explore_bonus": 0.0, "self_imitation": 0.0, "action_inputs": False, "explore_temperature": 0.0,
+    "explore_bonus": 0.0, "explore_until_clean": False, "self_imitation": 0.0, "action_inputs": False,
+    "explore_temperature": 0.0,
 }
 """The options that undo each departure of ``docs/training.md``'s table (the budget and judge stay the harness')."""
 

@@ -145,12 +145,13 @@ class TrainingOptions:
         0.1, "count-based exploration bonus beta: the replayed reward adds beta x accept / sqrt(n), n the visits "
              "of the agent's view (last observation and label window); 0: none", low=0.0)
     explore_until_clean: bool = option(
-        False, "the exploration bonus only until the first clean evaluation; from then on the targets replay the "
-               "rewards without it (it pays for rarely seen views, such as a label window made by stepping off a "
-               "goal and back, on routes the task values alike)")
+        True, "the exploration bonus only until an evaluation was clean (and explore_clean_after has passed); from "
+              "then on the targets replay the rewards without it (it pays for rarely seen views, such as a label "
+              "window made by stepping off a goal and back, on routes the task values alike)")
     explore_clean_after: float = option(
-        0.0, "with explore_until_clean, the bonus is dropped only once this fraction of the budget has passed too, "
-             "so a run that meets the criterion before then trains exactly as without it", low=0.0, high=1.0)
+        0.5, "with explore_until_clean, the bonus is dropped only once this fraction of the budget has passed too, "
+             "so a run that meets the criterion before then trains exactly as without it (0: at the first clean "
+             "evaluation)", low=0.0, high=1.0)
     explore_repeat: float = option(
         0.0, "temporally extended epsilon-greedy (Dabney et al. 2021): an exploratory move is repeated for n steps, "
              "n drawn from a zeta distribution of this exponent mu (P(n) ~ n^-mu), at most the map's longer side "
@@ -233,7 +234,8 @@ DEFAULTS = TrainingOptions()
 """Every option at its default (the one place a default is written)."""
 
 FORMER_DEFAULTS: dict[str, Any] = {"action_inputs": False, "eval_audit": 0, "eval_reconfirm": False,
-                                   "explore_temperature": 0.0}
+                                   "explore_temperature": 0.0, "explore_until_clean": False,
+                                   "explore_clean_after": 0.0}
 """Options whose default changed, with the value a run trained with when its ``config.yaml`` was
 written before the option existed (every ``config.yaml`` since lists every option)."""
 
