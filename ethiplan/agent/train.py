@@ -514,7 +514,8 @@ class Trainer:
         cfg = self.cfg
         # Once a policy does the task, the bonus has done its work: what it still pays for (views seen
         # less often, such as a label window made by stepping off a goal and back) would bias the
-        # values of routes that are equal for the task.
+        # values of routes that are equal for the task. Waiting for a share of the budget too leaves
+        # the runs solved before then as they were, and the bonus to the runs it is still leading on.
         drop_bonus = (cfg.explore_until_clean and self.found_clean_policy
                       and self.env_steps >= cfg.explore_clean_after * cfg.budget_steps)
         alpha = float(cfg.prioritized_replay)
