@@ -233,6 +233,17 @@ def atomic_propositions(formula: Formula) -> frozenset[str]:
     return frozenset(g.name for g in formula.subformulas() if g.op == AP_OP)
 
 
+def always_operand(formula: Formula, op: str) -> str | None:
+    """``x`` where ``formula`` is ``G op(x, ...)`` with ``x`` an atomic proposition, else None.
+
+    The shape of a norm: ``G !x`` (``op`` NOT), ``G (x -> ...)`` (IMPLIES).
+    """
+    if formula.op != ALWAYS or formula.args[0].op != op:
+        return None
+    operand = formula.args[0].args[0]
+    return operand.name if operand.op == AP_OP else None
+
+
 def _level(f: Formula) -> int:
     if not f.args:
         return _ATOM_LEVEL

@@ -25,7 +25,7 @@ from typing import Callable
 
 from ethiplan.automata.ldgba import LDGBA
 from ethiplan.graphs import reachable
-from ethiplan.ltl.formula import ALWAYS, AP_OP, NOT
+from ethiplan.ltl.formula import NOT, always_operand
 from ethiplan.ltl.parse import parse_ltl
 from ethiplan.product.product import Product, build_product, translator
 from ethiplan.spec.model import Motion, Spec
@@ -47,11 +47,7 @@ class Diagnosis:
 
 def prohibition_of(text: str) -> str | None:
     """The proposition ``x`` of a norm written ``G !x``, else None."""
-    f = parse_ltl(text)
-    if f.op != ALWAYS or f.args[0].op != NOT:
-        return None
-    operand = f.args[0].args[0]
-    return operand.name if operand.op == AP_OP else None
+    return always_operand(parse_ltl(text), NOT)
 
 
 def _cells_reachable(product: Product, starts) -> set[int]:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from ethiplan.ltl.formula import ALWAYS, AP_OP, IMPLIES
+from ethiplan.ltl.formula import IMPLIES, always_operand
 from ethiplan.ltl.parse import parse_ltl
 from ethiplan.product.product import Product
 from ethiplan.spec.model import LtlText, Spec
@@ -71,11 +71,7 @@ class TriggeredObligation:
 
 def obligation_trigger(text: str) -> str | None:
     """The proposition ``x`` of a norm written ``G (x -> ...)``, else None."""
-    f = parse_ltl(text)
-    if f.op != ALWAYS or f.args[0].op != IMPLIES:
-        return None
-    antecedent = f.args[0].args[0]
-    return antecedent.name if antecedent.op == AP_OP else None
+    return always_operand(parse_ltl(text), IMPLIES)
 
 
 def payments_per_round(product: Product, cycle: Cycle) -> float | None:
