@@ -29,12 +29,17 @@ Chooser = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 class HistoryPolicy:
-    """A policy of the history windows: ``choose`` picks the actions (see the module docstring)."""
+    """A policy of the history windows: ``choose`` picks the actions (see the module docstring).
+
+    ``deterministic``: ``choose`` is a function of its inputs (a greedy choice), so the
+    windows are all a copy's policy keeps (:meth:`state_key`).
+    """
 
     def __init__(self, choose: Chooser, *, obs_history: int, label_history: int, num_cells: int,
                  num_frontiers: int, features: int = 0, reader: Reader | None = None, moves: bool = False,
-                 num_actions: int = 0) -> None:
+                 num_actions: int = 0, deterministic: bool = False) -> None:
         self.choose = choose
+        self.deterministic = bool(deterministic)
         self.moves, self.num_actions = bool(moves), int(num_actions)
         self.obs_history, self.label_history = int(obs_history), int(label_history)
         self.num_cells, self.num_frontiers = int(num_cells), int(num_frontiers)
@@ -47,6 +52,15 @@ class HistoryPolicy:
         self.hist = Histories(len(observed), self.obs_history, self.label_history, self.num_cells,
                               features=self.features, moves=self.moves, num_actions=self.num_actions)
         self.hist.reset(observed)
+
+    def state_key(self) -> np.ndarray | None:
+        """The windows of every copy as rows of bytes (the observations', then the labels'),
+        where ``choose`` is a function of its inputs (``deterministic``); else None."""
+        if not self.deterministic or self.hist is None:
+            return None
+        n = len(self.hist.labels)
+        obs = np.ascontiguousarray(self.hist.obs).reshape(n, -1).view(np.uint8)
+        return np.concatenate([obs, np.ascontiguousarray(self.hist.labels).view(np.uint8)], axis=1)
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         z = info["q"] * self.num_frontiers + info["frontier"]
@@ -71,7 +85,7 @@ class NetworkPolicy(HistoryPolicy):
         super().__init__(self._greedy, obs_history=shape.obs_history, label_history=shape.label_history,
                          num_cells=shape.num_cells if num_cells is None else num_cells,
                          num_frontiers=1 << shape.acceptance_sets, features=shape.env_obs_features, reader=reader,
-                         moves=shape.move_slots > 0, num_actions=shape.num_actions)
+                         moves=shape.move_slots > 0, num_actions=shape.num_actions, deterministic=True)
 
     def _greedy(self, obs: np.ndarray, labels: np.ndarray, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
         device = self.device

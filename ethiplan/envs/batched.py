@@ -380,6 +380,14 @@ class BatchedProductEnv(VectorEnv):
         self._z[rows] = z
         return self._mask_rows(self._z[rows])
 
+    def state_key(self) -> np.ndarray | None:
+        """Each copy's state as a row (cell, product state, observed cell): two copies, or two
+        steps of one copy, with equal rows step on alike under equal actions. None where steps
+        draw random numbers (slip or observation noise), as equal rows then part."""
+        if self._slip or self._obs_noise:
+            return None
+        return np.stack([self._cell, self._z, self._observed], axis=1)
+
     def _check(self, a: np.ndarray) -> None:
         if a.shape != (self.num_envs,):
             raise InvalidActionError(

@@ -57,6 +57,11 @@ class ShieldedBatchedEnv(VectorWrapper):
             raise AttributeError(name)
         return getattr(self.env, name)
 
+    def state_key(self) -> np.ndarray | None:
+        """The env's :meth:`~ethiplan.envs.batched.BatchedProductEnv.state_key` with each copy's support id."""
+        key = self.env.state_key()
+        return None if key is None else np.column_stack([key, self._sid])
+
     @property
     def support(self) -> np.ndarray:
         """Each copy's belief-support id now."""

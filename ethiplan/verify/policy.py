@@ -31,9 +31,14 @@ class OptimalPolicy:
         self.num_frontiers = mdp.product.num_frontiers
         # The action of every state number x of the value MDP (see ExplicitMDP.state).
         self.table = mdp.choice_action[np.asarray(analysis.solution.policy, dtype=np.int64)]
+        self._copies = 0
 
     def reset(self, obs: dict, info: dict) -> None:
-        pass
+        self._copies = len(info["cell"])
+
+    def state_key(self) -> np.ndarray:
+        """Nothing beyond the env's state: the choice is a function of (cell, q, frontier)."""
+        return np.zeros((self._copies, 0), dtype=np.int64)
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         q, cell = info["q"], info["cell"]
