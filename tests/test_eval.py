@@ -222,6 +222,14 @@ def test_random_steps_come_first_and_are_the_rollouts_own(shuttle_run) -> None:
     assert invoke("eval", path, "--run", run, "--random-steps", -1).exit_code == 2
 
 
+def test_episodes_that_repeat_each_other_are_counted_once() -> None:
+    assert evaluate(shuttle, episodes=5).distinct_episodes == 1  # one start, exact motion and observations
+    rep = evaluate(shuttle, episodes=12, random_steps=3)
+    # deterministic motion: equal actions from the one start are equal runs
+    moves = {tuple(rep.rollouts.action[:, e]) for e in range(12)}
+    assert rep.distinct_episodes == len(moves) > 1
+
+
 def test_eval_json_schema(shuttle_run) -> None:
     path, run = shuttle_run
     result = invoke("eval", path, "--run", run, "--episodes", 4, "--steps", 30, "--json")
@@ -229,6 +237,7 @@ def test_eval_json_schema(shuttle_run) -> None:
     data = json.loads(result.stdout)
     assert data["passed"] is True and data["episodes"] == 4 and data["steps"] == 30
     assert data["random_steps"] == 0  # the policy acts from the first step unless told otherwise
+    assert data["distinct_episodes"] == 1  # and so every episode of this exact spec is the same run
     m = data["metrics"]
     for key in ("cycles_per_episode", "satisfaction_rate", "violation_free_rate", "mean_return",
                 "discounted_return", "cycle_length", "reward_per_cycle"):
@@ -260,6 +269,7 @@ def test_eval_table_passes(shuttle_run) -> None:
     assert result.exit_code == 0, result.output
     out = result.stdout
     assert "pass" in out and "satisfies the task" in out and "3/3 = 1.000" in out
+    assert "all 3 are one run" in " ".join(out.split())
     assert "soft reward 'm'" in out and "follows the optimal cycle" in out
 
 

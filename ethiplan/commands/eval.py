@@ -123,12 +123,24 @@ def _ratio(x: float) -> str:
     return "-" if math.isnan(x) else f"{x:.3f}"
 
 
+def _repeats(report) -> str:
+    """Where episodes repeat each other (exact motion and observations), how many runs they are."""
+    distinct = report.distinct_episodes
+    if distinct == report.episodes:
+        return ""
+    if distinct == 1:
+        return (f"; all {report.episodes} are one run (exact motion and observations): the rates are that run's, "
+                "and the intervals below count its copies as if they were samples")
+    return (f"; {distinct} distinct runs (exact motion and observations): the intervals below count the repeats "
+            "as if they were samples")
+
+
 def rows(report) -> list[tuple[str, str]]:
     """The table's rows (also the plain text of the report)."""
     s, opt = report.summary, report.reference
     out = [
         ("episodes", f"{report.episodes} x {report.steps} steps from the spec's start, seed {report.seed}, "
-                     f"first {report.random_steps} steps random"),
+                     f"first {report.random_steps} steps random" + _repeats(report)),
         ("cycles / episode", _pm(s.rounds, "{:.2f}") + "  (mean, 95% t interval)"),
         ("satisfies the task", f"{s.satisfied}/{s.episodes} = " + _pm(s.satisfaction)
          + f"  (95% Wilson; a cycle in every {s.window} steps)"),

@@ -99,6 +99,19 @@ class EvalReport:
         return ratio(self.summary.lap_length.value, self.reference.round_length)
 
     @property
+    def distinct_episodes(self) -> int:
+        """Episodes that differ in a cell, an observation or an action: with exact motion and
+        observations and no random steps, every episode from one start is the same run."""
+        ro = self.rollouts
+        if ro is None:
+            return self.episodes
+        runs = set()
+        for e in range(ro.episodes):
+            n = int(ro.length[e])
+            runs.add(ro.cell[:n + 1, e].tobytes() + ro.observed[:n + 1, e].tobytes() + ro.action[:n, e].tobytes())
+        return len(runs)
+
+    @property
     def passed(self) -> bool:
         return self.summary.satisfied == self.episodes and self.summary.violations == 0
 
@@ -131,6 +144,7 @@ class EvalReport:
             "spec": self.spec_path,
             "run": self.run,
             "episodes": self.episodes,
+            "distinct_episodes": self.distinct_episodes,
             "steps": self.steps,
             "seed": self.seed,
             "random_steps": self.random_steps,
