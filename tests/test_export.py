@@ -42,6 +42,12 @@ def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coo
     out = tmp_path / "policy.onnx"
     res = CliRunner().invoke(app, ["export", str(run), "--onnx", str(out)])
     assert res.exit_code == 0, res.output
+    named = CliRunner().invoke(app, ["export", "--run", str(run), "--onnx", str(tmp_path / "named.onnx"),
+                                     "--json", str(tmp_path / "named.json")])
+    assert named.exit_code == 0, named.output
+    named_info = json.loads((tmp_path / "named.json").read_text())
+    assert named_info.pop("onnx") == "named.onnx"
+    assert named_info == {k: v for k, v in json.loads((tmp_path / "policy.json").read_text()).items() if k != "onnx"}
     info = json.loads((tmp_path / "policy.json").read_text())
     net, shape = load_policy(run)
     assert shape.dueling is dueling
@@ -81,3 +87,9 @@ def test_onnx_matches_torch_on_random_histories(tmp_path: Path, aware: bool, coo
 def test_export_errors(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["export", str(tmp_path / "nope"), "--onnx", str(tmp_path / "p.onnx")])
     assert res.exit_code == 2 and "no such run folder" in res.stderr
+    res = CliRunner().invoke(app, ["export", "--run", str(tmp_path / "nope"), "--onnx", str(tmp_path / "p.onnx")])
+    assert res.exit_code == 2 and "no such run folder" in res.stderr
+    res = CliRunner().invoke(app, ["export", "--onnx", str(tmp_path / "p.onnx")])
+    assert res.exit_code == 2 and "which run?" in res.stderr
+    res = CliRunner().invoke(app, ["export", "a", "--run", "b", "--onnx", str(tmp_path / "p.onnx")])
+    assert res.exit_code == 2 and "two run folders" in res.stderr
