@@ -515,6 +515,21 @@ def test_explore_clean_after_keeps_the_bonus_until_its_share_of_the_budget_has_p
     assert {w for s, w in asked if s < 200} == {False} and {w for s, w in asked if s >= 200} == {True}
 
 
+def test_without_a_bonus_the_replay_keeps_no_bonus_free_rewards() -> None:
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    opts = {"num_envs": 4, "device": "cpu", "seed": 4, "explore_until_clean": True}
+    assert Trainer(spec, resolve(spec.training, None, {**opts, "explore_bonus": 0.1})).replay.without_bonus is not None
+    t = Trainer(spec, resolve(spec.training, None, {**opts, "explore_bonus": 0.0, "learning_starts": 40,
+                                                   "explore_clean_after": 0.0}))
+    assert t.replay.without_bonus is None and "without_bonus" not in t.replay.fields
+    t.found_clean_policy = True
+    while t.env_steps < 100:
+        t.step()  # updates past the drop sample the replayed rewards, which have no bonus to drop
+    assert t.updates > 0
+
+
 def test_without_the_bonus_the_teachers_shaping_stays_in_the_replayed_reward() -> None:
     from ethiplan.agent.train import Trainer
 

@@ -181,6 +181,8 @@ class Trainer:
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate,
                                     fused=self.device.type in ("cpu", "cuda"))
         features = (self.shape.obs_features,) if source.obs_features else ()
+        # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
+        beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.replay = Replay(config.replay_size, config.num_envs, config.obs_history, config.label_history,
                              source.num_actions, obs_shape=features,
                              obs_dtype=np.float32 if features else small_int(
@@ -188,11 +190,10 @@ class Trainer:
                              label_dtype=small_int(1 << source.num_label_bits),
                              z_dtype=small_int(source.automaton_states * nF),
                              trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0,
-                             bonus_apart=config.explore_until_clean, priorities=config.prioritized_replay > 0)
+                             bonus_apart=config.explore_until_clean and beta > 0,
+                             priorities=config.prioritized_replay > 0)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
                               features=source.obs_features, moves=moves, num_actions=source.num_actions)
-        # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
-        beta = float(config.explore_bonus) * abs(source.accept_reward)
         self.visits = VisitCounts(beta) if beta > 0 else None
         # The temperature is a fraction of the acceptance reward too: the Q-values scale with it.
         self.temperature = float(config.explore_temperature) * abs(source.accept_reward)
@@ -516,7 +517,7 @@ class Trainer:
         # less often, such as a label window made by stepping off a goal and back) would bias the
         # values of routes that are equal for the task. Waiting for a share of the budget too leaves
         # the runs solved before then as they were, and the bonus to the runs it is still leading on.
-        drop_bonus = (cfg.explore_until_clean and self.found_clean_policy
+        drop_bonus = (self.replay.without_bonus is not None and self.found_clean_policy
                       and self.env_steps >= cfg.explore_clean_after * cfg.budget_steps)
         alpha = float(cfg.prioritized_replay)
         # Importance weights from beta 0.4 to 1 over the budget (Schaul et al. 2016): full correction
