@@ -28,6 +28,20 @@ def test_same_seed_same_specs_other_seed_other_specs() -> None:
     check(a + c)
 
 
+def test_exact_observations_give_the_same_specs_seen_exactly() -> None:
+    noisy, exact = generate(4, 3, max_size=9), generate(4, 3, max_size=9, observation=1.0)
+    check(exact)
+    for n, e in zip(noisy, exact):
+        assert e.name == n.name.replace("suite4-", "suite4e-") and e.kind == n.kind + ", exact observations"
+        assert parse_spec(e.text, "e.eth").observation.accuracy == 1.0
+        assert parse_spec(n.text, "n.eth").observation.accuracy == 0.9
+        # but for the name, the kind and the observation line, the same spec
+        strip = lambda s: [line for line in s.text.splitlines()[2:] if not line.startswith("observation")]
+        assert strip(e) == strip(n)
+    with pytest.raises(ValueError, match="observation"):
+        generate(4, 1, observation=0.0)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_whole_suite_is_usable_and_covers_the_kinds(seed) -> None:
