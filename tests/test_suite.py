@@ -70,6 +70,8 @@ def test_the_report_counts_a_run_solved_only_within_its_size_goal(tmp_path) -> N
     records = [record(0, 40_000, 20.0, 1.0, 0), record(1, 280_000, 130.0, 1.0, 0), record(2, None, None, 0.97, 3)]
     text = report(records)
     assert "**1/3 runs solved within their goal**" in text  # seed 1 solved, but after the 2 minutes of a small map
+    assert "- solved runs (within the budget): median 160,000 env steps, 75 s" in text  # seeds 0 and 1
+    assert "- runs within their goal: median 40,000 env steps, 20 s" in text  # seed 0 alone
     assert "saved policy kept what training reached" in text and ": 2/3" in text  # seed 2 kept 97% but broke norms
     assert "saved policy: 3 of 100 episodes broke a hard norm;" not in text and "(episodes 1, 2)" not in text
     assert f"| {small.name} | 0 | {small.kind} | yes | 40,000 | 20 |" in text

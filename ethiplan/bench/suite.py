@@ -394,11 +394,11 @@ def report(records: list[dict], *, title: str = "") -> str:
     good = sum(x[6] is not None and x[6] >= 0.95 and x[7] == 0 for x in rows)
     lines.append(f"- saved policy satisfies the task in >= 95% of 100 episodes with 0 violations (optimal cycle or "
                  f"not): {good}/{n_all}")
-    solved_steps = [x[4] for x in rows if x[3]]
-    solved_secs = [x[5] for x in rows if x[3]]
-    if solved_steps:
-        lines.append(f"- solved runs: median {statistics.median(solved_steps):,.0f} env steps, "
-                     f"{statistics.median(solved_secs):.0f} s")
+    for label, chosen in (("solved runs (within the budget)", [x for x in rows if x[4] is not None]),
+                          ("runs within their goal", [x for x in rows if x[3]])):
+        if chosen:
+            lines.append(f"- {label}: median {statistics.median(x[4] for x in chosen):,.0f} env steps, "
+                         f"{statistics.median(x[5] for x in chosen):.0f} s")
     lines += ["", "By kind of spec (a spec counts under each of its features):", "",
               "| feature | solved within goal |", "|---|---:|"]
     for tag in sorted(kinds):
