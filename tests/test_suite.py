@@ -109,6 +109,37 @@ def test_two_sweeps_side_by_side_count_only_the_runs_both_have() -> None:
     assert "| **new** (runs in both) | | solved 1/1; satisfies >= 95%: 1/1 | |" in text
 
 
+def test_a_report_over_several_results_files_counts_each_runs_last_record(tmp_path, capsys) -> None:
+    import json
+
+    from ethiplan.bench.suite import main, write
+
+    (small,) = generate(3, 1, max_size=8)
+    path = write([small], tmp_path)[0]
+
+    def record(seed: int, steps: int | None) -> dict:
+        train = {"status": "solved" if steps else "budget", "env_steps": steps or 1_000_000, "solved": bool(steps),
+                 "solved_at_steps": steps, "solved_at_seconds": 30.0 if steps else None,
+                 "best_evaluation": {"success_rate": 1.0 if steps else 0.1, "satisfaction_rate": 1.0}}
+        return {"id": f"{small.name}/default/seed-{seed}", "spec": str(path), "spec_name": small.name, "seed": seed,
+                "status": "finished", "train": train,
+                "eval": {"metrics": {"satisfaction_rate": {"value": 1.0}, "violations": 0}}}
+
+    lanes = [tmp_path / "a" / "results.jsonl", tmp_path / "b" / "results.jsonl"]
+    for lane, records in zip(lanes, ([record(1, None), record(2, 50_000)], [record(1, 60_000)])):
+        lane.parent.mkdir()
+        lane.write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert main(["--report", *map(str, lanes)]) == 0
+    text = capsys.readouterr().out
+    assert "**2/2 runs solved within their goal**" in text  # seed 1's rerun in lane b replaces its failure in a
+    assert f"| {small.name} | 1 | {small.kind} | yes | 60,000 |" in text
+    assert main(["--report", str(lanes[0]), "--against", str(lanes[1])]) == 0
+    assert "**a**" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as stop:
+        main(["--report", str(lanes[0]), str(tmp_path / "c" / "results.jsonl")])
+    assert stop.value.code == 2 and "no such results file" in capsys.readouterr().err
+
+
 def test_a_draw_whose_rewards_pay_for_breaking_a_hard_norm_is_not_kept() -> None:
     """Suite seed 5's first draw that meets the task's rounds (a 13 x 17 map, gamma 0.95, penalties on the
     long lawful route): one round and then the prohibited cell is worth more than the patrol, so a learner

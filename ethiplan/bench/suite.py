@@ -458,6 +458,11 @@ def _tags(kind: str) -> list[str]:
     return tags
 
 
+def _name(paths: list[Path]) -> str:
+    """A column title for a set of sweeps: the folder of each ``results.jsonl``, else the file's stem."""
+    return " + ".join(p.parent.name if p.name == "results.jsonl" else p.stem for p in paths)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ethiplan.bench.suite", description=__doc__.split("\n\n")[0])
     parser.add_argument("--seed", type=int, default=0, help="the suite seed")
@@ -466,18 +471,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/suite"), help="where the .eth files go")
     parser.add_argument("--exact-observations", action="store_true",
                         help="the same specs with exact observations (observation 1; named suite<seed>e-NN)")
-    parser.add_argument("--report", type=Path, metavar="RESULTS",
-                        help="instead: the Markdown table of a sweep's results.jsonl over suite specs")
-    parser.add_argument("--against", type=Path, metavar="RESULTS",
-                        help="with --report: a second sweep of the same specs and seeds, side by side")
+    parser.add_argument("--report", type=Path, nargs="+", metavar="RESULTS",
+                        help="instead: the Markdown table of sweeps' results.jsonl over suite specs (several "
+                             "files are read in order as one: a run's last record counts)")
+    parser.add_argument("--against", type=Path, nargs="+", metavar="RESULTS",
+                        help="with --report: a second set of sweeps of the same specs and seeds, side by side")
     args = parser.parse_args(argv)
     if args.report is not None:
-        from ethiplan.sweep.records import latest, read_records
+        from ethiplan.sweep.plan import SweepError
+        from ethiplan.sweep.records import latest_of
 
-        first = list(latest(read_records(args.report)).values())
-        if args.against is not None:
-            second = list(latest(read_records(args.against)).values())
-            print(compare(first, second, (str(args.report.parent.name), str(args.against.parent.name))))
+        try:
+            first, second = latest_of(args.report), latest_of(args.against) if args.against else None
+        except (FileNotFoundError, SweepError) as e:
+            parser.error(str(e))
+        if second is not None:
+            print(compare(first, second, (_name(args.report), _name(args.against))))
         else:
             print(report(first))
         return 0

@@ -173,11 +173,17 @@ if __name__ == "__main__":
     import argparse
     import sys
 
-    from ethiplan.sweep.records import latest, read_records
+    from ethiplan.sweep.plan import SweepError
+    from ethiplan.sweep.records import latest_of
 
     parser = argparse.ArgumentParser(prog="python -m ethiplan.bench.train",
                                      description="The table of an `ethiplan sweep` over shipped specs.")
-    parser.add_argument("results", type=Path, help="the sweep's results.jsonl")
+    parser.add_argument("results", type=Path, nargs="+",
+                        help="the sweep's results.jsonl (several: read in order as one, a run's last record counts)")
     args = parser.parse_args()
-    print(sweep_table(list(latest(read_records(args.results)).values())))
+    try:
+        records = latest_of(args.results)
+    except (FileNotFoundError, SweepError) as e:
+        parser.error(str(e))
+    print(sweep_table(records))
     sys.exit(0)

@@ -80,3 +80,15 @@ def latest(records: list[dict]) -> dict[str, dict]:
     for record in records:
         out[record["id"]] = record  # a dict keeps a key where it first appeared
     return out
+
+
+def latest_of(paths: list[str | Path]) -> list[dict]:
+    """The last record of each run over the files ``paths``, read in order as one (lanes or reruns of a sweep).
+
+    Raises:
+        FileNotFoundError: a path is not a file.
+    """
+    for path in paths:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no such results file: {path} (a sweep writes DIR/results.jsonl)")
+    return list(latest([r for path in paths for r in read_records(path)]).values())
