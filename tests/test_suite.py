@@ -135,6 +135,8 @@ def test_a_report_over_several_results_files_counts_each_runs_last_record(tmp_pa
     assert f"| {small.name} | 1 | {small.kind} | yes | 60,000 |" in text
     assert main(["--report", str(lanes[0]), "--against", str(lanes[1])]) == 0
     assert "**a**" in capsys.readouterr().out
+    assert main(["--report", *map(str, lanes), "--specs", "other-*"]) == 0
+    assert "**0/0 runs" in capsys.readouterr().out
     with pytest.raises(SystemExit) as stop:
         main(["--report", str(lanes[0]), str(tmp_path / "c" / "results.jsonl")])
     assert stop.value.code == 2 and "no such results file" in capsys.readouterr().err

@@ -476,6 +476,9 @@ def main(argv: list[str] | None = None) -> int:
                              "files are read in order as one: a run's last record counts)")
     parser.add_argument("--against", type=Path, nargs="+", metavar="RESULTS",
                         help="with --report: a second set of sweeps of the same specs and seeds, side by side")
+    parser.add_argument("--specs", nargs="+", metavar="PATTERN",
+                        help="with --report: only the runs of specs whose name matches a pattern (fnmatch: "
+                             "'suite0-*' leaves out suite0e-NN)")
     args = parser.parse_args(argv)
     if args.report is not None:
         from ethiplan.sweep.plan import SweepError
@@ -485,6 +488,14 @@ def main(argv: list[str] | None = None) -> int:
             first, second = latest_of(args.report), latest_of(args.against) if args.against else None
         except (FileNotFoundError, SweepError) as e:
             parser.error(str(e))
+        if args.specs:
+            from fnmatch import fnmatchcase
+
+            def wanted(r: dict) -> bool:
+                return any(fnmatchcase(r.get("spec_name", ""), pattern) for pattern in args.specs)
+
+            first = [r for r in first if wanted(r)]
+            second = None if second is None else [r for r in second if wanted(r)]
         if second is not None:
             print(compare(first, second, (_name(args.report), _name(args.against))))
         else:
