@@ -486,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
 
         try:
             first, second = latest_of(args.report), latest_of(args.against) if args.against else None
-        except (FileNotFoundError, SweepError) as e:
+        except SweepError as e:
             parser.error(str(e))
         if args.specs:
             from fnmatch import fnmatchcase

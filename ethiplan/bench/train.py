@@ -183,7 +183,7 @@ if __name__ == "__main__":
     args = parser.parse_args()
     try:
         records = latest_of(args.results)
-    except (FileNotFoundError, SweepError) as e:
+    except SweepError as e:
         parser.error(str(e))
     print(sweep_table(records))
     sys.exit(0)

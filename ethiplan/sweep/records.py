@@ -86,9 +86,11 @@ def latest_of(paths: list[str | Path]) -> list[dict]:
     """The last record of each run over the files ``paths``, read in order as one (lanes or reruns of a sweep).
 
     Raises:
-        FileNotFoundError: a path is not a file.
+        SweepError: a path is not a file, or one of the files is not a sweep's records (:func:`read_records`).
     """
+    from ethiplan.sweep.plan import SweepError
+
     for path in paths:
         if not Path(path).is_file():
-            raise FileNotFoundError(f"no such results file: {path} (a sweep writes DIR/results.jsonl)")
+            raise SweepError(f"no such results file: {path} (a sweep writes DIR/results.jsonl)")
     return list(latest([r for path in paths for r in read_records(path)]).values())
