@@ -544,3 +544,73 @@ def test_without_the_bonus_the_teachers_shaping_stays_in_the_replayed_reward() -
     assert (np.abs(shaping) > 1e-6).any()  # the shaping is kept apart from the task reward
     bonus = t.replay.reward[:written] - t.replay.without_bonus[:written]
     assert (bonus > 0).all()  # and every step's bonus apart from both
+
+
+def test_the_teachers_actions_earn_the_exact_optimum_from_the_start() -> None:
+    # The actions the margin loss teaches, played from the spec's start on the product env, earn the
+    # optimal discounted value that the model check reports.
+    from ethiplan.agent.teacher import Teacher
+    from ethiplan.envs.batched import BatchedProductEnv
+    from ethiplan.verify.analysis import analyse
+
+    spec = guarded()
+    product = compile_spec(spec).product
+    gamma = 0.9
+    teacher = Teacher(spec, product, gamma)
+    env = BatchedProductEnv(spec, num_envs=1, seed=1, random_start=False, steps=400, product=product)
+    _, info = env.reset()
+    total, discount = 0.0, 1.0
+    for _step in range(300):
+        a = teacher.actions(info["q"] * product.num_frontiers + info["frontier"], info["cell"])
+        assert a[0] >= 0 and info["action_mask"][0, a[0]]
+        _, reward, terminated, truncated, info = env.step(a)
+        assert not (terminated | truncated).any()
+        total += discount * float(reward[0])
+        discount *= gamma
+    assert total == pytest.approx(analyse(spec, product.ldgba, gamma=gamma, product=product).optimal.value, abs=1e-6)
+    assert (teacher.actions(np.flatnonzero(product.trap_z), np.zeros(int(product.trap_z.sum()), dtype=int)) == -1).all()
+
+
+def test_the_margin_loss_is_the_dqfd_hinge_over_the_valid_actions() -> None:
+    from types import SimpleNamespace
+
+    import torch
+
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    t = Trainer(spec, resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "teacher_margin": 0.25}))
+    q = torch.tensor([[1.0, 0.5, 0.9, 3.0], [0.2, 1.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0]])
+    mask = np.array([[True, True, True, False], [True, True, True, True], [True, True, True, True]])
+    loss = t._margin_loss(q, SimpleNamespace(expert=np.array([1, 1, -1]), mask=mask))
+    # Row 0: max(1 + m, 0.5, 0.9 + m) - 0.5 (action 3 is masked); row 1: a* leads by more than m;
+    # row 2 names no action.
+    assert float(loss) == pytest.approx((1.25 - 0.5 + 0.0) / 2)
+    assert float(t._margin_loss(q, SimpleNamespace(expert=np.array([-1, -1, -1]), mask=mask))) == 0.0
+
+
+def test_the_margin_loss_teaches_the_greedy_policy_the_optimums_actions() -> None:
+    import torch
+
+    from ethiplan.agent.network import greedy
+    from ethiplan.agent.train import Trainer
+
+    spec = guarded()
+    cfg = resolve(spec.training, None, {"num_envs": 4, "device": "cpu", "seed": 3, "teacher_margin": 0.5,
+                                        "learning_starts": 200, "replay_size": 20_000})
+    t = Trainer(spec, cfg)
+
+    def agreement() -> float:
+        b = t.replay.sample(512, np.random.default_rng(0), cfg.n_step, cfg.gamma, t.trap_value)
+        with torch.no_grad():
+            a = greedy(t.q_values(t.net, b.obs, b.labels, b.z), torch.from_numpy(b.mask)).numpy()
+        named = b.expert >= 0
+        assert named.mean() > 0.9
+        return float((a[named] == b.expert[named]).mean())
+
+    while t.env_steps < 200:
+        t.step()
+    before = agreement()
+    while t.env_steps < 3000:
+        t.step()
+    assert before < 0.6 and agreement() >= 0.9

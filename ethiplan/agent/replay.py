@@ -33,6 +33,9 @@ within the row. A new step gets the largest priority
 given so far, and :meth:`Replay.set_priorities` replaces the sampled steps'
 priorities after the update. The batch carries the steps' slots and their
 importance weights ``(N P(i))^-beta``, divided by the batch's largest.
+
+With ``experts`` it keeps, for each step, a teacher's action in the state the
+step started from (``Batch.expert``; -1 where the teacher names none).
 """
 
 from __future__ import annotations
@@ -66,6 +69,8 @@ class Batch:
     """the sampled steps' ring rows and columns (:meth:`Replay.set_priorities`); prioritized samples only"""
     weights: np.ndarray | None = None
     """the importance weights of a prioritized sample (the largest is 1)"""
+    expert: np.ndarray | None = None
+    """a teacher's action at the sampled steps' states (-1: none); ``experts`` only"""
 
 
 def small_int(n: int) -> type:
@@ -94,7 +99,7 @@ class Replay:
     def __init__(self, capacity: int, num_envs: int, p: int, k: int, num_actions: int, *,
                  obs_shape: tuple[int, ...] = (), obs_dtype=np.int16, label_dtype=np.int16, z_dtype=np.int16,
                  trap_flags: bool = False, returns: bool = False, bonus_apart: bool = False,
-                 priorities: bool = False) -> None:
+                 priorities: bool = False, experts: bool = False) -> None:
         self.num_envs = num_envs
         self.T = T = max(1, capacity // num_envs)
         N = num_envs
@@ -128,6 +133,10 @@ class Replay:
             self.row_priority = np.zeros(T, dtype=np.float64)  # each row's sum over the copies
             self.fields += ("priority",)
         self.max_priority = 1.0
+        self.expert = None
+        if experts:
+            self.expert = np.full((T, N), -1, dtype=np.int16)
+            self.fields += ("expert",)
         self.written = 0
 
     @property
@@ -136,17 +145,20 @@ class Replay:
         return min(self.written, self.T) * self.num_envs
 
     def add(self, obs, labels, z, action, reward, terminated, ended, next_obs, next_labels, next_z, next_mask,
-            trapped=None, task_reward=None, mask=None, without_bonus=None) -> None:
+            trapped=None, task_reward=None, mask=None, without_bonus=None, expert=None) -> None:
         """Store one step of every copy (arrays with first axis N); ``trapped`` with ``trap_flags`` only,
         ``task_reward`` (the reward without any exploration bonus) with ``returns`` only; ``mask`` the
         valid actions at the step's start (every action when not given); ``without_bonus`` (``reward``
-        less its exploration bonus; ``reward`` when not given) with ``bonus_apart`` only."""
+        less its exploration bonus; ``reward`` when not given) with ``bonus_apart`` only; ``expert`` (a
+        teacher's actions, -1 for none) with ``experts`` only."""
         i = self.written % self.T
         if self.without_bonus is not None:
             self.without_bonus[i] = reward if without_bonus is None else without_bonus
         if self.earned is not None:
             self.task_reward[i] = reward if task_reward is None else task_reward
             self.earned[i] = -np.inf
+        if self.expert is not None:
+            self.expert[i] = -1 if expert is None else expert
         if trapped is not None:
             assert self.trapped is not self.terminated, "replay: trap flags given to a ring without them"
             self.trapped[i] = trapped
@@ -250,6 +262,7 @@ class Replay:
             earned=None if self.earned is None else self.earned[first, e],
             slots=None if weights is None else (first, e),
             weights=weights,
+            expert=None if self.expert is None else self.expert[first, e].astype(np.int64),
         )
 
     def _by_priority(self, batch: int, rng: np.random.Generator, lo: int, hi: int,
@@ -293,6 +306,8 @@ class Replay:
                 continue
             if name == "mask" and name not in state:
                 continue  # an older checkpoint: rebuilt below from the steps before
+            if name == "expert" and name not in state:
+                continue  # a checkpoint of a run without a teacher's actions: its held steps have none (-1)
             if name == "priority" and name not in state:
                 # A checkpoint of a run without priorities: its held steps start alike.
                 self.priority[:min(int(state["written"]), self.T)] = 1.0

@@ -191,7 +191,7 @@ class Trainer:
                              z_dtype=small_int(source.automaton_states * nF),
                              trap_flags=not source.trap_ends_only, returns=config.self_imitation > 0,
                              bonus_apart=config.explore_until_clean and beta > 0,
-                             priorities=config.prioritized_replay > 0)
+                             priorities=config.prioritized_replay > 0, experts=config.teacher_margin > 0)
         self.hist = Histories(config.num_envs, config.obs_history, config.label_history, source.num_cells,
                               features=source.obs_features, moves=moves, num_actions=source.num_actions)
         self.visits = VisitCounts(beta) if beta > 0 else None
@@ -207,7 +207,7 @@ class Trainer:
 
             self.prefixes = PrefixStarts(self.product, config.label_history) or None
         self.teacher = None
-        if config.teacher:
+        if config.teacher or config.teacher_margin > 0:
             if self.product is None:
                 raise SourceError("teacher: a wrapped Gymnasium env has no exact optimum to teach from")
             from ethiplan.agent.teacher import Teacher
@@ -396,12 +396,13 @@ class Trainer:
         replayed = without_bonus = reward
         if self.visits is not None:
             replayed = reward + self.visits.bonus(self.hist.observations(next_obs[:, -1]), next_labels)
-        if self.teacher is not None:
+        if cfg.teacher:
             shaping = self.teacher.shaping(self.z, self.cell, next_z, end["cell"])
             replayed, without_bonus = replayed + shaping, reward + shaping
+        expert = self.teacher.actions(self.z, self.cell) if self.replay.expert is not None else None
         self.replay.add(self.hist.obs, self.hist.labels, self.z, action, replayed, terminated, ended,
                         next_obs, next_labels, next_z, next_mask, trapped=trapped, task_reward=reward,
-                        mask=self.mask, without_bonus=without_bonus)
+                        mask=self.mask, without_bonus=without_bonus, expert=expert)
         if self.replay.earned is not None and ended.any():
             self._close_episodes(ended, terminated, trapped)
         self.env_steps += cfg.num_envs
@@ -552,6 +553,8 @@ class Trainer:
             zero = torch.zeros_like(gap)
             sil = td_loss(gap, zero)
             loss = loss + float(cfg.self_imitation) * sil
+        if b.expert is not None:
+            loss = loss + self._margin_loss(q_all, b)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
@@ -569,6 +572,24 @@ class Trainer:
         self.last_loss, self.last_q = value, float(q.detach().mean())
         self.loss_ema = value if math.isnan(self.loss_ema) else 0.99 * self.loss_ema + 0.01 * value
         return value
+
+    def _margin_loss(self, q_all: torch.Tensor, b: Batch) -> torch.Tensor:
+        """DQfD's large-margin loss toward the teacher's actions (``teacher_margin``; :mod:`ethiplan.agent.teacher`).
+
+        ``max_a [Q(h, a) + m [a != a*]] - Q(h, a*)`` over the valid actions, averaged over the batch's
+        steps where the teacher names an action; ``m`` is ``teacher_margin`` times the acceptance reward,
+        so it means the same at any reward scale. It is 0 once ``a*`` leads every other action by ``m``.
+        """
+        expert = torch.from_numpy(b.expert).to(self.device)
+        named = expert >= 0
+        if not bool(named.any()):
+            return q_all.new_zeros(())
+        a_star = expert.clamp(min=0).unsqueeze(1)
+        margin = float(self.cfg.teacher_margin) * abs(self.source.accept_reward)
+        lifted = (q_all + margin).scatter(1, a_star, q_all.gather(1, a_star))
+        upper = masked(lifted, torch.from_numpy(b.mask).to(self.device)).max(dim=1).values
+        gap = upper - q_all.gather(1, a_star).squeeze(1)
+        return (gap * named).sum() / named.sum()
 
     # -- time ---------------------------------------------------------------
 

@@ -200,6 +200,10 @@ class TrainingOptions:
         False, "privileged teacher: the replayed reward adds gamma V(s') - V(s), V the exact optimal value of the "
                "fully observable product state (docs/training.md; a diagnostic, not the paper's agent)", scope="run",
         flag="--teacher", flag_value=True)
+    teacher_margin: float = option(
+        0.0, "privileged teacher: each update adds DQfD's large-margin loss max_a [Q(h, a) + m [a != a*]] - Q(h, a*), "
+             "a* the exact optimum's action in the fully observable product state, m this fraction of the acceptance "
+             "reward (docs/training.md; a diagnostic, not the paper's agent; 0: none)", low=0.0, scope="run")
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -40,10 +40,13 @@ class OptimalPolicy:
         """Nothing beyond the env's state: the choice is a function of (cell, q, frontier)."""
         return np.zeros((self._copies, 0), dtype=np.int64)
 
+    def choices(self, q: np.ndarray, frontier: np.ndarray, cell: np.ndarray) -> np.ndarray:
+        """The optimum's action in each product state (``STOP`` where it plays none: the trap)."""
+        block = q * self.num_frontiers + frontier if self.frontier else q
+        return self.table[block * self.num_cells + cell]
+
     def act(self, obs: dict, info: dict) -> np.ndarray:
-        q, cell = info["q"], info["cell"]
-        block = q * self.num_frontiers + info["frontier"] if self.frontier else q
-        a = self.table[block * self.num_cells + cell]
+        a = self.choices(info["q"], info["frontier"], info["cell"])
         stop = a == STOP
         if stop.any():
             a = np.where(stop, np.argmax(info["action_mask"], axis=1), a)
