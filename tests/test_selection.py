@@ -265,6 +265,22 @@ def test_the_early_stop_waits_for_a_criterion_met_by_a_policy_that_passes_the_au
     assert trainer.audits == 3 and trainer.stop_ready
 
 
+def test_a_criterion_met_with_a_violation_in_the_evaluation_does_not_stop_the_run(tmp_path: Path,
+                                                                                  monkeypatch) -> None:
+    # 95% of the episodes follow the optimal cycle, but one broke a hard norm: the run is solved there
+    # (the criterion), yet that policy is not clean, so it is not audited and the run trains on until
+    # the next, clean, evaluation passes the audit.
+    calls: list[dict] = []
+    violating = {"success_rate": 0.95, "satisfaction_rate": 0.95, "violation_free_rate": 0.95}
+    run = scripted_run(tmp_path, monkeypatch, [(violating,), (SHORT, SHORT)], calls, max_env_steps=3000,
+                       eval_confirm=0, eval_audit=30, steps=300)
+    assert [c["episodes"] for c in calls] == [None, None, 30]
+    assert run.result.status == "solved" and run.result.env_steps == calls[1]["env_steps"]
+    assert run.result.solved_at_steps == calls[0]["env_steps"]
+    best = policy_selection(tmp_path / "run")
+    assert best["env_steps"] == calls[1]["env_steps"] and best["audit"]["violations"] == 0
+
+
 def test_without_a_clean_candidate_nothing_is_audited(tmp_path: Path, monkeypatch) -> None:
     calls: list[dict] = []
     unclean = [({"success_rate": 0.5, "satisfaction_rate": 0.9, "violation_free_rate": 1.0},)] * 3

@@ -258,8 +258,13 @@ class EvalCallback(PeriodicEvaluation):
             key, audit = self.audit(trainer, key, net=net)
             confirmations.append({**audit, "audit": True})
             trainer.audits += 1
+        # With the audit, only a clean audit stops the run: an evaluation that meets the criterion
+        # with a key outside the clean tier (a violation in its own episodes) is never audited, and
+        # stopping there would save another policy than the one that met it.
+        audited = self.cfg.eval_audit > 0 and self.cfg.early_stop
+        passed = audit is not None and is_clean(key) if audited else True
         row = self.record(trainer, seed, rates, key, cycle, met=met, confirmations=confirmations, net=net,
-                          stop=met and (audit is None or is_clean(key)))
+                          stop=met and passed)
         if row["best"] and is_clean(key) and self.cfg.eval_audit > 0:
             candidate = {"key": [float(x) for x in key], "row": trainer.best_row, "net": trainer.best_state}
             if audit is not None:
