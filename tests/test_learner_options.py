@@ -587,6 +587,8 @@ def test_the_margin_loss_is_the_dqfd_hinge_over_the_valid_actions() -> None:
     # row 2 names no action.
     assert float(loss) == pytest.approx((1.25 - 0.5 + 0.0) / 2)
     assert float(t._margin_loss(q, SimpleNamespace(expert=np.array([-1, -1, -1]), mask=mask))) == 0.0
+    # An action the mask forbids (a shield's) is taught nothing.
+    assert float(t._margin_loss(q, SimpleNamespace(expert=np.array([3, -1, -1]), mask=mask))) == 0.0
 
 
 def test_the_margin_loss_teaches_the_greedy_policy_the_optimums_actions() -> None:

@@ -26,8 +26,9 @@ The teacher reads the hidden state, which the agent never sees (its inputs stay
 the observation and label histories), and it is not the paper's method: it is
 an upper reference for the learner, and a diagnostic of whether a failure lies
 in reaching the rewards (the shaping fixes that) or in representing the policy
-from histories (the margin loss tells: it is told the optimum's actions). Only the replay sees it: ``metrics.csv`` and
-every evaluation report the task's rewards alone.
+from histories (the margin loss tells: it is told the optimum's actions). Only
+training sees it (the replay and the update): ``metrics.csv`` and every
+evaluation report the task's rewards alone.
 """
 
 from __future__ import annotations

@@ -581,13 +581,15 @@ class Trainer:
         so it means the same at any reward scale. It is 0 once ``a*`` leads every other action by ``m``.
         """
         expert = torch.from_numpy(b.expert).to(self.device)
-        named = expert >= 0
+        valid = torch.from_numpy(b.mask).to(self.device)
+        a_star = expert.clamp(min=0).unsqueeze(1)
+        # A shield may forbid the optimum's action: no margin is taught where it is not valid.
+        named = (expert >= 0) & valid.gather(1, a_star).squeeze(1)
         if not bool(named.any()):
             return q_all.new_zeros(())
-        a_star = expert.clamp(min=0).unsqueeze(1)
         margin = float(self.cfg.teacher_margin) * abs(self.source.accept_reward)
         lifted = (q_all + margin).scatter(1, a_star, q_all.gather(1, a_star))
-        upper = masked(lifted, torch.from_numpy(b.mask).to(self.device)).max(dim=1).values
+        upper = masked(lifted, valid).max(dim=1).values
         gap = upper - q_all.gather(1, a_star).squeeze(1)
         return (gap * named).sum() / named.sum()
 
