@@ -588,9 +588,9 @@ class Trainer:
         if not bool(named.any()):
             return q_all.new_zeros(())
         margin = float(self.cfg.teacher_margin) * abs(self.source.accept_reward)
-        lifted = (q_all + margin).scatter(1, a_star, q_all.gather(1, a_star))
-        upper = masked(lifted, valid).max(dim=1).values
-        gap = upper - q_all.gather(1, a_star).squeeze(1)
+        q_star = q_all.gather(1, a_star)
+        upper = masked((q_all + margin).scatter(1, a_star, q_star), valid).max(dim=1).values
+        gap = upper - q_star.squeeze(1)
         return (gap * named).sum() / named.sum()
 
     # -- time ---------------------------------------------------------------
