@@ -299,13 +299,13 @@ def test_double_dqn_targets_hand_computed() -> None:
 
     spec = corridor()
     cfg = resolve(spec.training, None, {"num_envs": 2, "device": "cpu"})
-    
     t = Trainer(spec, cfg)
     eval_q = torch.tensor([[1.0, 5.0, 3.0], [2.0, 0.0, 9.0]])
     target_q = torch.tensor([[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]])
-    t.q_values = lambda net, obs, labels, z: eval_q if net is t.net else target_q
-    b = Batch(obs=None, labels=None, z=None, action=np.array([0, 1]), ret=np.array([1.0, 0.5]),
-              discount=np.array([0.9, 0.0]), next_obs=None, next_labels=None, next_z=None,
+    t._q = lambda net, obs, labels, z: eval_q if net is t.net else target_q
+    rows = np.zeros((2, 1), dtype=np.int64)  # the networks are replaced: any windows will do
+    b = Batch(obs=rows, labels=rows, z=rows[:, 0], action=np.array([0, 1]), ret=np.array([1.0, 0.5]),
+              discount=np.array([0.9, 0.0]), next_obs=rows, next_labels=rows, next_z=rows[:, 0],
               next_mask=np.array([[True, True, True], [True, True, False]]))
     _, y = t.targets(b)
     # Double DQN: Q_e picks (1; 0 since action 2 is masked), Q_t values them (20; 40)

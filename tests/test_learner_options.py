@@ -572,8 +572,6 @@ def test_the_teachers_actions_earn_the_exact_optimum_from_the_start() -> None:
 
 
 def test_the_margin_loss_is_the_dqfd_hinge_over_the_valid_actions() -> None:
-    from types import SimpleNamespace
-
     import torch
 
     from ethiplan.agent.train import Trainer
@@ -582,13 +580,14 @@ def test_the_margin_loss_is_the_dqfd_hinge_over_the_valid_actions() -> None:
     t = Trainer(spec, resolve(spec.training, None, {"num_envs": 2, "device": "cpu", "teacher_margin": 0.25}))
     q = torch.tensor([[1.0, 0.5, 0.9, 3.0], [0.2, 1.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0]])
     mask = np.array([[True, True, True, False], [True, True, True, True], [True, True, True, True]])
-    loss = t._margin_loss(q, SimpleNamespace(expert=np.array([1, 1, -1]), mask=mask))
+    mask = torch.from_numpy(mask)
+    loss = t._margin_loss(q, torch.tensor([1, 1, -1]), mask)
     # Row 0: max(1 + m, 0.5, 0.9 + m) - 0.5 (action 3 is masked); row 1: a* leads by more than m;
     # row 2 names no action.
     assert float(loss) == pytest.approx((1.25 - 0.5 + 0.0) / 2)
-    assert float(t._margin_loss(q, SimpleNamespace(expert=np.array([-1, -1, -1]), mask=mask))) == 0.0
+    assert float(t._margin_loss(q, torch.tensor([-1, -1, -1]), mask)) == 0.0
     # An action the mask forbids (a shield's) is taught nothing.
-    assert float(t._margin_loss(q, SimpleNamespace(expert=np.array([3, -1, -1]), mask=mask))) == 0.0
+    assert float(t._margin_loss(q, torch.tensor([3, -1, -1]), mask)) == 0.0
 
 
 def test_the_margin_loss_teaches_the_greedy_policy_the_optimums_actions() -> None:

@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from ethiplan.spec.options import TrainingOptions
+from ethiplan.agent.compiled import UpdateCompiler
 from ethiplan.agent.explore import RepeatedMoves, VisitCounts, boltzmann_scores
 from ethiplan.agent.history import Histories, move_slots
 from ethiplan.agent.memory import with_label_history
@@ -180,6 +181,7 @@ class Trainer:
         # fused: one kernel for all parameters instead of a Python loop over them.
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate,
                                     fused=self.device.type in ("cpu", "cuda"))
+        self.compiler = UpdateCompiler(self._loss, self._apply_gradients, bool(config.torch_compile))
         features = (self.shape.obs_features,) if source.obs_features else ()
         # The bonus is a fraction of the acceptance reward, so it means the same at any reward scale.
         beta = float(config.explore_bonus) * abs(source.accept_reward)
@@ -472,44 +474,102 @@ class Trainer:
         self.metrics.extend(out)
         return out
 
-    def targets(self, b: Batch, q_next_eval: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(actions, y)`` of a batch: the n-step (Double) DQN targets, masked actions excluded.
+    def _inputs(self, b: Batch) -> dict[str, torch.Tensor | None]:
+        """A batch's arrays as tensors on the device (the update's only host-to-tensor step).
 
-        ``q_next_eval`` is Q_e at the bootstrap states when the caller has it already
-        (:meth:`update` gets it from the same forward pass as Q_e at the batch's states).
+        With Double DQN, ``obs``, ``labels`` and ``z`` hold the batch's states then its bootstrap
+        states: one forward of Q_e gives both (for these small nets the cost is per call, not per row).
         """
-        alpha = float(self.cfg.advantage_learning)
+        def opt(x, dtype):
+            return None if x is None else torch.from_numpy(np.ascontiguousarray(x)).to(self.device, dtype)
+
+        both = self.cfg.double_dqn
+        return {
+            "obs": self._obs_t(np.concatenate([b.obs, b.next_obs]) if both else b.obs),
+            "labels": self._t(np.concatenate([b.labels, b.next_labels]) if both else b.labels),
+            "z": self._t(np.concatenate([b.z, b.next_z]) if both else b.z),
+            "next_obs": self._obs_t(b.next_obs), "next_labels": self._t(b.next_labels), "next_z": self._t(b.next_z),
+            "action": self._t(b.action), "ret": opt(b.ret, torch.float32), "discount": opt(b.discount, torch.float32),
+            "next_mask": opt(b.next_mask, torch.bool), "mask": opt(b.mask, torch.bool),
+            "weights": opt(b.weights, torch.float32), "earned": opt(b.earned, torch.float32),
+            "expert": opt(b.expert, torch.long),
+        }
+
+    def _q(self, net: QNetwork, obs: torch.Tensor, labels: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return net(obs, labels, self._aware(z))
+
+    def _advantage_alpha(self) -> float:
         if self.cfg.advantage_from_clean and not self.found_clean_policy:
-            alpha = 0.0  # the gap term waits for a policy that does the task, as self-imitation does
+            return 0.0  # the gap term waits for a policy that does the task, as self-imitation does
+        return float(self.cfg.advantage_learning)
+
+    def targets(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(actions, y)`` of a batch: the n-step (Double) DQN targets, masked actions excluded."""
+        x = self._inputs(b)
+        q_next_eval = None
+        if self.cfg.double_dqn:
+            with torch.no_grad():
+                q_next_eval = self._q(self.net, x["next_obs"], x["next_labels"], x["next_z"])
+        return x["action"], self._targets(x, q_next_eval, self._advantage_alpha())
+
+    def _targets(self, x: dict, q_next_eval: torch.Tensor | None, alpha: float) -> torch.Tensor:
+        """The targets y of :meth:`targets` from the batch's tensors; ``q_next_eval`` is Q_e at the
+        bootstrap states (Double DQN)."""
         with torch.no_grad():
-            next_mask = torch.from_numpy(b.next_mask).to(self.device)
+            next_mask = x["next_mask"]
+            M = len(x["action"])
             if alpha > 0:
                 # Q_t at the batch's own states too, in the same forward.
-                both = self.q_values(self.target, np.concatenate([b.next_obs, b.obs]),
-                                     np.concatenate([b.next_labels, b.labels]), np.concatenate([b.next_z, b.z]))
-                q_next_target, q_now_target = both[:len(b.z)], both[len(b.z):]
+                both = self._q(self.target, torch.cat([x["next_obs"], x["obs"][:M]]),
+                               torch.cat([x["next_labels"], x["labels"][:M]]), torch.cat([x["next_z"], x["z"][:M]]))
+                q_next_target, q_now_target = both[:M], both[M:]
             else:
-                q_next_target = self.q_values(self.target, b.next_obs, b.next_labels, b.next_z)
+                q_next_target = self._q(self.target, x["next_obs"], x["next_labels"], x["next_z"])
             if self.cfg.double_dqn:
-                if q_next_eval is None:
-                    q_next_eval = self.q_values(self.net, b.next_obs, b.next_labels, b.next_z)
                 best = greedy(q_next_eval, next_mask)
                 value = q_next_target.gather(1, best.unsqueeze(1)).squeeze(1)
             else:
                 value = masked(q_next_target, next_mask).max(dim=1).values
-            ret = torch.from_numpy(b.ret).to(self.device, torch.float32)
-            disc = torch.from_numpy(b.discount).to(self.device, torch.float32)
-            y = ret + disc * torch.where(disc > 0, value, torch.zeros_like(value))
-            action = self._t(b.action)
+            disc = x["discount"]
+            y = x["ret"] + disc * torch.where(disc > 0, value, torch.zeros_like(value))
             if alpha > 0:
                 # Advantage learning (Bellemare et al. 2016): y - alpha (V_t(s) - Q_t(s, a)) widens the
                 # gap between the best action and the others by about 1 / (1 - alpha), and keeps the
                 # best action; with long routes and a small step cost that gap is below the net's error.
-                now_mask = torch.from_numpy(b.mask).to(self.device)
-                v_now = masked(q_now_target, now_mask).max(dim=1).values
-                q_taken = q_now_target.gather(1, action.unsqueeze(1)).squeeze(1)
+                v_now = masked(q_now_target, x["mask"]).max(dim=1).values
+                q_taken = q_now_target.gather(1, x["action"].unsqueeze(1)).squeeze(1)
                 y = y - alpha * (v_now - q_taken)
-        return action, y
+        return y
+
+    def _loss(self, x: dict, alpha: float, imitate: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(loss, q, y)`` of one update from the batch's tensors: tensors in, tensors out, so that
+        ``torch_compile`` can compile it whole (forward, targets and loss; AOTAutograd the backward)."""
+        cfg = self.cfg
+        M = len(x["action"])
+        q_all = self._q(self.net, x["obs"], x["labels"], x["z"])
+        q_next_eval = None
+        if cfg.double_dqn:
+            q_all, q_next_eval = q_all[:M], q_all[M:].detach()
+        y = self._targets(x, q_next_eval, alpha)
+        q = q_all.gather(1, x["action"].unsqueeze(1)).squeeze(1)
+        td_loss = F.smooth_l1_loss if cfg.huber else F.mse_loss
+        if x["weights"] is None:
+            loss = td_loss(q, y)
+        else:
+            loss = (x["weights"] * td_loss(q, y, reduction="none")).mean()
+        if x["earned"] is not None and imitate:
+            # Self-imitation (Oh et al. 2018): where an episode earned more from (s, a) than Q says,
+            # pull Q up to it; never down. Returns not yet known are -inf and add nothing.
+            gap = (x["earned"] - q).clamp(min=0.0)
+            loss = loss + float(cfg.self_imitation) * td_loss(gap, torch.zeros_like(gap))
+        if x["expert"] is not None:
+            loss = loss + self._margin_loss(q_all, x["expert"], x["mask"])
+        return loss, q, y
+
+    def _apply_gradients(self) -> None:
+        if self.cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.grad_clip)
+        self.opt.step()
 
     def update(self) -> float:
         """One gradient step on a batch of M (Algorithm 1, lines 15-17)."""
@@ -524,42 +584,22 @@ class Trainer:
         # Importance weights from beta 0.4 to 1 over the budget (Schaul et al. 2016): full correction
         # by the end, where the values must be unbiased.
         beta = 0.4 + 0.6 * min(1.0, self.env_steps / max(1, cfg.budget_steps)) if alpha > 0 else None
+        rng_state = self.rng.bit_generator.state if self.compiler.untried else None
         b = self.replay.sample(cfg.batch, self.rng, cfg.n_step, cfg.gamma, self.trap_value, without_bonus=drop_bonus,
                                beta=beta)
-        M = cfg.batch
-        if cfg.double_dqn:
-            # One forward of Q_e over the batch's states and its bootstrap states: for
-            # these small nets the cost is per call, not per row.
-            both = self.q_values(self.net, np.concatenate([b.obs, b.next_obs]),
-                                 np.concatenate([b.labels, b.next_labels]), np.concatenate([b.z, b.next_z]))
-            q_all, q_next_eval = both[:M], both[M:].detach()
-        else:
-            q_all, q_next_eval = self.q_values(self.net, b.obs, b.labels, b.z), None
-        action, y = self.targets(b, q_next_eval)
-        q = q_all.gather(1, action.unsqueeze(1)).squeeze(1)
-        td_loss = F.smooth_l1_loss if cfg.huber else F.mse_loss
-        if b.weights is None:
-            loss = td_loss(q, y)
-        else:
-            weights = torch.from_numpy(b.weights).to(self.device, torch.float32)
-            loss = (weights * td_loss(q, y, reduction="none")).mean()
-            error = (q.detach() - y).abs().cpu().numpy().astype(np.float64)
+        x = self._inputs(b)
+        try:
+            loss, q, y = self._step(x)
+        except Exception as error:  # noqa: BLE001 - a compiler's failure, of any kind, leaves the eager path
+            if not self.compiler.untried:
+                raise
+            self.compiler.give_up(error)
+            self.rng.bit_generator.state = rng_state
+            return self.update()
+        self.compiler.untried = False
+        if b.weights is not None:
+            error = (q - y).abs().cpu().numpy().astype(np.float64)
             self.replay.set_priorities(b.slots, (error + PRIORITY_FLOOR) ** alpha)
-        if b.earned is not None and self.found_clean_policy:
-            # Self-imitation (Oh et al. 2018): where an episode earned more from (s, a) than Q says,
-            # pull Q up to it; never down. Returns not yet known are -inf and add nothing.
-            earned = torch.from_numpy(b.earned).to(self.device, torch.float32)
-            gap = (earned - q).clamp(min=0.0)
-            zero = torch.zeros_like(gap)
-            sil = td_loss(gap, zero)
-            loss = loss + float(cfg.self_imitation) * sil
-        if b.expert is not None:
-            loss = loss + self._margin_loss(q_all, b)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
-        self.opt.step()
         if self.average is not None:
             # One multi-tensor kernel for all parameters, as torch.optim's own foreach paths.
             with torch.no_grad():
@@ -568,30 +608,35 @@ class Trainer:
         self.updates += 1
         if self.updates % cfg.target_update == 0:
             self.target.load_state_dict(self.net.state_dict())
-        value = float(loss.detach())
-        self.last_loss, self.last_q = value, float(q.detach().mean())
+        value = float(loss)
+        self.last_loss, self.last_q = value, float(q.mean())
         self.loss_ema = value if math.isnan(self.loss_ema) else 0.99 * self.loss_ema + 0.01 * value
         return value
 
-    def _margin_loss(self, q_all: torch.Tensor, b: Batch) -> torch.Tensor:
+    def _step(self, x: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The loss, its backward and the optimiser's step: ``(loss, q, y)``, detached."""
+        loss, q, y = self.compiler.loss(x, self._advantage_alpha(), self.found_clean_policy)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.compiler.apply_gradients()
+        return loss.detach(), q.detach(), y
+
+    def _margin_loss(self, q_all: torch.Tensor, expert: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """DQfD's large-margin loss toward the teacher's actions (``teacher_margin``; :mod:`ethiplan.agent.teacher`).
 
         ``max_a [Q(h, a) + m [a != a*]] - Q(h, a*)`` over the valid actions, averaged over the batch's
         steps where the teacher names an action; ``m`` is ``teacher_margin`` times the acceptance reward,
         so it means the same at any reward scale. It is 0 once ``a*`` leads every other action by ``m``.
         """
-        expert = torch.from_numpy(b.expert).to(self.device)
-        valid = torch.from_numpy(b.mask).to(self.device)
         a_star = expert.clamp(min=0).unsqueeze(1)
         # A shield may forbid the optimum's action: no margin is taught where it is not valid.
         named = (expert >= 0) & valid.gather(1, a_star).squeeze(1)
-        if not bool(named.any()):
-            return q_all.new_zeros(())
         margin = float(self.cfg.teacher_margin) * abs(self.source.accept_reward)
         q_star = q_all.gather(1, a_star)
         upper = masked((q_all + margin).scatter(1, a_star, q_star), valid).max(dim=1).values
         gap = upper - q_star.squeeze(1)
-        return (gap * named).sum() / named.sum()
+        # No branch on the data (torch_compile traces it whole): a batch without a named action adds 0.
+        return (gap * named).sum() / named.sum().clamp(min=1)
 
     # -- time ---------------------------------------------------------------
 

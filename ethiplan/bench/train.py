@@ -45,26 +45,32 @@ def solve_runs(name: str, seeds, aware: bool, overrides: dict | None = None) -> 
     return out
 
 
-def throughput(name: str = "scenario1", steps: int = 40_000) -> dict:
-    """Env steps/s of collection alone, updates/s alone, and both together (default options)."""
+def throughput(name: str = "scenario1", steps: int = 40_000, overrides: dict | None = None) -> dict:
+    """Env steps/s of collection alone, updates/s alone, and both together (default options and ``overrides``).
+
+    The updates are timed after 20 untimed ones (a compiled update, ``torch_compile``, compiles in those).
+    """
     from ethiplan.spec.options import resolve
     from ethiplan.agent.train import Trainer
     from ethiplan.spec import load_spec
 
     spec = load_spec(SPECS / f"{name}.eth")
-    cfg = resolve(spec.training, None, {"device": "cpu", "learning_starts": 10**12, "epsilon_decay_steps": 1})
+    extra = {"device": "cpu", **(overrides or {})}
+    cfg = resolve(spec.training, None, {**extra, "learning_starts": 10**12, "epsilon_decay_steps": 1})
     t = Trainer(spec, cfg)
     n = max(1, steps // cfg.num_envs)
     t0 = time.perf_counter()
     for _ in range(n):
         t.step()
     collect = n * cfg.num_envs / (time.perf_counter() - t0)
+    for _ in range(20):
+        t.update()
     t0 = time.perf_counter()
     k = 300
     for _ in range(k):
         t.update()
     updates = k / (time.perf_counter() - t0)
-    t.cfg = resolve(spec.training, None, {"device": "cpu", "learning_starts": 0, "epsilon_decay_steps": 1})
+    t.cfg = resolve(spec.training, None, {**extra, "learning_starts": 0, "epsilon_decay_steps": 1})
     t0 = time.perf_counter()
     m = 300
     for _ in range(m):
