@@ -5,11 +5,13 @@ few hundred ATen calls forward and backward, a Python loop over the LSTM's
 steps, the clip and the optimiser. ``torch.compile`` (TorchInductor, which
 on a CPU writes and builds C++ with the system's compiler) fuses the loss's
 forward, its targets and, through AOTAutograd, its backward into a few
-kernels, and the clip and Adam's step into one more.
+kernels, and the gradient clip into another (Adam's step is one fused kernel
+already, which Dynamo calls as it is).
 
-What it costs: the first run on a machine compiles for about half a minute
-(the graphs of the loss, of its self-imitation variant once that term starts,
-and of the step); later runs read TorchInductor's cache (a few seconds).
+What it costs: each new network shape compiles its graphs (the loss, its
+self-imitation variant once that term starts, and the step) in seconds, the
+very first on a machine in about half a minute; TorchInductor's cache keeps
+them for later runs.
 What changes: the floating-point order of the fused kernels, so a compiled run
 is reproducible on its own (same machine, same seed, same result), not step
 for step equal to an eager one.

@@ -189,9 +189,9 @@ class TrainingOptions:
     device: str = option("auto", "torch device: auto (cuda if available), cpu or cuda", scope="run", flag="--device")
     threads: int = option(1, "torch CPU threads (small networks run fastest on one)", low=1, scope="run")
     torch_compile: bool = option(
-        False, "compile each update's loss, backward and optimiser step with torch.compile (about 1.8x faster "
-               "updates on a CPU; needs a C++ compiler; the first run on a machine compiles for about half a minute; "
-               "docs/training.md)", scope="run")
+        False, "compile each update's loss, backward and optimiser step with torch.compile (1.1x-1.9x faster "
+               "updates on a CPU; needs a C++ compiler; each new network shape compiles for seconds, the first on a "
+               "machine for about half a minute; docs/training.md)", scope="run")
     time_limit: float = option(0.0, "stop after this many seconds of training (0: no limit; a --resume counts "
                                     "its own seconds only)", low=0.0, scope="run",
                                flag="--time-limit")
