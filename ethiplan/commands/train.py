@@ -250,6 +250,9 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
             if derived:
                 stdout.print(f"label window: the last {cfg.label_history} label sets (derived from the spec; "
                              "label_history sets it)", markup=False, highlight=False, soft_wrap=True)
+            if cfg.torch_compile:
+                stdout.print("torch_compile: the first updates compile the update (seconds; about half a minute the "
+                             "first time on a machine)", markup=False, highlight=False, soft_wrap=True)
             with display:
                 run = train_spec(spec, cfg, reference=reference, trainer=trainer, folder=folder,
                                  progress=display.update, stop=lambda: stop["requested"])
