@@ -80,3 +80,15 @@ def test_the_compiled_update_computes_the_eager_one() -> None:
     assert compiled.compiler.compiled and compiled.compiler.error is None
     for p, q in zip(eager.net.parameters(), compiled.net.parameters()):
         assert torch.allclose(p, q, rtol=1e-4, atol=1e-5)
+
+
+def test_each_compiled_trainer_starts_from_an_empty_in_memory_cache(monkeypatch) -> None:
+    """Dynamo's guards hold each trainer's own objects; without a reset a process's ninth run would pass
+    Dynamo's recompile limit and train eagerly without a word."""
+    resets = []
+    monkeypatch.setattr(torch.compiler, "reset", lambda: resets.append(1))
+    monkeypatch.setattr(torch, "compile", lambda fn, *a, **k: fn)
+    trainer(torch_compile=True)
+    trainer(torch_compile=True)
+    trainer()
+    assert len(resets) == 2

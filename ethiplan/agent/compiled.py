@@ -48,6 +48,11 @@ class UpdateCompiler:
 
             for name in _QUIET:
                 logging.getLogger(name).setLevel(logging.ERROR)
+            # Dynamo's guards hold each trainer's own objects (its optimiser's identity among them), so
+            # every run in a process adds a compiled entry; past its recompile limit (8) Dynamo would
+            # quietly run the update eagerly, as it did on the ninth run of a sequential sweep. Each run
+            # starts from an empty in-memory cache instead (the disk cache still spares the C++ builds).
+            torch.compiler.reset()
             self.loss, self.apply_gradients = torch.compile(loss), torch.compile(apply_gradients)
         else:
             self.loss, self.apply_gradients = loss, apply_gradients
