@@ -302,14 +302,14 @@ class Trainer:
 
     # -- tensors ------------------------------------------------------------
 
-    def _t(self, x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device, torch.long)
+    def _t(self, x: np.ndarray, dtype: torch.dtype = torch.long) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device, dtype)
 
     def _obs_t(self, obs: np.ndarray) -> torch.Tensor:
         """Observation windows as the network takes them: indices (long) or vectors (float)."""
         if not self.shape.obs_features:
             return self._t(obs)
-        return torch.from_numpy(np.ascontiguousarray(obs)).to(self.device, torch.float32)
+        return self._t(obs, torch.float32)
 
     def _aware(self, z: torch.Tensor) -> torch.Tensor | None:
         if not self.shape.aware:
@@ -317,9 +317,11 @@ class Trainer:
         return aware_features(z // self.num_frontiers, z % self.num_frontiers, self.shape)
 
     def q_values(self, net: QNetwork, obs, labels, z) -> torch.Tensor:
-        o = self._obs_t(obs)
-        lab, zt = self._t(labels), self._t(z)
-        return net(o, lab, self._aware(zt))
+        """Q-values of windows given as arrays (:meth:`_q` of their tensors)."""
+        return self._q(net, self._obs_t(obs), self._t(labels), self._t(z))
+
+    def _q(self, net: QNetwork, obs: torch.Tensor, labels: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return net(obs, labels, self._aware(z))
 
     # -- Algorithm 1 ----------------------------------------------------------
 
@@ -481,7 +483,7 @@ class Trainer:
         states: one forward of Q_e gives both (for these small nets the cost is per call, not per row).
         """
         def opt(x, dtype):
-            return None if x is None else torch.from_numpy(np.ascontiguousarray(x)).to(self.device, dtype)
+            return None if x is None else self._t(x, dtype)
 
         both = self.cfg.double_dqn
         return {
@@ -494,9 +496,6 @@ class Trainer:
             "weights": opt(b.weights, torch.float32), "earned": opt(b.earned, torch.float32),
             "expert": opt(b.expert, torch.long),
         }
-
-    def _q(self, net: QNetwork, obs: torch.Tensor, labels: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        return net(obs, labels, self._aware(z))
 
     def _advantage_alpha(self) -> float:
         if self.cfg.advantage_from_clean and not self.found_clean_policy:
