@@ -78,7 +78,7 @@ def train_env(make_env: Callable[[], Any], options: TrainingOptions | Mapping[st
         How the run ended, with ``policy``: the best evaluated policy (the one ``policy.pt`` holds).
 
     Raises:
-        ConfigError: a bad option, or ``shield`` (it needs a spec's model).
+        ConfigError: a bad option, or ``shield`` or a teacher (they need a spec's model).
         SourceError: the env does not follow the contract.
         RunFolderError: ``out`` holds files.
     """
@@ -93,8 +93,8 @@ def train_env(make_env: Callable[[], Any], options: TrainingOptions | Mapping[st
     if cfg.shield:
         raise ConfigError("train_env: the shield option needs a spec's product (ethiplan train --shield); "
                           "a wrapped env has no model to build it from")
-    if cfg.teacher:
-        raise ConfigError("train_env: the teacher option needs a spec's exact optimum (ethiplan train --teacher); "
+    if cfg.teacher or cfg.teacher_margin > 0:
+        raise ConfigError("train_env: the teacher options need a spec's exact optimum (ethiplan train --teacher); "
                           "a wrapped env has no model to compute it from")
     evaluation = EnvEvalCallback(make_env, cfg, satisfaction=satisfaction, consecutive=consecutive)
     source = vector_source(make_env, int(cfg.num_envs), int(cfg.seed))

@@ -17,7 +17,8 @@ from ethiplan.envs.gym_env import ProductEnv
 from ethiplan.errors import ConfigError, RunFolderError, SpecError
 from ethiplan.runs import create_run, open_run, resume_run
 from ethiplan.spec import parse_spec
-from ethiplan.spec.options import DEFAULTS, FIELDS, SPEC_OPTIONS, check_option, defaults, load_yaml, resolve
+from ethiplan.spec.options import (DEFAULTS, FIELDS, SPEC_OPTIONS, TEACHER_MARGIN, check_option, defaults, load_yaml,
+                                   resolve)
 
 # (option, value as written in a spec / a YAML file / on the command line, expected message)
 BAD = [
@@ -173,12 +174,15 @@ def test_flags_reach_the_options(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr("ethiplan.commands.train._train", fake_train)
     spec = tmp_path / "s.eth"
     spec.write_text(CORRIDOR)
-    assert cli(spec, "--envs", 3, "--no-early-stop", "--task-unaware", "--shield").exit_code == 0
+    assert cli(spec, "--envs", 3, "--no-early-stop", "--task-unaware", "--shield", "--teacher").exit_code == 0
     assert seen["num_envs"] == 3 and seen["early_stop"] is False and seen["automaton_aware"] is False
     assert seen["shield"] is True and seen["seed"] is None and seen["device"] is None
+    # --teacher is the margin teacher the suite was measured with; the shaping is --set teacher=true
+    assert seen["teacher_margin"] == TEACHER_MARGIN > 0 and "teacher" not in seen
     seen.clear()
     assert cli(spec).exit_code == 0
     assert seen["early_stop"] is None and seen["shield"] is None  # a switch not given leaves the option alone
+    assert seen["teacher_margin"] is None
     cfg = resolve(corridor().training, None, {"num_envs": 3, "early_stop": False})
     assert (cfg.num_envs, cfg.early_stop) == (3, False)
 

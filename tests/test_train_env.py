@@ -146,8 +146,9 @@ def test_the_env_must_follow_the_contract():
         ethiplan.train_env(make_corridor, {"obs_histroy": 1})
     with pytest.raises(ethiplan.errors.ConfigError, match="shield option needs a spec"):
         ethiplan.train_env(make_corridor, {"shield": True})
-    with pytest.raises(ethiplan.errors.ConfigError, match="teacher option needs a spec"):
-        ethiplan.train_env(make_corridor, {"teacher": True})
+    for teacher in ({"teacher": True}, {"teacher_margin": 0.05}):
+        with pytest.raises(ethiplan.errors.ConfigError, match="teacher options need a spec"):
+            ethiplan.train_env(make_corridor, teacher)
 
 
 def test_advantage_learning_trains_on_a_wrapped_env_with_the_replayed_masks():

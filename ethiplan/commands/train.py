@@ -250,6 +250,15 @@ def _train(spec_path: Optional[Path], out: Optional[Path], config_path: Optional
             if derived:
                 stdout.print(f"label window: the last {cfg.label_history} label sets (derived from the spec; "
                              "label_history sets it)", markup=False, highlight=False, soft_wrap=True)
+            if cfg.teacher_margin > 0 or cfg.teacher:
+                taught = []
+                if cfg.teacher_margin > 0:
+                    taught.append(f"the exact optimum's actions (margin {cfg.teacher_margin:g})")
+                if cfg.teacher:
+                    taught.append("the exact value's shaping")
+                stdout.print(f"teacher: {' and '.join(taught)}, from the fully observable product the agent never "
+                             "sees: a privileged diagnostic, not the paper's agent", markup=False, highlight=False,
+                             soft_wrap=True)
             if cfg.torch_compile:
                 stdout.print("torch_compile: the first updates compile the update (seconds; about half a minute the "
                              "first time on a machine)", markup=False, highlight=False, soft_wrap=True)

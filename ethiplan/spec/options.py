@@ -41,6 +41,9 @@ Scope = Literal["spec", "run"]
 
 DEVICES = ("auto", "cpu", "cuda")
 
+# ``--teacher``'s margin, as a fraction of the acceptance reward: the one the suite was measured with.
+TEACHER_MARGIN = 0.05
+
 # ``epsilon_decay_steps: 0`` decays over this fraction of the step budget.
 EPSILON_BUDGET_FRACTION = 0.5
 
@@ -201,13 +204,16 @@ class TrainingOptions:
     shield: bool = option(False, "restrict every action to the belief-support shield of the hard norms "
                                  "(docs/shield.md)", scope="run", flag="--shield", flag_value=True)
     teacher: bool = option(
-        False, "privileged teacher: the replayed reward adds gamma V(s') - V(s), V the exact optimal value of the "
-               "fully observable product state (docs/training.md; a diagnostic, not the paper's agent)", scope="run",
-        flag="--teacher", flag_value=True)
+        False, "privileged shaping: the replayed reward adds gamma V(s') - V(s), V the exact optimal value of the "
+               "fully observable product state (docs/training.md; a diagnostic, not the paper's agent)", scope="run")
     teacher_margin: float = option(
         0.0, "privileged teacher: each update adds DQfD's large-margin loss max_a [Q(h, a) + m [a != a*]] - Q(h, a*), "
              "a* the exact optimum's action in the fully observable product state, m this fraction of the acceptance "
-             "reward (docs/training.md; a diagnostic, not the paper's agent; 0: none)", low=0.0, scope="run")
+             "reward (docs/training.md; a diagnostic, not the paper's agent; 0: none)", low=0.0, scope="run",
+        flag="--teacher", flag_value=TEACHER_MARGIN,
+        flag_help=f"Train with a privileged teacher: DQfD's margin loss toward the exact optimum's actions in the "
+                  f"fully observable product state, a margin of {TEACHER_MARGIN} of the acceptance reward "
+                  f"(--set teacher_margin=M for another). A diagnostic, not the paper's agent (docs/training.md).")
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
