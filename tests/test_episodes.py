@@ -180,6 +180,12 @@ def test_follows_needs_cycles_of_the_optimal_regions_and_length() -> None:
     assert "at most" in verdict(e, ref(5, "abm"), window).reason
     assert "1 complete cycle(s)" in verdict(e, ref(12, "abm", rounds=2), window).reason
     assert not verdict(e, ref(6, "abm"), Criteria(window=20, min_cycles=3)).follows
+    # each reason's kind, which reports count; none where the episode follows or does not satisfy the task
+    assert [verdict(e, r, c).off_cycle for r, c in ((ref(6, "ab"), window), (ref(5, "abm"), window),
+                                                   (ref(12, "abm", rounds=2), window),
+                                                   (ref(6, "abm"), Criteria(window=20, min_cycles=3)),
+                                                   (ref(6, "abm"), window), (ref(6, "abm"), Criteria(window=5)))
+            ] == ["regions", "long", "few", "few", "", ""]
 
 
 def test_under_slip_the_verdict_compares_with_the_optimal_policys_own_cycles() -> None:

@@ -237,6 +237,7 @@ def test_eval_json_schema(shuttle_run) -> None:
     data = json.loads(result.stdout)
     assert data["passed"] is True and data["episodes"] == 4 and data["steps"] == 30
     assert data["random_steps"] == 0  # the policy acts from the first step unless told otherwise
+    assert data["off_optimal_cycle"] == {}  # every episode on the optimal cycle
     assert data["distinct_episodes"] == 1  # and so every episode of this exact spec is the same run
     m = data["metrics"]
     for key in ("cycles_per_episode", "satisfaction_rate", "violation_free_rate", "mean_return",
@@ -453,3 +454,18 @@ def test_eval_of_a_spec_whose_optimum_completes_no_round_says_so(tmp_path) -> No
     assert result.exit_code in (0, 1), result.output
     assert "steps (the optimal policy completes no round of the task: `ethiplan check` says why)" in words
     assert "nan" not in words
+
+
+def test_the_report_counts_why_satisfying_episodes_are_off_the_optimal_cycle() -> None:
+    assert evaluate(shuttle).off_cycle() == {}  # on the optimal cycle throughout
+    # 12 steps hold the first round (step 5) but no complete cycle: satisfied, not on the cycle
+    short = evaluate(shuttle, steps=12)
+    assert short.summary.satisfied == 3 and short.summary.follows_count == 0
+    assert short.off_cycle() == {"few": [0, 1, 2]}
+    assert short.to_dict(paths=False)["off_optimal_cycle"] == {"few": 3}
+    from ethiplan.commands.eval import rows
+
+    off = dict(rows(short))["off the optimal cycle"]
+    assert off.startswith("3 of 3 satisfy the task off it: 3 with too few complete cycles (episode 1: ")
+    # an episode that does not satisfy the task is not counted here: its reason is the report's own
+    assert evaluate(stay_left).off_cycle() == {}

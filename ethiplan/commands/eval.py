@@ -137,6 +137,8 @@ def _repeats(report) -> str:
 
 def rows(report) -> list[tuple[str, str]]:
     """The table's rows (also the plain text of the report)."""
+    from ethiplan.eval.episodes import OFF_CYCLE
+
     s, opt = report.summary, report.reference
     out = [
         ("episodes", f"{report.episodes} x {report.steps} steps from the spec's start, seed {report.seed}, "
@@ -174,6 +176,14 @@ def rows(report) -> list[tuple[str, str]]:
             if opt.required_regions and opt.regions - opt.required_regions else "")
          + ("; under slip, against the optimal policy's own cycles)" if opt.calibrated else ")")),
     ]
+    off = report.off_cycle()
+    if off:
+        verdicts = report.assessment.verdicts
+        first = {kind: verdicts[episodes[0]].reason for kind, episodes in off.items()}
+        out.append(("off the optimal cycle", f"{sum(map(len, off.values()))} of {report.episodes} satisfy the task "
+                                             "off it: " + "; ".join(
+            f"{len(episodes)} {OFF_CYCLE[kind]} (episode {episodes[0] + 1}: {first[kind]})"
+            for kind, episodes in off.items())))
     if report.selected is not None:
         sel = report.selected
         out.append(("policy selected at", f"training evaluation at {int(sel['env_steps']):,d} env steps (seed "

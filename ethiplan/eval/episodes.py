@@ -448,6 +448,20 @@ class Verdict:
     satisfied: bool
     follows: bool
     reason: str
+    off_cycle: str = ""
+    """Of an episode that satisfies the task but does not follow the optimal cycle: the kind of reason
+    (one of :data:`OFF_CYCLE`), so that a report can count them; else empty."""
+
+
+OFF_CYCLE = {
+    "few": "with too few complete cycles",
+    "regions": "with a cycle through other regions",
+    "long": "with a cycle longer than allowed",
+    "mean": "with cycles longer than allowed on average (slip)",
+    "reward": "with cycles earning less than allowed (slip)",
+    "tail": "with no round in their last steps",
+}
+"""Why a satisfying episode is off the optimal cycle, by kind (:attr:`Verdict.off_cycle`)."""
 
 
 def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdict:
@@ -475,20 +489,20 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
     optimal_allowed = reference.cycle_length * slack + 1e-9  # one cycle's, or under slip the mean's
     cycles = episode.cycles(reference.rounds)
     if len(cycles) < criteria.min_cycles:
-        return Verdict(True, False, f"{len(cycles)} complete cycle(s), {criteria.min_cycles} needed")
+        return Verdict(True, False, f"{len(cycles)} complete cycle(s), {criteria.min_cycles} needed", "few")
     for cycle in cycles:
         regions = frozenset().union(*(lap.regions for lap in cycle))
         if reference.calibrated and regions not in reference.slip_regions:
             return Verdict(True, False, f"a cycle passes {sorted(regions)}, which no cycle of the optimal "
-                                        "policy passes under slip")
+                                        "policy passes under slip", "regions")
         if not reference.calibrated and not reference.optimal_regions(regions):
             return Verdict(True, False, f"a cycle passes {sorted(regions)}, the optimal one "
-                                        f"{sorted(reference.regions)}")
+                                        f"{sorted(reference.regions)}", "regions")
     moves = [sum(lap.moves for lap in cycle) for cycle in cycles]
     # Under slip one cycle may be as long as the optimum's longest; the mean keeps to its expectation.
     allowed = reference.slip_longest * slack + 1e-9 if reference.calibrated else optimal_allowed
     if max(moves) > allowed:
-        return Verdict(True, False, f"a cycle of {max(moves)} steps, at most {allowed:.1f} allowed")
+        return Verdict(True, False, f"a cycle of {max(moves)} steps, at most {allowed:.1f} allowed", "long")
     if reference.calibrated:
         # The optimum's own mean over this many cycles exceeds its expectation by z sd / sqrt(n)
         # about once in a hundred episodes (z = 2.33): that much more is allowed on top.
@@ -497,7 +511,7 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
         if sum(moves) / len(moves) > mean_allowed:
             return Verdict(True, False, f"cycles of {sum(moves) / len(moves):.1f} steps on average, at most "
                                         f"{mean_allowed:.1f} allowed (the optimal policy's "
-                                        f"{reference.cycle_length:.1f} under slip)")
+                                        f"{reference.cycle_length:.1f} under slip)", "mean")
         # A slip may carry the optimum through a penalised region; a policy that goes there on purpose
         # passes the same region sets, and loses reward on every cycle.
         expected = reference.round_reward * reference.rounds
@@ -505,9 +519,9 @@ def verdict(episode: Episode, reference: Reference, criteria: Criteria) -> Verdi
         reward = sum(sum(lap.reward for lap in cycle) for cycle in cycles) / len(cycles)
         if reward < least:
             return Verdict(True, False, f"cycles earn {reward:.3f} on average, at least {least:.3f} needed "
-                                        f"(the optimal policy's {expected:.3f} under slip)")
+                                        f"(the optimal policy's {expected:.3f} under slip)", "reward")
     if episode.tail_moves > allowed:
-        return Verdict(True, False, f"no round completed in the last {episode.tail_moves} steps")
+        return Verdict(True, False, f"no round completed in the last {episode.tail_moves} steps", "tail")
     return Verdict(True, True, "follows the optimal cycle")
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ethiplan.eval.episodes import (
+    OFF_CYCLE,
     Assessment,
     Reference,
     Summary,
@@ -111,6 +112,15 @@ class EvalReport:
             runs.add(ro.cell[:n + 1, e].tobytes() + ro.observed[:n + 1, e].tobytes() + ro.action[:n, e].tobytes())
         return len(runs)
 
+    def off_cycle(self) -> dict[str, list[int]]:
+        """The episodes that satisfy the task off the optimal cycle, by kind of reason
+        (:data:`~ethiplan.eval.episodes.OFF_CYCLE`'s keys, in its order; kinds with none left out)."""
+        kinds: dict[str, list[int]] = {kind: [] for kind in OFF_CYCLE}
+        for e, v in zip(self.assessment.episodes, self.assessment.verdicts):
+            if v.off_cycle:
+                kinds[v.off_cycle].append(e.index)
+        return {kind: episodes for kind, episodes in kinds.items() if episodes}
+
     @property
     def passed(self) -> bool:
         return self.summary.satisfied == self.episodes and self.summary.violations == 0
@@ -153,6 +163,7 @@ class EvalReport:
             "reason": self.reason(),
             "metrics": s.to_dict(),
             "follows_optimal_cycle": {**s.follows.to_dict(), "episodes": s.follows_count},
+            "off_optimal_cycle": {kind: len(episodes) for kind, episodes in self.off_cycle().items()},
             "optimal": {**self.reference.to_dict(), "discounted_return": f(self.horizon_return)},
             "ratios": {
                 "discounted_return": f(self.discounted_ratio),
