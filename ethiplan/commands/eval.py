@@ -179,11 +179,10 @@ def rows(report) -> list[tuple[str, str]]:
     off = report.off_cycle()
     if off:
         verdicts = report.assessment.verdicts
-        first = {kind: verdicts[episodes[0]].reason for kind, episodes in off.items()}
-        out.append(("off the optimal cycle", f"{sum(map(len, off.values()))} of {report.episodes} satisfy the task "
-                                             "off it: " + "; ".join(
-            f"{len(episodes)} {OFF_CYCLE[kind]} (episode {episodes[0] + 1}: {first[kind]})"
-            for kind, episodes in off.items())))
+        kinds = "; ".join(f"{len(eps)} {OFF_CYCLE[kind]} (episode {eps[0] + 1}: {verdicts[eps[0]].reason})"
+                          for kind, eps in off.items())
+        total = sum(map(len, off.values()))
+        out.append(("off the optimal cycle", f"{total} of {report.episodes} satisfy the task off it: {kinds}"))
     if report.selected is not None:
         sel = report.selected
         out.append(("policy selected at", f"training evaluation at {int(sel['env_steps']):,d} env steps (seed "
