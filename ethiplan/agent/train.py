@@ -485,12 +485,16 @@ class Trainer:
         def opt(x, dtype):
             return None if x is None else self._t(x, dtype)
 
-        both = self.cfg.double_dqn
+        if self.cfg.double_dqn:  # the bootstrap states are the second half of the same tensors
+            M = len(b.action)
+            obs = self._obs_t(np.concatenate([b.obs, b.next_obs]))
+            labels, z = self._t(np.concatenate([b.labels, b.next_labels])), self._t(np.concatenate([b.z, b.next_z]))
+            next_obs, next_labels, next_z = obs[M:], labels[M:], z[M:]
+        else:
+            obs, labels, z = self._obs_t(b.obs), self._t(b.labels), self._t(b.z)
+            next_obs, next_labels, next_z = self._obs_t(b.next_obs), self._t(b.next_labels), self._t(b.next_z)
         return {
-            "obs": self._obs_t(np.concatenate([b.obs, b.next_obs]) if both else b.obs),
-            "labels": self._t(np.concatenate([b.labels, b.next_labels]) if both else b.labels),
-            "z": self._t(np.concatenate([b.z, b.next_z]) if both else b.z),
-            "next_obs": self._obs_t(b.next_obs), "next_labels": self._t(b.next_labels), "next_z": self._t(b.next_z),
+            "obs": obs, "labels": labels, "z": z, "next_obs": next_obs, "next_labels": next_labels, "next_z": next_z,
             "action": self._t(b.action), "ret": opt(b.ret, torch.float32), "discount": opt(b.discount, torch.float32),
             "next_mask": opt(b.next_mask, torch.bool), "mask": opt(b.mask, torch.bool),
             "weights": opt(b.weights, torch.float32), "earned": opt(b.earned, torch.float32),
